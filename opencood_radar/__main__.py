@@ -1,0 +1,5 @@
+import sys
+
+from opencood_radar.tools.cli import main
+
+sys.exit(main())

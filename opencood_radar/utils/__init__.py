@@ -1,0 +1,1 @@
+"""Small shared helpers: pose transforms, box geometry, atomic file writes."""
