@@ -1,0 +1,396 @@
+"""Adver-City-R-like converter: copy an OPV2V(-R) tree with LiDAR and cameras degraded by weather.
+
+Layout is walked generically (``split/scenario/cav`` or any depth): in every folder a *frame* is a
+timestamp ``<ts>`` (digits) that has a ``<ts>.pcd`` or ``<ts>.yaml``; its files are all names starting
+with ``<ts>.`` or ``<ts>_``. Of these, ``<ts>.pcd`` (LiDAR) and ``<ts>_camera{i}.png`` are degraded;
+everything else (YAML, radar ``.npy``, depth maps) is hard-linked (copied when linking fails or
+``link=False``), so radar stays byte-identical (paper §4.1). Files that belong to no frame (e.g.
+``data_protocol.yaml``) are linked / copied as well. Names starting with '.' are ignored.
+
+Safety and resumption:
+- the destination may not equal, lie inside, or contain the source; the source is only read;
+- every file is written atomically (temporary file + rename);
+- a finished frame leaves ``<dst>/.weather_state/<rel>/<ts>.done`` (JSON: parameters fingerprint, seed,
+  sha256 and size of each output, LiDAR label counts); a frame is skipped on a later run only if its
+  marker parses, matches the parameters and every output still has the recorded size and hash;
+- a destination converted with other parameters is refused;
+- a frame that fails (unreadable PCD / PNG / depth, ...) is reported by path, its partial outputs are
+  removed, and the rest converts; ``weather_manifest.yaml`` lists failures. Exit code 1 if any failed.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Tuple
+
+import numpy as np
+
+from opencood_radar.utils.atomic import atomic_path, atomic_write_bytes, atomic_write_text
+
+from .conditions import resolve
+from .lidar import KEPT, LOST, MOVED, LidarParams
+
+STATE_DIR = ".weather_state"
+MANIFEST = "weather_manifest.yaml"
+FORMAT_VERSION = 1
+_TS_RE = re.compile(r"^(\d+)(\.|_)")
+_CAM_RE = re.compile(r"^(\d+)_camera(\d+)\.png$")
+
+
+class ConvertError(ValueError):
+    """Bad converter arguments (the message says which and why)."""
+
+
+@dataclass
+class Frame:
+    rel_dir: str        # folder relative to the source root ('.' for the root itself)
+    ts: str
+    files: List[str]
+
+    @property
+    def key(self) -> str:
+        return f"{self.rel_dir}/{self.ts}" if self.rel_dir != "." else self.ts
+
+
+def frame_seed(seed: int, key: str) -> int:
+    """Per-frame seed: first 8 bytes of sha256("<seed>/<frame key>") as a 63-bit int (deterministic, order-free)."""
+    return int.from_bytes(hashlib.sha256(f"{int(seed)}/{key}".encode()).digest()[:8], "little") & ((1 << 63) - 1)
+
+
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def check_paths(src: str, dst: str) -> Tuple[str, str]:
+    """Real paths of src / dst; ConvertError if src is not a folder or dst equals / is inside / contains src."""
+    if not os.path.isdir(src):
+        raise ConvertError(f"--src {src}: not a folder")
+    rs, rd = os.path.realpath(src), os.path.realpath(dst)
+    if rs == rd:
+        raise ConvertError(f"--dst {dst}: equals the source; choose a folder outside {src}")
+    if os.path.commonpath([rs, rd]) == rs:
+        raise ConvertError(f"--dst {dst}: lies inside the source {src}; the source is never written")
+    if os.path.commonpath([rs, rd]) == rd:
+        raise ConvertError(f"--dst {dst}: contains the source {src}; outputs could overwrite it")
+    return rs, rd
+
+
+def scan(src: str) -> Tuple[List[Frame], List[str]]:
+    """Walk ``src`` -> (frames sorted by key, other files as relative paths)."""
+    frames: List[Frame] = []
+    others: List[str] = []
+    for root, dirs, files in os.walk(src):
+        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        rel = os.path.relpath(root, src)
+        groups: Dict[str, List[str]] = {}
+        for name in sorted(files):
+            if name.startswith("."):
+                continue
+            m = _TS_RE.match(name)
+            if m:
+                groups.setdefault(m.group(1), []).append(name)
+            else:
+                others.append(os.path.normpath(os.path.join(rel, name)))
+        for ts, names in sorted(groups.items()):
+            if f"{ts}.pcd" in names or f"{ts}.yaml" in names:
+                frames.append(Frame(rel, ts, names))
+            else:
+                others.extend(os.path.normpath(os.path.join(rel, n)) for n in names)
+    frames.sort(key=lambda f: f.key)
+    return frames, sorted(others)
+
+
+def link_or_copy(src_file: str, dst_file: str, link: bool = True) -> None:
+    """Put ``src_file`` at ``dst_file`` (hard link if possible, else byte copy), atomically, never touching src."""
+    if link:
+        folder = os.path.dirname(os.path.abspath(dst_file))
+        os.makedirs(folder, exist_ok=True)
+        tmp = os.path.join(folder, f".{os.path.basename(dst_file)}.{os.getpid()}.{time.time_ns()}.lnk")
+        try:
+            os.link(src_file, tmp)
+            os.replace(tmp, dst_file)
+            return
+        except OSError:
+            if os.path.lexists(tmp):
+                os.remove(tmp)
+    with atomic_path(dst_file) as tmp:
+        shutil.copyfile(src_file, tmp)
+    _publish(dst_file)
+
+
+def _default_mode() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+def _publish(path: str) -> None:
+    """Give a file we wrote the usual permissions (temporary files from mkstemp are 0600)."""
+    try:
+        os.chmod(path, _default_mode())
+    except OSError:
+        pass
+
+
+def _params_fingerprint(params: dict) -> str:
+    return hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _marker_path(dst: str, frame: Frame) -> str:
+    return os.path.join(dst, STATE_DIR, frame.rel_dir, f"{frame.ts}.done")
+
+
+def verify_done(dst: str, frame: Frame, fingerprint: str) -> Optional[dict]:
+    """The frame's marker if it parses, matches ``fingerprint`` and all outputs match it; else None."""
+    path = _marker_path(dst, frame)
+    try:
+        with open(path, "r", encoding="utf-8") as fh:
+            marker = json.load(fh)
+        if marker.get("fingerprint") != fingerprint or sorted(marker["outputs"]) != sorted(frame.files):
+            return None
+        for name, (size, digest) in marker["outputs"].items():
+            out = os.path.join(dst, frame.rel_dir, name)
+            if os.path.getsize(out) != size or _sha256(out) != digest:
+                return None
+        return marker
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _read_png(path: str) -> np.ndarray:
+    from .pcd import CorruptFrameError
+    try:
+        from PIL import Image
+        with Image.open(path) as im:
+            return np.asarray(im.convert("RGB"), dtype=np.uint8)
+    except Exception as exc:
+        raise CorruptFrameError(f"{path}: cannot read PNG ({type(exc).__name__}: {exc})") from exc
+
+
+def _png_bytes(img: np.ndarray) -> bytes:
+    import io
+    from PIL import Image
+    buf = io.BytesIO()
+    Image.fromarray(img, "RGB").save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def _read_depth(path: str, shape) -> np.ndarray:
+    from .pcd import CorruptFrameError
+    try:
+        d = np.load(path, allow_pickle=False)
+    except Exception as exc:
+        raise CorruptFrameError(f"{path}: cannot read depth map ({type(exc).__name__}: {exc})") from exc
+    if d.shape != tuple(shape):
+        raise CorruptFrameError(f"{path}: depth map shape {d.shape}, expected the image's {tuple(shape)}")
+    return d.astype(np.float64)
+
+
+def _remove_stale_temporaries(dst_dir: str, names: List[str]) -> None:
+    """Delete temporaries a killed earlier run left for these outputs (``.<name>.*.tmp`` / ``.lnk``)."""
+    if not os.path.isdir(dst_dir):
+        return
+    wanted = set(names)
+    for f in os.listdir(dst_dir):
+        if f.startswith(".") and (f.endswith(".tmp") or f.endswith(".lnk")):
+            base = f[1:].split(".", 2)
+            if len(base) >= 2 and f"{base[0]}.{base[1]}" in wanted:
+                try:
+                    os.remove(os.path.join(dst_dir, f))
+                except OSError:
+                    pass
+
+
+def convert_frame(job: dict) -> dict:
+    """Convert one frame (runs in a worker). Returns dict(key, status 'done'|'failed', message, stats)."""
+    from . import augment_camera, augment_lidar
+    from .pcd import points_to_pcd_bytes, read_points
+
+    frame: Frame = job["frame"]
+    src_dir = os.path.join(job["src"], frame.rel_dir)
+    dst_dir = os.path.join(job["dst"], frame.rel_dir)
+    cfg = job["cfg"]
+    seed = job["seed"]
+    degrade = cfg["condition"] != "clear"
+    opts = dict(rain_rate=cfg["rain_rate_arg"], fog_model=cfg["fog_model_arg"], visibility=cfg["visibility_arg"])
+    written: List[str] = []
+    outputs: Dict[str, list] = {}
+    stats = {"points_in": 0, "kept": 0, "moved": 0, "lost": 0}
+    _remove_stale_temporaries(dst_dir, frame.files)
+    try:
+        for name in frame.files:
+            sp, dp = os.path.join(src_dir, name), os.path.join(dst_dir, name)
+            cam = _CAM_RE.match(name)
+            if degrade and name == f"{frame.ts}.pcd":
+                pts = read_points(sp)
+                out, labels = augment_lidar(pts, cfg["condition"], seed=[seed, 0], params=job["lidar_params"], **opts)
+                data = points_to_pcd_bytes(out)
+                written.append(dp)
+                atomic_write_bytes(dp, data)
+                _publish(dp)
+                counts = np.bincount(labels, minlength=3)
+                stats["points_in"] += int(len(pts))
+                stats["kept"] += int(counts[KEPT]); stats["moved"] += int(counts[MOVED]); stats["lost"] += int(counts[LOST])
+            elif degrade and cam:
+                img = _read_png(sp)
+                dpath = os.path.join(src_dir, f"{frame.ts}_camera{cam.group(2)}_depth.npy")
+                if os.path.isfile(dpath):
+                    depth = _read_depth(dpath, img.shape[:2])
+                elif job["camera_depth"] is not None:
+                    depth = float(job["camera_depth"])
+                else:
+                    depth = None
+                    if cfg["alpha_fog"] > 0:
+                        raise FileNotFoundError(f"{dpath}: missing; camera fog needs a depth map "
+                                                f"(or pass --camera-depth METRES)")
+                out = augment_camera(img, cfg["condition"], depth=depth, seed=[seed, 1 + int(cam.group(2))], **opts)
+                written.append(dp)
+                atomic_write_bytes(dp, _png_bytes(out))
+                _publish(dp)
+            else:
+                written.append(dp)
+                link_or_copy(sp, dp, job["link"])
+            outputs[name] = [os.path.getsize(dp), _sha256(dp)]
+        marker = {"fingerprint": job["fingerprint"], "seed": seed, "outputs": outputs, "lidar": stats}
+        atomic_write_text(_marker_path(job["dst"], frame), json.dumps(marker, sort_keys=True))
+        return {"key": frame.key, "status": "done", "message": "", "stats": stats}
+    except Exception as exc:  # report and continue with the other frames
+        for p in written:
+            try:
+                os.remove(p)
+            except OSError:
+                pass
+        msg = str(exc)
+        if src_dir not in msg:
+            msg = f"{src_dir}/{frame.ts}*: {type(exc).__name__}: {exc}"
+        return {"key": frame.key, "status": "failed", "message": msg, "stats": stats}
+
+
+@dataclass
+class Summary:
+    total: int = 0
+    converted: int = 0
+    skipped: int = 0
+    failed: Dict[str, str] = field(default_factory=dict)
+    stopped_early: bool = False
+    lidar: Dict[str, int] = field(default_factory=lambda: {"points_in": 0, "kept": 0, "moved": 0, "lost": 0})
+    seconds: float = 0.0
+
+
+def convert_dataset(src: str, dst: str, condition: str, *, seed: int = 0, workers: int = 1,
+                    rain_rate: Optional[float] = None, fog_model: Optional[str] = None,
+                    visibility: Optional[float] = None, camera_depth: Optional[float] = None,
+                    link: bool = True, max_frames: Optional[int] = None, progress: bool = True,
+                    lidar_params: LidarParams = LidarParams()) -> Summary:
+    """Build the weather copy of ``src`` in ``dst`` (see module docstring). ``max_frames`` stops after that
+    many newly converted frames (used to test interruption / resumption)."""
+    t0 = time.time()
+    src, dst = check_paths(src, dst)
+    cfg = resolve(condition, rain_rate, fog_model, visibility)
+    cfg.update(rain_rate_arg=rain_rate, fog_model_arg=fog_model, visibility_arg=visibility)
+    if workers < 1:
+        raise ConvertError(f"--workers: expected >= 1, got {workers}")
+    params = {
+        "format_version": FORMAT_VERSION, "condition": cfg["condition"], "rain_rate_mm_h": cfg["rain_rate"],
+        "fog_model": cfg["fog_model"], "visibility_m": cfg["visibility"], "alpha_rain_per_m": cfg["alpha_rain"],
+        "alpha_fog_per_m": cfg["alpha_fog"], "seed": int(seed), "camera_depth_m": camera_depth,
+        "lidar": {k: getattr(lidar_params, k) for k in lidar_params.__dataclass_fields__},
+    }
+    fingerprint = _params_fingerprint(params)
+    state = os.path.join(dst, STATE_DIR)
+    params_file = os.path.join(state, "params.json")
+    if os.path.isdir(dst) and os.listdir(dst):
+        if not os.path.isfile(params_file):
+            raise ConvertError(f"--dst {dst}: not empty and not a weather conversion; choose an empty folder")
+        try:
+            with open(params_file, encoding="utf-8") as fh:
+                old = json.load(fh)
+        except (OSError, ValueError) as exc:
+            raise ConvertError(f"{params_file}: unreadable ({exc}); remove the destination to start again") from exc
+        if old.get("fingerprint") != fingerprint:
+            raise ConvertError(f"--dst {dst}: holds a conversion with other parameters ({old.get('params')}); "
+                               f"use another destination")
+    atomic_write_text(params_file, json.dumps({"fingerprint": fingerprint, "params": params}, sort_keys=True, indent=1))
+
+    frames, others = scan(src)
+    for rel in others:
+        s, d = os.path.join(src, rel), os.path.join(dst, rel)
+        if not (os.path.isfile(d) and os.path.getsize(d) == os.path.getsize(s) and _sha256(d) == _sha256(s)):
+            link_or_copy(s, d, link)
+
+    summary = Summary(total=len(frames))
+    seeds = {f.key: frame_seed(seed, f.key) for f in frames}
+    pending = []
+    for f in frames:
+        marker = verify_done(dst, f, fingerprint)
+        if marker is not None:
+            summary.skipped += 1
+            for k in summary.lidar:
+                summary.lidar[k] += int(marker.get("lidar", {}).get(k, 0))
+        else:
+            pending.append(f)
+    if max_frames is not None and len(pending) > max_frames:
+        pending = pending[:max_frames]
+        summary.stopped_early = True
+    jobs = [dict(frame=f, src=src, dst=dst, cfg=cfg, seed=seeds[f.key], link=link, camera_depth=camera_depth,
+                 lidar_params=lidar_params, fingerprint=fingerprint) for f in pending]
+
+    from tqdm import tqdm
+    bar = tqdm(total=len(jobs), desc=f"weather {cfg['condition']}", unit="frame", disable=not progress, file=sys.stderr)
+    if workers == 1 or len(jobs) <= 1:
+        results = map(convert_frame, jobs)
+        pool = None
+    else:
+        import multiprocessing as mp
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+        pool = ctx.Pool(min(workers, len(jobs)))
+        results = pool.imap_unordered(convert_frame, jobs, chunksize=1)
+    try:
+        for res in results:
+            bar.update(1)
+            if res["status"] == "done":
+                summary.converted += 1
+                for k in summary.lidar:
+                    summary.lidar[k] += res["stats"][k]
+            else:
+                summary.failed[res["key"]] = res["message"]
+                bar.write(f"FAILED {res['message']}")
+    except BaseException:
+        if pool is not None:
+            pool.terminate()
+            pool = None
+        raise
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.close()
+            pool.join()
+
+    summary.seconds = time.time() - t0
+    manifest = {
+        "tool": "opencood_radar.weather", "source": src, "parameters": params, "fingerprint": fingerprint,
+        "seed_rule": "frame seed = first 8 bytes (little endian, 63 bits) of sha256('<seed>/<frame key>'); "
+                     "LiDAR uses [frame seed, 0], camera i uses [frame seed, 1 + i] (numpy default_rng)",
+        "radar": "unchanged (hard link or byte copy), paper section 4.1",
+        "complete": not summary.stopped_early and not summary.failed,
+        "counts": {"frames": summary.total, "converted_now": summary.converted, "already_done": summary.skipped,
+                   "failed": len(summary.failed), "not_attempted": summary.total - summary.converted
+                   - summary.skipped - len(summary.failed)},
+        "lidar_labels": dict(summary.lidar),
+        "failed": dict(summary.failed),
+        "frames": seeds,
+    }
+    import yaml
+    atomic_write_text(os.path.join(dst, MANIFEST), yaml.safe_dump(manifest, sort_keys=False))
+    _publish(os.path.join(dst, MANIFEST))
+    return summary
