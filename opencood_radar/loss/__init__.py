@@ -1,0 +1,2 @@
+"""Losses; importing this package fills :data:`opencood_radar.registry.LOSSES`."""
+from .point_pillar_loss import PointPillarLoss, RadarPointPillarLoss  # noqa: F401

@@ -1,0 +1,2 @@
+"""Detection heads."""
+from .anchor_head import AnchorHead  # noqa: F401

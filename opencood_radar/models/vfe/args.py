@@ -1,0 +1,63 @@
+"""Strict checking of the ``args`` dicts that build model parts and losses from a hypes YAML.
+
+(The integrator may move this to ``opencood_radar.config``; it only needs the two names below.)
+"""
+from __future__ import annotations
+
+from typing import Any, Iterable, Mapping, Optional
+
+
+class ModelConfigError(ValueError):
+    """A model/loss config section has a missing, unknown or ill-typed key (message names it)."""
+
+
+def check_keys(
+    cfg: Any,
+    where: str,
+    allowed: Iterable[str],
+    required: Iterable[str] = (),
+) -> dict:
+    """Return ``dict(cfg)`` after checking that every key is allowed and every required key present.
+
+    ``where`` names the section (e.g. ``"model.args.pillar_vfe"``) and appears in every message.
+    """
+    if cfg is None:
+        cfg = {}
+    if not isinstance(cfg, Mapping):
+        raise ModelConfigError(f"{where}: expected a mapping, got {type(cfg).__name__} {cfg!r}")
+    allowed = list(allowed)
+    unknown = sorted(str(k) for k in cfg if k not in allowed)
+    if unknown:
+        raise ModelConfigError(
+            f"{where}: unknown key(s) {', '.join(unknown)}; allowed keys: {', '.join(sorted(allowed))}"
+        )
+    missing = [k for k in required if k not in cfg]
+    if missing:
+        raise ModelConfigError(f"{where}: missing required key(s) {', '.join(missing)}")
+    return dict(cfg)
+
+
+def as_int_list(value: Any, where: str, length: Optional[int] = None) -> list:
+    """``value`` as a list of ints (a scalar becomes ``[value]``), optionally of a fixed length."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        value = [value]
+    try:
+        out = [int(v) for v in value]
+        if any(float(v) != int(v) for v in value):
+            raise ValueError
+    except (TypeError, ValueError):
+        raise ModelConfigError(f"{where}: expected a list of integers, got {value!r}") from None
+    if length is not None and len(out) != length:
+        raise ModelConfigError(f"{where}: expected {length} integers, got {value!r}")
+    return out
+
+
+def as_float_list(value: Any, where: str, length: Optional[int] = None) -> list:
+    """``value`` as a list of floats, optionally of a fixed length."""
+    try:
+        out = [float(v) for v in value]
+    except (TypeError, ValueError):
+        raise ModelConfigError(f"{where}: expected a list of numbers, got {value!r}") from None
+    if length is not None and len(out) != length:
+        raise ModelConfigError(f"{where}: expected {length} numbers, got {value!r}")
+    return out

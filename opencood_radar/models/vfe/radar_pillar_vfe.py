@@ -1,0 +1,162 @@
+"""Velocity-conditioned radar PillarVFE (paper §3.2, Eq. (3)-(5))."""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from .args import ModelConfigError, as_float_list, as_int_list, check_keys
+from .pfn_layer import apply_on_points, build_pfn, pillar_offsets, point_mask, run_pfn
+
+try:  # the data package owns the canonical column order
+    from opencood_radar.data.doppler import RADAR_FEATURES  # type: ignore
+except ImportError:  # pragma: no cover - fallback until data/doppler.py exists
+    RADAR_FEATURES = ("x", "y", "z", "v_rel", "v_r", "v_rx", "v_ry", "dt")
+
+#: velocity columns forming v of Eq. (3), in this order
+VELOCITY_FEATURES = ("v_rel", "v_r", "v_rx", "v_ry")
+
+RADAR_PILLAR_VFE_KEYS = (
+    "use_norm",
+    "num_filters",
+    "velocity_scale",
+    "use_velocity_mlp",
+    "velocity_hidden_dim",
+    "velocity_embed_dim",
+    "use_time_lag",
+)
+
+
+def _col(name: str) -> int:
+    try:
+        return RADAR_FEATURES.index(name)
+    except ValueError:
+        raise ModelConfigError(f"RADAR_FEATURES {RADAR_FEATURES} has no column {name!r}") from None
+
+
+def normalise_velocity(v: torch.Tensor, velocity_scale: float) -> torch.Tensor:
+    """Velocity normalisation of §3.2: ``v / velocity_scale`` (fixed scale, m/s -> unitless).
+
+    A fixed positive divisor preserves the Doppler sign (receding > 0) and the ratio between the
+    components, and brings typical road speeds to O(1). Reads/writes (..., 4).
+    """
+    return v / float(velocity_scale)
+
+
+def assemble_radar_features(
+    voxel_features: torch.Tensor, velocity_scale: float
+) -> tuple:
+    """Model side of Eq. (3)-(4): reads the radar feature ``f = (x, y, z, v)`` (Eq. 4), built by
+    ``opencood_radar.data.doppler.radar_point_features`` with raw m/s, and returns its parts with the
+    velocity vector ``v = (v_rel, v_r, v_rx, v_ry)`` (Eq. 3) normalised as §3.2 prescribes.
+
+    Reads ``voxel_features`` (M, P, 8) with columns ``RADAR_FEATURES``: x, y, z metres (voxelised
+    frame), v_rel m/s (raw Doppler, receding > 0), v_r m/s (ego-compensated, Eq. 1), (v_rx, v_ry)
+    m/s = v_r (u_x, u_y), dt s.
+    Writes ``(xyz (M, P, 3), v (M, P, 4) normalised, dt (M, P, 1))``; ``f`` is ``cat(xyz, v)``.
+    """
+    xyz = voxel_features[..., [_col("x"), _col("y"), _col("z")]]
+    v = voxel_features[..., [_col(n) for n in VELOCITY_FEATURES]]
+    dt = voxel_features[..., [_col("dt")]]
+    return xyz, normalise_velocity(v, velocity_scale), dt
+
+
+class VelocityMLP(nn.Module):
+    """Eq. (5): ``v_hat = f_theta(v)``, a two-layer MLP with BatchNorm and PReLU.
+
+    ``Linear(4, hidden) -> BN -> PReLU -> Linear(hidden, embed) -> BN -> PReLU``, applied per point
+    (BatchNorm statistics over real points only, see :func:`apply_on_points`).
+    """
+
+    def __init__(self, in_channels: int = 4, hidden_dim: int = 16, embed_dim: int = 16):
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(in_channels, hidden_dim, bias=False),
+            nn.BatchNorm1d(hidden_dim, eps=1e-3, momentum=0.01),
+            nn.PReLU(hidden_dim),
+            nn.Linear(hidden_dim, embed_dim, bias=False),
+            nn.BatchNorm1d(embed_dim, eps=1e-3, momentum=0.01),
+            nn.PReLU(embed_dim),
+        )
+        self.out_channels = int(embed_dim)
+
+    def forward(self, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Eq. (5). Reads ``v`` (M, P, 4) normalised velocity vector, ``mask`` (M, P) real points.
+        Writes ``v_hat`` (M, P, embed_dim), padded rows zero."""
+        return apply_on_points(self.net, v, mask)
+
+
+class RadarPillarVFE(nn.Module):
+    """Radar pillar encoder (§3.2): per point ``[x, y, z, v_hat, p - mean, p - centre, (dt)]`` ->
+    PFN -> max-pool over the real points.
+
+    ``use_velocity_mlp=False`` is the 'no Vel' ablation: ``v_hat`` is the normalised ``v`` itself.
+    ``use_time_lag=True`` appends the time lag ``dt`` (s) of aggregated history points (§3.1).
+    """
+
+    def __init__(
+        self,
+        num_point_features: int,
+        voxel_size: Sequence[float],
+        point_cloud_range: Sequence[float],
+        num_filters: Sequence[int] = (64,),
+        use_norm: bool = True,
+        velocity_scale: float = 10.0,
+        use_velocity_mlp: bool = True,
+        velocity_hidden_dim: int = 16,
+        velocity_embed_dim: int = 16,
+        use_time_lag: bool = False,
+    ):
+        super().__init__()
+        if int(num_point_features) != len(RADAR_FEATURES):
+            raise ModelConfigError(
+                f"RadarPillarVFE: num_point_features must be {len(RADAR_FEATURES)} (RADAR_FEATURES="
+                f"{RADAR_FEATURES}), got {num_point_features}"
+            )
+        if not float(velocity_scale) > 0:
+            raise ModelConfigError(f"RadarPillarVFE: velocity_scale must be > 0 (m/s), got {velocity_scale}")
+        self.num_point_features = int(num_point_features)
+        self.voxel_size = as_float_list(voxel_size, "RadarPillarVFE.voxel_size", 3)
+        self.point_cloud_range = as_float_list(point_cloud_range, "RadarPillarVFE.point_cloud_range", 6)
+        self.velocity_scale = float(velocity_scale)
+        self.use_velocity_mlp = bool(use_velocity_mlp)
+        self.use_time_lag = bool(use_time_lag)
+        if self.use_velocity_mlp:
+            self.velocity_mlp = VelocityMLP(len(VELOCITY_FEATURES), int(velocity_hidden_dim), int(velocity_embed_dim))
+            v_ch = self.velocity_mlp.out_channels
+        else:
+            self.velocity_mlp = None
+            v_ch = len(VELOCITY_FEATURES)
+        num_filters = as_int_list(num_filters, "RadarPillarVFE.num_filters")
+        self.in_channels = 3 + v_ch + 3 + 3 + int(self.use_time_lag)
+        self.pfn_layers = build_pfn(self.in_channels, num_filters, bool(use_norm))
+        self.out_channels = int(num_filters[-1])
+
+    @classmethod
+    def from_config(cls, cfg: dict, num_point_features: int, voxel_size, point_cloud_range) -> "RadarPillarVFE":
+        """Build from a ``radar_pillar_vfe`` section (keys ``RADAR_PILLAR_VFE_KEYS``); unknown keys raise."""
+        c = check_keys(cfg, "radar_pillar_vfe", RADAR_PILLAR_VFE_KEYS)
+        return cls(num_point_features, voxel_size, point_cloud_range, **c)
+
+    def forward(
+        self, voxel_features: torch.Tensor, voxel_num_points: torch.Tensor, voxel_coords: torch.Tensor
+    ) -> torch.Tensor:
+        """Reads ``voxel_features`` (M, P, 8) columns ``RADAR_FEATURES`` (x, y, z m; v_rel, v_r,
+        v_rx, v_ry m/s; dt s); ``voxel_num_points`` (M,); ``voxel_coords`` (M, 4) ``[cav_idx, z, y, x]``.
+        Writes (M, out_channels) pillar features; padded points have no influence.
+        """
+        if voxel_features.dim() != 3 or voxel_features.shape[-1] != self.num_point_features:
+            raise ValueError(
+                f"RadarPillarVFE: voxel_features expected (M, P, {self.num_point_features}) with columns "
+                f"{RADAR_FEATURES}, got {tuple(voxel_features.shape)}"
+            )
+        mask = point_mask(voxel_num_points, voxel_features.shape[1])
+        xyz, v, dt = assemble_radar_features(voxel_features, self.velocity_scale)
+        v_hat = self.velocity_mlp(v, mask) if self.velocity_mlp is not None else v
+        f_cluster, f_center = pillar_offsets(xyz, mask, voxel_coords, self.voxel_size, self.point_cloud_range)
+        feats = [xyz, v_hat, f_cluster, f_center]
+        if self.use_time_lag:
+            feats.append(dt)
+        x = torch.cat(feats, dim=-1) * mask.unsqueeze(-1).to(voxel_features.dtype)
+        return run_pfn(self.pfn_layers, x, mask)
