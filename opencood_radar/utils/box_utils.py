@@ -65,6 +65,7 @@ def mask_boxes_outside_range(boxes: np.ndarray, limit_range, order: str = "hwl")
 LARGE_BOX_MAX_EXTENT = 6.0  # metres: x and y extents of a predicted box's corners must be <= this
 ABNORMAL_Z_RANGE = (-3.0, 1.0)  # metres: corners' z must lie in [min, max] (LiDAR frame)
 _EPS = 1e-9
+_NMS_EAGER_PAIRS_PER_BOX = 6  # rotated_nms: all-pairs IoU below this many candidate pairs per box
 
 
 def _is_torch(x) -> bool:
@@ -149,10 +150,14 @@ def standup_iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
 
 
+_NEXT4 = np.array([1, 2, 3, 0])
+
+
 def polygon_area(corners: np.ndarray) -> np.ndarray:
     """(..., K, 2) polygon vertices in order -> (...,) unsigned shoelace area."""
     x, y = corners[..., 0], corners[..., 1]
-    return 0.5 * np.abs(np.sum(x * np.roll(y, -1, axis=-1) - np.roll(x, -1, axis=-1) * y, axis=-1))
+    nxt = np.r_[np.arange(1, corners.shape[-2]), 0]
+    return 0.5 * np.abs(np.sum(x * y[..., nxt] - x[..., nxt] * y, axis=-1))
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -161,7 +166,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _points_in_convex(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """(P, K, 2) points, (P, 4, 2) convex polygons (either orientation) -> (P, K) inside-or-on mask."""
-    edges = np.roll(poly, -1, axis=1) - poly  # P,4,2
+    edges = poly[:, _NEXT4] - poly  # P,4,2
     rel = pts[:, :, None, :] - poly[:, None, :, :]  # P,K,4,2
     cr = _cross(edges[:, None, :, :], rel)  # P,K,4
     scale = 1e-9 * (1.0 + np.abs(poly).max(axis=(1, 2)))[:, None, None] ** 2
@@ -183,9 +188,9 @@ def bev_intersection_pairs(ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
     a_in = _points_in_convex(ca, cb)  # P,4
     b_in = _points_in_convex(cb, ca)
     p = ca[:, :, None, :]  # P,4,1,2
-    r = (np.roll(ca, -1, axis=1) - ca)[:, :, None, :]
+    r = (ca[:, _NEXT4] - ca)[:, :, None, :]
     q = cb[:, None, :, :]  # P,1,4,2
-    s = (np.roll(cb, -1, axis=1) - cb)[:, None, :, :]
+    s = (cb[:, _NEXT4] - cb)[:, None, :, :]
     denom = _cross(r, s)  # P,4,4
     qp = q - p
     ok = np.abs(denom) > _EPS
@@ -202,8 +207,9 @@ def bev_intersection_pairs(ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
     ang = np.arctan2(pts[..., 1] - cen[:, None, 1], pts[..., 0] - cen[:, None, 0])
     ang = np.where(valid, ang, np.inf)
     order = np.argsort(ang, axis=1)
-    sp = np.take_along_axis(pts, order[..., None], axis=1)
-    sv = np.take_along_axis(valid, order, axis=1)
+    rows = np.arange(P)[:, None]
+    sp = pts[rows, order]
+    sv = valid[rows, order]
     sp = np.where(sv[..., None], sp, sp[:, :1, :])  # pad with the first vertex: zero-length edges
     area = polygon_area(sp)
     return np.where(n >= 3, area, 0.0)
@@ -271,26 +277,44 @@ def rotated_nms(corners_or_boxes, scores, thresh: float, pre_max: int = None, or
     keep = []
     if k:
         cs = c[idx]
+        area = polygon_area(cs)
         ia, ib = _standup_overlap_pairs(corners_to_standup_bev(cs), corners_to_standup_bev(cs))
         upper = ia < ib
         ia, ib = ia[upper], ib[upper]
-        sup = np.zeros((k, k), dtype=bool)
-        if ia.size:
-            inter = bev_intersection_pairs(cs[ia], cs[ib])
-            union = polygon_area(cs[ia]) + polygon_area(cs[ib]) - inter
-            iou = np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
-            hit = iou > thresh
-            sup[ia[hit], ib[hit]] = True
         removed = np.zeros(k, dtype=bool)
-        rows = np.nonzero(sup.any(axis=1))[0]
-        has_row = np.zeros(k, dtype=bool)
-        has_row[rows] = True
-        for i in range(k):
-            if removed[i]:
-                continue
-            keep.append(i)
-            if has_row[i]:
-                removed |= sup[i]
+        if ia.size <= _NMS_EAGER_PAIRS_PER_BOX * k:
+            # few candidate pairs: exact IoU of all of them at once, then the greedy pass
+            hit = np.zeros(0, dtype=bool)
+            if ia.size:
+                inter = bev_intersection_pairs(cs[ia], cs[ib])
+                union = area[ia] + area[ib] - inter
+                hit = inter > thresh * np.where(union > 0, union, np.inf)
+            ia, ib = ia[hit], ib[hit]
+            o = np.argsort(ia, kind="stable")
+            ia, ib = ia[o], ib[o]
+            start = np.searchsorted(ia, np.arange(k + 1), side="left")
+            for i in range(k):
+                if removed[i]:
+                    continue
+                keep.append(i)
+                if start[i + 1] > start[i]:
+                    removed[ib[start[i] : start[i + 1]]] = True
+        else:
+            # dense clusters: exact IoU only between each kept box and its still-alive neighbours
+            o = np.argsort(ia, kind="stable")
+            ia, ib = ia[o], ib[o]
+            start = np.searchsorted(ia, np.arange(k + 1), side="left")
+            for i in range(k):
+                if removed[i]:
+                    continue
+                keep.append(i)
+                j = ib[start[i] : start[i + 1]]
+                j = j[~removed[j]]
+                if j.size == 0:
+                    continue
+                inter = bev_intersection_pairs(np.broadcast_to(cs[i], (j.size, 4, 2)), cs[j])
+                union = area[i] + area[j] - inter
+                removed[j[inter > thresh * np.where(union > 0, union, np.inf)]] = True
     out = idx[np.asarray(keep, dtype=np.int64)] if keep else np.zeros(0, dtype=np.int64)
     return _like(out.astype(np.int64), scores)
 

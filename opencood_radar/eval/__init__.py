@@ -1,0 +1,1 @@
+"""Evaluation: OpenCOOD-identical AP (``ap``), protocol tables, latency."""

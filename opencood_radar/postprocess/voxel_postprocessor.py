@@ -1,0 +1,548 @@
+"""``VoxelPostprocessor``: anchors, label (target) generation, delta decoding and rotated NMS.
+
+Follows OpenCOOD's ``VoxelPostprocessor`` interface and conventions (HOST_FACTS §3):
+
+- anchors ``(H, W, A, 7)`` over the feature grid, one anchor per yaw in ``anchor_args.r`` (degrees),
+  order ``hwl`` = ``[x, y, z, h, w, l, yaw]`` (``lwh`` also supported);
+- ``psm`` ``(B, A, H, W)`` logits, ``rm`` ``(B, 7A, H, W)``: channel ``7a + k`` is delta ``k`` of anchor
+  ``a``, the same layout as ``targets (H, W, 7A)``;
+- box coding (OpenCOOD): ``(dx/d, dy/d, dz/h_a, log(h/h_a), log(w/w_a), log(l/l_a), yaw - yaw_a)`` with
+  ``d = sqrt(l_a^2 + w_a^2)``.
+
+Deliberate differences from OpenCOOD (documented):
+- target assignment uses the *exact rotated* BEV IoU by default; OpenCOOD uses the IoU of the boxes'
+  axis-aligned standup rectangles with its ``bbox_overlaps`` "+1" side convention, selected here by
+  ``target_args.iou_mode: standup``; a threshold positive is matched to its best-IoU GT (OpenCOOD: the
+  lowest-index GT over the threshold);
+- ``anchor_args.W/H`` are the feature-map sizes (``nx // feature_stride``); when the OpenCOOD parser's
+  voxel-grid sizes (``W = nx`` with ``vw`` given) are passed they are divided by ``feature_stride``;
+- ``post_process`` returns empty tensors (not ``None``) when nothing is detected.
+"""
+from __future__ import annotations
+
+import math
+from typing import Dict, List, Sequence, Tuple
+
+import numpy as np
+import torch
+
+from opencood_radar.registry import POSTPROCESSORS
+from opencood_radar.utils import box_utils
+
+NMS_PRE_MAX = 1000  # OpenCOOD's nms_rotated keeps the 1000 best-scored candidates
+_TINY_IOU = 1e-12  # stands for "IoU below neg_threshold, not computed" in generate_label
+
+_TOP_KEYS = {"core_method", "anchor_args", "target_args", "order", "max_num", "nms_thresh", "gt_range", "dir_args"}
+_ANCHOR_KEYS = {"cav_lidar_range", "l", "w", "h", "r", "feature_stride", "num", "W", "H", "D", "vw", "vh", "vd", "z"}
+_TARGET_KEYS = {"pos_threshold", "neg_threshold", "score_threshold", "iou_mode"}
+IOU_MODES = ("rotated", "standup")
+
+
+class PostprocessConfigError(ValueError):
+    """Bad ``postprocess`` section; the message names the key and what was expected."""
+
+
+def _check_keys(section: dict, allowed: set, where: str) -> None:
+    if not isinstance(section, dict):
+        raise PostprocessConfigError(f"{where}: expected a mapping, got {type(section).__name__}")
+    stray = sorted(set(section) - allowed)
+    if stray:
+        raise PostprocessConfigError(
+            f"{where}: unknown key(s) {stray}; allowed keys: {sorted(allowed)}"
+        )
+
+
+def _number(section: dict, key: str, where: str, default=None) -> float:
+    if key not in section:
+        if default is None:
+            raise PostprocessConfigError(f"{where}.{key}: missing (expected a number)")
+        return float(default)
+    v = section[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise PostprocessConfigError(f"{where}.{key}: expected a number, got {v!r}")
+    return float(v)
+
+
+def _dim_index(order: str) -> Tuple[int, int, int]:
+    """Column indices (h, w, l) of a centre box in ``order``."""
+    if order == "hwl":
+        return 3, 4, 5
+    if order == "lwh":
+        return 5, 4, 3
+    raise PostprocessConfigError(f"postprocess.order: expected 'hwl' or 'lwh', got {order!r}")
+
+
+def encode_boxes(gt: np.ndarray, anchors: np.ndarray, order: str = "hwl") -> np.ndarray:
+    """OpenCOOD box encoding, (N, 7) GT and (N, 7) matched anchors -> (N, 7) regression targets:
+    ``((x-xa)/d, (y-ya)/d, (z-za)/ha, log(h/ha), log(w/wa), log(l/la), yaw-yaw_a)``, d = sqrt(la^2+wa^2);
+    the size logs are taken column by column (positions 3, 4, 5 in ``order``)."""
+    ih, iw, il = _dim_index(order)
+    gt = np.asarray(gt, dtype=np.float64)
+    an = np.asarray(anchors, dtype=np.float64)
+    d = np.sqrt(an[:, il] ** 2 + an[:, iw] ** 2)
+    out = np.empty_like(gt)
+    out[:, 0] = (gt[:, 0] - an[:, 0]) / d
+    out[:, 1] = (gt[:, 1] - an[:, 1]) / d
+    out[:, 2] = (gt[:, 2] - an[:, 2]) / an[:, ih]
+    out[:, 3:6] = np.log(gt[:, 3:6] / an[:, 3:6])
+    out[:, 6] = gt[:, 6] - an[:, 6]
+    return out
+
+
+def decode_boxes(deltas: torch.Tensor, anchors: torch.Tensor, order: str = "hwl") -> torch.Tensor:
+    """Inverse of :func:`encode_boxes`: (..., 7) deltas and broadcastable (..., 7) anchors -> boxes."""
+    ih, iw, il = _dim_index(order)
+    anchors = anchors.to(deltas.dtype)
+    d = torch.sqrt(anchors[..., il] ** 2 + anchors[..., iw] ** 2)
+    x = deltas[..., 0] * d + anchors[..., 0]
+    y = deltas[..., 1] * d + anchors[..., 1]
+    z = deltas[..., 2] * anchors[..., ih] + anchors[..., 2]
+    dims = torch.exp(deltas[..., 3:6]) * anchors[..., 3:6]
+    yaw = deltas[..., 6] + anchors[..., 6]
+    return torch.cat([x[..., None], y[..., None], z[..., None], dims, yaw[..., None]], dim=-1)
+
+
+def _candidate_pairs(order_x: np.ndarray, sorted_standup: np.ndarray, standup_gt: np.ndarray):
+    """(anchor, gt) index pairs whose standup rectangles overlap. Anchors come sorted by ``xmin``
+    (``sorted_standup`` = standup[order_x]); each GT scans only the x-window that can overlap it."""
+    if sorted_standup.shape[0] == 0 or standup_gt.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    xmin = sorted_standup[:, 0]
+    max_w = float(np.max(sorted_standup[:, 2] - sorted_standup[:, 0]))
+    ia, ig = [], []
+    for j, (gx0, gy0, gx1, gy1) in enumerate(standup_gt):
+        lo = np.searchsorted(xmin, gx0 - max_w, side="left")
+        hi = np.searchsorted(xmin, gx1, side="left")
+        s = sorted_standup[lo:hi]
+        hit = (s[:, 2] > gx0) & (s[:, 1] < gy1) & (s[:, 3] > gy0)
+        k = order_x[lo:hi][hit]
+        ia.append(k)
+        ig.append(np.full(k.shape[0], j, dtype=np.int64))
+    return np.concatenate(ia), np.concatenate(ig)
+
+
+def _pairwise_standup_iou_plus1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of (P, 4) x (P, 4) axis-aligned ``[xmin, ymin, xmax, ymax]`` rectangles pair by pair with
+    OpenCOOD's ``box_overlaps.bbox_overlaps`` convention: every side length is ``max - min + 1``
+    (the pixel convention of Faster R-CNN, applied by OpenCOOD to metres), in float32 like OpenCOOD so
+    that near-ties break the same way."""
+    a = np.asarray(a, dtype=np.float32)
+    b = np.asarray(b, dtype=np.float32)
+    one = np.float32(1.0)
+    iw = np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]) + one
+    ih = np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]) + one
+    ok = (iw > 0) & (ih > 0)
+    inter = iw * ih
+    ua = (a[:, 2] - a[:, 0] + one) * (a[:, 3] - a[:, 1] + one) + (b[:, 2] - b[:, 0] + one) * (b[:, 3] - b[:, 1] + one) - inter
+    return np.where(ok, inter / np.where(ok, ua, one), np.float32(0.0)).astype(np.float64)
+
+
+def _exact_iou_where_needed(ax: dict, cg: np.ndarray, sg: np.ndarray, ia: np.ndarray, ig: np.ndarray,
+                            neg_threshold: float) -> np.ndarray:
+    """Rotated IoU of candidate (anchor, gt) pairs, exact wherever it can change a label.
+
+    Since the boxes' intersection lies inside their standup rectangles' intersection S,
+    ``IoU <= S / (A_a + A_g - S)``. Pairs whose bound is below ``neg_threshold`` cannot make an anchor
+    positive or non-negative, so their exact IoU is skipped (they get a tiny positive value) unless
+    they may hold the best anchor of their GT, in which case they are computed.
+    Returns per-pair IoU where every pair with IoU >= neg_threshold, and every GT's best pair, is exact;
+    other pairs hold a value in (0, neg_threshold) or 0 (no overlap).
+    """
+    if ia.size == 0:
+        return np.zeros(0)
+    sa = ax["standup"][ia]
+    s_g = sg[ig]
+    iw = np.minimum(sa[:, 2], s_g[:, 2]) - np.maximum(sa[:, 0], s_g[:, 0])
+    ih = np.minimum(sa[:, 3], s_g[:, 3]) - np.maximum(sa[:, 1], s_g[:, 1])
+    area_a = ax["area"][ia]
+    area_g = box_utils.polygon_area(cg)[ig]
+    S = np.minimum(np.clip(iw, 0, None) * np.clip(ih, 0, None), np.minimum(area_a, area_g))
+    bound = S / np.maximum(area_a + area_g - S, 1e-12)
+    need = bound >= neg_threshold
+    out = np.zeros(ia.shape[0])
+
+    def exact(sel):
+        inter = box_utils.bev_intersection_pairs(ax["corners"][ia[sel]], cg[ig[sel]])
+        union = area_a[sel] + area_g[sel] - inter
+        out[sel] = np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
+
+    exact(np.nonzero(need)[0])
+    # GTs whose best computed IoU may be beaten by a skipped pair: compute their skipped pairs too
+    n_g = cg.shape[0]
+    best_done = np.zeros(n_g)
+    np.maximum.at(best_done, ig[need], out[need])
+    best_skip = np.zeros(n_g)
+    np.maximum.at(best_skip, ig[~need], bound[~need])
+    redo = (~need) & (best_skip[ig] > 0) & (best_skip[ig] >= best_done[ig])  # >=: ties go to np.argmax's pick
+    exact(np.nonzero(redo)[0])
+    # the remaining skipped pairs: IoU < neg_threshold; keep only whether they overlap at all
+    rest = (~need) & (~redo)
+    out[rest] = np.where(S[rest] > 0, _TINY_IOU, 0.0)
+    return out
+
+
+@POSTPROCESSORS.register()
+class VoxelPostprocessor:
+    """OpenCOOD-style anchor post-processor (see the module docstring).
+
+    Parameters
+    ----------
+    postprocess_params : the hypes ``postprocess`` section: ``core_method, anchor_args{cav_lidar_range,
+        l, w, h, r (deg), feature_stride, num, W, H, D, z (default -1.0)}, target_args{pos_threshold,
+        neg_threshold, score_threshold, iou_mode ('rotated' default | 'standup' = OpenCOOD)}, order,
+        max_num, nms_thresh`` and optionally ``gt_range`` (range for the final filter, default
+        ``anchor_args.cav_lidar_range``).
+    train : training mode flag (kept for OpenCOOD compatibility; it changes nothing here).
+    """
+
+    def __init__(self, postprocess_params: dict, train: bool):
+        p = postprocess_params
+        _check_keys(p, _TOP_KEYS, "postprocess")
+        for key in ("anchor_args", "target_args"):
+            if key not in p:
+                raise PostprocessConfigError(f"postprocess.{key}: missing (expected a mapping)")
+        aa, ta = p["anchor_args"], p["target_args"]
+        _check_keys(aa, _ANCHOR_KEYS, "postprocess.anchor_args")
+        _check_keys(ta, _TARGET_KEYS, "postprocess.target_args")
+        self.params = p
+        self.train = bool(train)
+        self.order = p.get("order", "hwl")
+        _dim_index(self.order)
+        rng = aa.get("cav_lidar_range")
+        if not isinstance(rng, (list, tuple)) or len(rng) != 6:
+            raise PostprocessConfigError(
+                f"postprocess.anchor_args.cav_lidar_range: expected 6 numbers [xmin, ymin, zmin, xmax, ymax, zmax], got {rng!r}"
+            )
+        self.cav_lidar_range = [float(v) for v in rng]
+        if not (self.cav_lidar_range[3] > self.cav_lidar_range[0] and self.cav_lidar_range[4] > self.cav_lidar_range[1]):
+            raise PostprocessConfigError(f"postprocess.anchor_args.cav_lidar_range: empty range {rng!r}")
+        w = "postprocess.anchor_args"
+        self.anchor_l = _number(aa, "l", w)
+        self.anchor_w = _number(aa, "w", w)
+        self.anchor_h = _number(aa, "h", w)
+        self.anchor_z = _number(aa, "z", w, default=-1.0)
+        r = aa.get("r")
+        if not isinstance(r, (list, tuple)) or not r or not all(isinstance(v, (int, float)) for v in r):
+            raise PostprocessConfigError(f"{w}.r: expected a non-empty list of yaw angles in degrees, got {r!r}")
+        self.anchor_yaws = [math.radians(float(v)) for v in r]
+        self.anchor_num = len(self.anchor_yaws)
+        if "num" in aa and int(aa["num"]) != self.anchor_num:
+            raise PostprocessConfigError(f"{w}.num: expected len(r) = {self.anchor_num}, got {aa['num']!r}")
+        fs = aa.get("feature_stride", 1)  # default 1 as opencood_radar.config's parser
+        if isinstance(fs, bool) or not isinstance(fs, int) or fs < 1:
+            raise PostprocessConfigError(f"{w}.feature_stride: expected a positive integer, got {fs!r}")
+        self.feature_stride = int(fs)
+        self.W, self.H = self._grid_size(aa)
+        tw = "postprocess.target_args"
+        self.pos_threshold = _number(ta, "pos_threshold", tw)
+        self.neg_threshold = _number(ta, "neg_threshold", tw)
+        self.score_threshold = _number(ta, "score_threshold", tw)
+        self.iou_mode = ta.get("iou_mode", "rotated")
+        if self.iou_mode not in IOU_MODES:
+            raise PostprocessConfigError(f"{tw}.iou_mode: expected one of {list(IOU_MODES)}, got {self.iou_mode!r}")
+        if self.neg_threshold > self.pos_threshold:
+            raise PostprocessConfigError(
+                f"{tw}: neg_threshold ({self.neg_threshold}) must not exceed pos_threshold ({self.pos_threshold})"
+            )
+        self.nms_thresh = _number(p, "nms_thresh", "postprocess")
+        self.max_num = int(_number(p, "max_num", "postprocess", default=100))
+        gr = p.get("gt_range", self.cav_lidar_range)
+        if not isinstance(gr, (list, tuple)) or len(gr) != 6:
+            raise PostprocessConfigError(f"postprocess.gt_range: expected 6 numbers, got {gr!r}")
+        self.gt_range = [float(v) for v in gr]
+
+    # -- geometry ----------------------------------------------------------------------------
+    def _grid_size(self, aa: dict) -> Tuple[int, int]:
+        w = "postprocess.anchor_args"
+        s = self.feature_stride
+        xr = self.cav_lidar_range[3] - self.cav_lidar_range[0]
+        yr = self.cav_lidar_range[4] - self.cav_lidar_range[1]
+        out = []
+        for key, vkey, extent in (("W", "vw", xr), ("H", "vh", yr)):
+            full = int(round(extent / float(aa[vkey]))) if vkey in aa else None
+            if key not in aa:
+                if full is None:
+                    raise PostprocessConfigError(
+                        f"{w}.{key}: missing (expected the feature-map size nx // feature_stride, filled by the yaml parser)"
+                    )
+                out.append(full // s)
+                continue
+            n = aa[key]
+            if isinstance(n, bool) or not isinstance(n, (int, float)) or int(n) != n or n <= 0:
+                raise PostprocessConfigError(f"{w}.{key}: expected a positive integer, got {n!r}")
+            n = int(n)
+            if full is not None and n != full // s:
+                if n == full and s != 1:
+                    n = full // s  # OpenCOOD's parser gives the voxel-grid size
+                else:
+                    raise PostprocessConfigError(
+                        f"{w}.{key}: expected {full // s} (= round(range / {vkey}) // feature_stride), got {n}"
+                    )
+            out.append(n)
+        return out[0], out[1]
+
+    def generate_anchor_box(self) -> np.ndarray:
+        """(H, W, A, 7) float32 anchors centred in each feature cell over ``cav_lidar_range``."""
+        x0, y0, _, x1, y1, _ = self.cav_lidar_range
+        xs = x0 + (np.arange(self.W) + 0.5) * (x1 - x0) / self.W
+        ys = y0 + (np.arange(self.H) + 0.5) * (y1 - y0) / self.H
+        cx, cy = np.meshgrid(xs, ys)  # H, W
+        A = self.anchor_num
+        out = np.zeros((self.H, self.W, A, 7), dtype=np.float64)
+        out[..., 0] = cx[..., None]
+        out[..., 1] = cy[..., None]
+        out[..., 2] = self.anchor_z
+        ih, iw, il = _dim_index(self.order)
+        out[..., ih], out[..., iw], out[..., il] = self.anchor_h, self.anchor_w, self.anchor_l
+        out[..., 6] = np.asarray(self.anchor_yaws)
+        return out.astype(np.float32)
+
+    # -- targets -----------------------------------------------------------------------------
+    def _anchor_index(self, flat: np.ndarray):
+        """BEV corners of the (N, 7) anchors, their order by standup ``xmin`` and the sorted standup
+        boxes; cached for the last anchor array seen (the dataset passes the same anchors each time)."""
+        c = self._cache if hasattr(self, "_cache") else None
+        if c is not None and c[0].shape == flat.shape and np.array_equal(c[0], flat):
+            return c[1]
+        ca = box_utils.boxes_to_corners_bev(flat, self.order)
+        sa = box_utils.corners_to_standup_bev(ca)
+        order_x = np.argsort(sa[:, 0], kind="stable")
+        idx = {"corners": ca, "order_x": order_x, "sorted_standup": sa[order_x], "standup": sa,
+               "area": box_utils.polygon_area(ca)}
+        self._cache = (flat.copy(), idx)
+        return idx
+
+    def generate_label(self, gt_box_center, anchors, mask) -> Dict[str, np.ndarray]:
+        """Assign anchors to GT boxes and encode the regression targets.
+
+        Reads ``gt_box_center`` (max_num, 7) in ``order`` (ego LiDAR frame, metres / radians),
+        ``anchors`` (H, W, A, 7), ``mask`` (max_num,) 1 for real boxes. Positives: rotated BEV IoU
+        ``> pos_threshold`` or the best anchor (IoU > 0) of each GT; negatives: IoU ``< neg_threshold``
+        with every GT and not positive. Returns float32 ``pos_equal_one`` (H, W, A),
+        ``neg_equal_one`` (H, W, A), ``targets`` (H, W, 7A).
+        """
+        anchors = np.asarray(anchors, dtype=np.float64)
+        if anchors.ndim != 4 or anchors.shape[-1] != 7:
+            raise ValueError(f"generate_label: anchors: expected (H, W, A, 7), got {anchors.shape}")
+        H, W, A = anchors.shape[:3]
+        gt = np.asarray(gt_box_center, dtype=np.float64).reshape(-1, 7)
+        m = np.asarray(mask).reshape(-1)
+        if m.shape[0] != gt.shape[0]:
+            raise ValueError(f"generate_label: mask has {m.shape[0]} entries for {gt.shape[0]} boxes")
+        gt = gt[m == 1]
+        flat = anchors.reshape(-1, 7)
+        n_a = flat.shape[0]
+        pos = np.zeros(n_a, dtype=bool)
+        neg = np.ones(n_a, dtype=bool)
+        targets = np.zeros((n_a, 7), dtype=np.float32)
+        if gt.shape[0]:
+            ih, iw, il = _dim_index(self.order)
+            if np.any(gt[:, [ih, iw, il]] <= 0):
+                raise ValueError("generate_label: gt_box_center has a non-positive box size")
+            ax = self._anchor_index(flat)
+            cg = box_utils.boxes_to_corners_bev(gt, self.order)
+            sg = box_utils.corners_to_standup_bev(cg)
+            if self.iou_mode == "rotated":
+                ia, ig = _candidate_pairs(ax["order_x"], ax["sorted_standup"], sg)
+                iou = _exact_iou_where_needed(ax, cg, sg, ia, ig, self.neg_threshold)
+            else:  # OpenCOOD: IoU of the standup rectangles, sides + 1 (pairs up to 1 m apart overlap)
+                grown = sg + np.array([-1.0, -1.0, 1.0, 1.0])
+                ia, ig = _candidate_pairs(ax["order_x"], ax["sorted_standup"], grown)
+                iou = _pairwise_standup_iou_plus1(ax["standup"][ia], sg[ig])
+            nz = iou > 0
+            ia, ig, iou = ia[nz], ig[nz], iou[nz]
+            # best GT per anchor (over candidate pairs)
+            best_iou = np.zeros(n_a)
+            best_gt = np.full(n_a, -1, dtype=np.int64)
+            o = np.lexsort((iou, ia))  # by anchor, then IoU ascending: the last of each anchor wins
+            best_iou[ia[o]] = iou[o]
+            best_gt[ia[o]] = ig[o]
+            pos = best_iou > self.pos_threshold
+            neg = best_iou < self.neg_threshold
+            # best anchor per GT (IoU > 0): forced positive unless already a threshold positive
+            o2 = np.lexsort((-ia, iou, ig))  # per GT: max IoU, ties to the lowest anchor index (np.argmax)
+            last = np.r_[ig[o2][1:] != ig[o2][:-1], True] if o2.size else np.zeros(0, dtype=bool)
+            hi_a, hi_g = ia[o2][last], ig[o2][last]
+            forced = ~pos[hi_a]
+            best_gt[hi_a[forced]] = hi_g[forced]
+            pos[hi_a] = True
+            neg[pos] = False
+            idx = np.nonzero(pos)[0]
+            targets[idx] = encode_boxes(gt[best_gt[idx]], flat[idx], self.order)
+        return {
+            "pos_equal_one": pos.reshape(H, W, A).astype(np.float32),
+            "neg_equal_one": neg.reshape(H, W, A).astype(np.float32),
+            "targets": targets.reshape(H, W, A * 7),
+        }
+
+    @staticmethod
+    def collate_batch(label_batch_list: Sequence[dict]) -> Dict[str, torch.Tensor]:
+        """List of per-sample label dicts -> ``pos_equal_one`` / ``neg_equal_one`` (B, H, W, A),
+        ``targets`` (B, H, W, 7A) float tensors."""
+        if not label_batch_list:
+            raise ValueError("collate_batch: empty label list")
+        out = {}
+        for key in ("pos_equal_one", "neg_equal_one", "targets"):
+            out[key] = torch.from_numpy(np.stack([np.asarray(d[key], dtype=np.float32) for d in label_batch_list]))
+        return out
+
+    # -- decoding ----------------------------------------------------------------------------
+    def delta_to_boxes3d(self, deltas: torch.Tensor, anchors) -> torch.Tensor:
+        """(B, 7A, H, W) deltas and (H, W, A, 7) anchors -> (B, H*W*A, 7) boxes in ``order``."""
+        anchors = torch.as_tensor(anchors, device=deltas.device)
+        B, C, H, W = deltas.shape
+        if anchors.shape[:2] != (H, W) or C != anchors.shape[2] * 7:
+            raise ValueError(
+                f"delta_to_boxes3d: rm {tuple(deltas.shape)} does not match anchors {tuple(anchors.shape)} "
+                "(expected rm (B, 7A, H, W) with anchors (H, W, A, 7))"
+            )
+        d = deltas.permute(0, 2, 3, 1).reshape(B, -1, 7)
+        return decode_boxes(d, anchors.reshape(1, -1, 7), self.order)
+
+    def _boxes_for_sample(self, prob: torch.Tensor, rm: torch.Tensor, anchors, T) -> Tuple[torch.Tensor, torch.Tensor]:
+        """One sample, one CAV: prob (H*W*A,), rm (1, 7A, H, W) -> corners (K, 8, 3), scores (K,).
+        Only the anchors over ``score_threshold`` are decoded (same result as decoding all first)."""
+        H, W = rm.shape[2], rm.shape[3]
+        if tuple(anchors.shape[:2]) != (H, W) or rm.shape[1] != anchors.shape[2] * 7:
+            raise ValueError(
+                f"post_process: rm {tuple(rm.shape)} does not match anchor_box {tuple(anchors.shape)} "
+                "(expected rm (B, 7A, H, W) with anchors (H, W, A, 7))"
+            )
+        keep = torch.nonzero(prob > self.score_threshold).reshape(-1)
+        deltas = rm[0].permute(1, 2, 0).reshape(-1, 7)[keep]
+        boxes = decode_boxes(deltas, anchors.reshape(-1, 7)[keep], self.order)
+        scores = prob[keep]
+        if boxes.shape[0] == 0:
+            return boxes.new_zeros((0, 8, 3)), scores
+        corners = torch.as_tensor(
+            box_utils.boxes_to_corners_3d(boxes.detach().cpu().numpy(), self.order), dtype=boxes.dtype
+        ).to(boxes.device)
+        if T is not None:
+            corners = box_utils.project_box3d(corners, T)
+        return corners, scores
+
+    def _finish(self, corners: torch.Tensor, scores: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """OpenCOOD's tail: drop large / abnormal-z boxes, rotated NMS, keep boxes inside range."""
+        if corners.shape[0] == 0:
+            return corners, scores
+        keep = box_utils.remove_large_pred_bbx(corners) & box_utils.remove_bbx_abnormal_z(corners)
+        corners, scores = corners[keep], scores[keep]
+        if corners.shape[0] == 0:
+            return corners, scores
+        idx = box_utils.rotated_nms(corners, scores, self.nms_thresh, pre_max=NMS_PRE_MAX)
+        corners, scores = corners[idx], scores[idx]
+        inside = box_utils.mask_corners_within_range(corners, self.gt_range)
+        return corners[inside], scores[inside]
+
+    def post_process_batch(self, data_dict: dict, output_dict: dict) -> Tuple[List[torch.Tensor], List[torch.Tensor]]:
+        """Per-sample detections for a batch of B: lists of corners (K_b, 8, 3) and scores (K_b,).
+
+        Reads per CAV key of ``data_dict``: ``anchor_box`` (H, W, A, 7), ``transformation_matrix``
+        (4, 4) or (B, 4, 4) (to the ego frame); ``output_dict[cav]``: ``psm`` (B, A, H, W) logits,
+        ``rm`` (B, 7A, H, W). Boxes of all CAVs of one sample are merged before NMS (late fusion).
+        """
+        per_sample_c: List[List[torch.Tensor]] = []
+        per_sample_s: List[List[torch.Tensor]] = []
+        for cav_id, cav in data_dict.items():
+            if cav_id not in output_dict:
+                raise KeyError(f"post_process: output_dict has no entry for CAV {cav_id!r}; has {sorted(output_dict)}")
+            out = output_dict[cav_id]
+            for key in ("psm", "rm"):
+                if key not in out:
+                    raise KeyError(f"post_process: output_dict[{cav_id!r}] lacks {key!r}")
+            psm, rm = out["psm"], out["rm"]
+            if psm.dim() != 4 or rm.dim() != 4 or psm.shape[0] != rm.shape[0]:
+                raise ValueError(f"post_process: expected psm (B, A, H, W) and rm (B, 7A, H, W), got {tuple(psm.shape)}, {tuple(rm.shape)}")
+            if "anchor_box" not in cav:
+                raise KeyError(f"post_process: data_dict[{cav_id!r}] lacks 'anchor_box'")
+            anchors = torch.as_tensor(cav["anchor_box"], device=rm.device)
+            T = cav.get("transformation_matrix")
+            B = psm.shape[0]
+            prob = torch.sigmoid(psm.permute(0, 2, 3, 1)).reshape(B, -1)
+            while len(per_sample_c) < B:
+                per_sample_c.append([])
+                per_sample_s.append([])
+            for b in range(B):
+                Tb = None
+                if T is not None:
+                    Tt = torch.as_tensor(T)
+                    Tb = Tt[b] if Tt.dim() == 3 else Tt
+                c, s = self._boxes_for_sample(prob[b], rm[b : b + 1], anchors, Tb)
+                per_sample_c[b].append(c)
+                per_sample_s[b].append(s)
+        corners_out, scores_out = [], []
+        for cs, ss in zip(per_sample_c, per_sample_s):
+            c, s = self._finish(torch.cat(cs, 0), torch.cat(ss, 0))
+            corners_out.append(c)
+            scores_out.append(s)
+        return corners_out, scores_out
+
+    def post_process(self, data_dict: dict, output_dict: dict):
+        """Detections in the ego frame: sigmoid -> score threshold -> decode -> corners -> OpenCOOD
+        size / z filters -> rotated NMS (``nms_thresh``) -> range filter (``gt_range``).
+
+        Returns ``(pred_box3d (K, 8, 3), scores (K,))`` torch tensors for batch size 1 (empty when
+        nothing is detected); for B > 1 returns the two per-sample lists of :meth:`post_process_batch`.
+        """
+        c, s = self.post_process_batch(data_dict, output_dict)
+        if len(c) == 1:
+            return c[0], s[0]
+        return c, s
+
+    # -- ground truth ------------------------------------------------------------------------
+    def generate_gt_bbx_batch(self, data_dict: dict) -> List[torch.Tensor]:
+        """Per-sample GT corners (G_b, 8, 3) in the ego frame, deduplicated by ``object_ids`` across
+        CAVs and restricted (all corners, x-y) to ``gt_range``."""
+        per_c: List[List[torch.Tensor]] = []
+        per_ids: List[list] = []
+        for cav_id, cav in data_dict.items():
+            for key in ("object_bbx_center", "object_bbx_mask"):
+                if key not in cav:
+                    raise KeyError(f"generate_gt_bbx: data_dict[{cav_id!r}] lacks {key!r}")
+            centre = torch.as_tensor(cav["object_bbx_center"])
+            mask = torch.as_tensor(cav["object_bbx_mask"])
+            if centre.dim() == 2:
+                centre, mask = centre[None], mask[None]
+            ids = cav.get("object_ids")
+            if ids is not None and len(ids) and not isinstance(ids[0], (list, tuple)):
+                ids = [ids]
+            T = cav.get("transformation_matrix")
+            for b in range(centre.shape[0]):
+                while len(per_c) <= b:
+                    per_c.append([])
+                    per_ids.append([])
+                valid = centre[b][mask[b] == 1]
+                corners = torch.as_tensor(
+                    box_utils.boxes_to_corners_3d(valid.detach().cpu().numpy(), self.order), dtype=torch.float32
+                )
+                if T is not None:
+                    Tt = torch.as_tensor(T, dtype=torch.float32)
+                    corners = box_utils.project_box3d(corners, Tt[b] if Tt.dim() == 3 else Tt)
+                per_c[b].append(corners)
+                if ids is not None:
+                    bid = list(ids[b])[: corners.shape[0]]
+                    if len(bid) != corners.shape[0]:
+                        raise ValueError(
+                            f"generate_gt_bbx: data_dict[{cav_id!r}]: {len(bid)} object_ids for {corners.shape[0]} boxes"
+                        )
+                    per_ids[b].extend(bid)
+                else:
+                    per_ids[b].extend([None] * corners.shape[0])
+        out = []
+        for cs, ids in zip(per_c, per_ids):
+            allc = torch.cat(cs, 0) if cs else torch.zeros((0, 8, 3))
+            seen, sel = set(), []
+            for i, oid in enumerate(ids):
+                if oid is None or oid not in seen:
+                    sel.append(i)
+                    if oid is not None:
+                        seen.add(oid)
+            allc = allc[torch.as_tensor(sel, dtype=torch.long)] if sel else allc[:0]
+            out.append(allc[box_utils.mask_corners_within_range(allc, self.gt_range)])
+        return out
+
+    def generate_gt_bbx(self, data_dict: dict):
+        """(G, 8, 3) GT corners of batch size 1 (a list per sample for B > 1); see
+        :meth:`generate_gt_bbx_batch`."""
+        out = self.generate_gt_bbx_batch(data_dict)
+        return out[0] if len(out) == 1 else out
