@@ -1,0 +1,51 @@
+"""``opencood-radar simulate``: write a synthetic OPV2V-R dataset (LiDAR, six 4D radars, four cameras)."""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def _image_size(text: str):
+    try:
+        w, h = text.lower().split("x")
+        return int(w), int(h)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--image-size: expected WxH (e.g. 160x96), got {text!r}") from None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, help="dataset root; files go to <out>/<split>/<scenario>/...")
+    parser.add_argument("--split", default="train", choices=["train", "validate", "test"])
+    parser.add_argument("--scenarios", type=int, default=1, help="number of scenarios (default 1)")
+    parser.add_argument("--frames", type=int, default=10, help="frames per scenario at 10 Hz (default 10)")
+    parser.add_argument("--cavs", type=int, default=3, help="connected vehicles per scenario, 2..5 (default 3)")
+    parser.add_argument("--density", default="sparse", choices=["sparse", "dense"],
+                        help="traffic: sparse ~10, dense ~40 moving vehicles")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--road", default=None, choices=["straight", "intersection"],
+                        help="force the road type (default: drawn per scenario)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="allow a non-empty <out>/<split>; only the simulator's own files are replaced")
+    parser.add_argument("--image-size", type=_image_size, default=(160, 96), metavar="WxH")
+    parser.add_argument("--no-camera", action="store_true", help="skip images and depth maps")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    from opencood_radar.sim import SimulationError, generate
+
+    t0 = time.perf_counter()
+    try:
+        folders = generate(args.out, split=args.split, scenarios=args.scenarios, frames=args.frames,
+                           cavs=args.cavs, density=args.density, seed=args.seed, overwrite=args.overwrite,
+                           image_size=args.image_size, cameras=not args.no_camera, progress=not args.quiet,
+                           road=args.road)
+    except SimulationError as exc:
+        print(f"opencood-radar simulate: error: {exc}", file=sys.stderr)
+        return 2
+    dt = time.perf_counter() - t0
+    n = args.scenarios * args.frames
+    print(f"wrote {len(folders)} scenario(s) to {args.out}/{args.split}: {n} frames x {args.cavs} CAVs "
+          f"in {dt:.1f} s = {n / dt:.2f} frames/s ({n * args.cavs / dt:.2f} CAV-frames/s)")
+    return 0
