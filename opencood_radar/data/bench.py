@@ -1,0 +1,132 @@
+"""Throughput benchmarks of the data pipeline (printed figures; no timed unit tests).
+
+``python -m opencood_radar.data.bench [--root DIR]``: without ``--root`` a small OPV2V-R set (5 CAVs) is
+simulated into a temporary folder with :func:`opencood_radar.sim.generate`.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from typing import Dict, Optional
+
+import numpy as np
+import torch
+
+from opencood_radar.data.radar_fusion_dataset import PAPER_RANGE, PAPER_VOXEL
+
+
+def paper_hypes(split_dir: str, history_frames: int = 3, max_cav: int = 5, lidar: bool = True, radar: bool = True,
+                camera: bool = False, proj_first: bool = False) -> dict:
+    """Hypes at the paper geometry (range [-140, -40, -4, 140, 40, 4], voxel 0.4 x 0.4 x 4, 70 m, 5 CAVs)."""
+    return {"name": "bench", "root_dir": split_dir, "validate_dir": split_dir,
+            "train_params": {"max_cav": max_cav},
+            "modality": {"lidar": lidar, "radar": radar, "camera": camera},
+            "radar": {"format": "npy_multi", "history_frames": history_frames},
+            "fusion": {"core_method": "RadarIntermediateFusionDataset",
+                       "args": {"proj_first": proj_first, "comm_range": 70.0}},
+            "preprocess": {"core_method": "RadarVoxelPreprocessor", "cav_lidar_range": list(PAPER_RANGE),
+                           "args": {"voxel_size": list(PAPER_VOXEL), "max_points_per_voxel": 32,
+                                    "max_voxel_train": 32000, "max_voxel_test": 70000}},
+            "postprocess": {"core_method": "VoxelPostprocessor",
+                            "anchor_args": {"cav_lidar_range": list(PAPER_RANGE), "l": 3.9, "w": 1.6, "h": 1.56,
+                                            "r": [0, 90], "feature_stride": 2, "num": 2},
+                            "target_args": {"pos_threshold": 0.6, "neg_threshold": 0.45, "score_threshold": 0.2},
+                            "order": "hwl", "max_num": 100, "nms_thresh": 0.15}}
+
+
+def _split_dir(root: str, split: str) -> str:
+    p = os.path.join(root, split)
+    return p if os.path.isdir(p) else root
+
+
+def bench_getitem(root: str, n: int = 20, split: str = "train", history_frames: int = 3, max_cav: int = 5,
+                  threads: int = 1, camera: bool = False, post_processor=None) -> Dict[str, float]:
+    """Samples/s of ``__getitem__`` (LiDAR + radar with ``history_frames``, paper geometry), ``threads`` torch
+    threads (1 = one core). The first sample (warm-up: anchors, caches) is not timed."""
+    from opencood_radar.data.radar_fusion_dataset import RadarIntermediateFusionDataset
+
+    old = torch.get_num_threads()
+    torch.set_num_threads(int(threads))
+    try:
+        ds = RadarIntermediateFusionDataset(paper_hypes(_split_dir(root, split), history_frames, max_cav,
+                                                        camera=camera), train=True, post_processor=post_processor)
+        ds[0]
+        idx = [(i % (len(ds) - 1)) + 1 if len(ds) > 1 else 0 for i in range(n)]
+        ds._yaml_cache.d.clear()
+        ds._eq1_cache.d.clear()
+        ds._slim_cache.clear()
+        cavs, lid_pts, rad_pts = [], [], []
+        t0 = time.perf_counter()
+        for i in idx:
+            e = ds[i]["ego"]
+            cavs.append(e["cav_num"])
+            rad_pts.append(sum(int(v["voxel_num_points"].sum()) for v in e["processed_radar"]))
+            lid_pts.append(sum(int(v["voxel_num_points"].sum()) for v in e["processed_lidar"]))
+        dt = time.perf_counter() - t0
+    finally:
+        torch.set_num_threads(old)
+    return {"samples_per_s": n / dt, "ms_per_sample": 1000 * dt / n, "mean_cavs": float(np.mean(cavs)),
+            "mean_lidar_points": float(np.mean(lid_pts)), "mean_radar_points": float(np.mean(rad_pts)),
+            "history_frames": history_frames, "threads": threads, "n": n}
+
+
+def bench_voxeliser(n_points: int = 120000, repeats: int = 5, threads: int = 1, seed: int = 0) -> Dict[str, float]:
+    """ms per call of our torch voxeliser vs spconv's PointToVoxel (if importable) at the paper geometry."""
+    from opencood_radar.data.voxelize import voxelize_spconv, voxelize_torch
+
+    rng = np.random.default_rng(seed)
+    pts = torch.from_numpy(rng.uniform([-140, -40, -3, 0], [140, 40, 1, 1], (n_points, 4)).astype(np.float32))
+    old = torch.get_num_threads()
+    torch.set_num_threads(int(threads))
+    out: Dict[str, float] = {"n_points": n_points, "threads": threads}
+    try:
+        def timeit(fn):
+            fn()
+            t = time.perf_counter()
+            for _ in range(repeats):
+                fn()
+            return 1000 * (time.perf_counter() - t) / repeats
+
+        args = ([0.4, 0.4, 4.0], list(PAPER_RANGE), 32, 32000)
+        out["torch_ms"] = timeit(lambda: voxelize_torch(pts, *args))
+        try:
+            import spconv.pytorch.utils  # noqa: F401
+            have = True
+        except Exception:
+            have = False
+        if have:
+            out["spconv_ms"] = timeit(lambda: voxelize_spconv(pts, *args))
+            out["torch_over_spconv"] = out["torch_ms"] / out["spconv_ms"]
+            a, b = voxelize_torch(pts, *args), voxelize_spconv(pts, *args)
+            out["equal_to_spconv"] = float(all(torch.equal(a[k].to(b[k].dtype), b[k]) for k in a))
+    finally:
+        torch.set_num_threads(old)
+    return out
+
+
+def main(argv: Optional[list] = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--root", help="OPV2V-R root or split folder (default: simulate 5 CAVs into a temp dir)")
+    ap.add_argument("--n", type=int, default=20)
+    ap.add_argument("--history", type=int, default=3)
+    ap.add_argument("--frames", type=int, default=6)
+    args = ap.parse_args(argv)
+    root = args.root
+    tmp = None
+    if root is None:
+        from opencood_radar.sim import generate
+
+        tmp = tempfile.TemporaryDirectory(prefix="bench_opv2v_")
+        root = tmp.name
+        generate(root, split="train", scenarios=1, frames=args.frames, cavs=5, density="sparse", seed=0,
+                 cameras=False, progress=True)
+    print("bench_getitem:", bench_getitem(root, n=args.n, history_frames=args.history))
+    print("bench_voxeliser:", bench_voxeliser())
+    if tmp is not None:
+        tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()

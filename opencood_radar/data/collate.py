@@ -1,0 +1,24 @@
+"""Collate helpers: per-CAV voxel dicts -> one batch dict of torch tensors (design.md batch dict)."""
+from __future__ import annotations
+
+from typing import Dict, List
+
+import numpy as np
+import torch
+
+
+def collate_voxels(voxel_list: List[Dict]) -> Dict[str, torch.Tensor]:
+    """Concatenate per-CAV voxels; ``voxel_coords`` gets the CAV index (over the batch) prepended: (M, 4)
+    ``[cav_idx, z, y, x]``. Accepts numpy or torch values."""
+    feats, coords, nums = [], [], []
+    for i, v in enumerate(voxel_list):
+        f = torch.as_tensor(np.asarray(v["voxel_features"]) if not torch.is_tensor(v["voxel_features"]) else v["voxel_features"])
+        c = torch.as_tensor(np.asarray(v["voxel_coords"]) if not torch.is_tensor(v["voxel_coords"]) else v["voxel_coords"])
+        n = torch.as_tensor(np.asarray(v["voxel_num_points"]) if not torch.is_tensor(v["voxel_num_points"]) else v["voxel_num_points"])
+        feats.append(f.float())
+        coords.append(torch.cat([torch.full((c.shape[0], 1), i, dtype=torch.int32), c.to(torch.int32).reshape(-1, 3)], 1))
+        nums.append(n.to(torch.int32).reshape(-1))
+    if not feats:
+        raise ValueError("collate_voxels: empty list of CAV voxel dicts")
+    return {"voxel_features": torch.cat(feats, 0), "voxel_coords": torch.cat(coords, 0),
+            "voxel_num_points": torch.cat(nums, 0)}

@@ -1,0 +1,75 @@
+"""Index of an OPV2V-R split folder: scenarios, CAVs (ego first), timestamps (docs/design.md layout)."""
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass, field
+from typing import Dict, List
+
+import yaml
+
+_TS = re.compile(r"^(\d+)\.yaml$")
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def _cav_sort_key(name: str):
+    """Cav folders sorted as strings, negative ids (road-side units) last (HOST_FACTS §4)."""
+    return (name.startswith("-"), name)
+
+
+@dataclass
+class Scenario:
+    name: str
+    path: str
+    cavs: List[str]  # ego first
+    timestamps: List[str]  # sorted, from the ego folder
+    cav_ts: Dict[str, set] = field(default_factory=dict)
+
+    def cav_dir(self, cav: str) -> str:
+        return os.path.join(self.path, cav)
+
+    def has(self, cav: str, ts: str) -> bool:
+        return ts in self.cav_ts.get(cav, ())
+
+
+def index_split(split_dir: str) -> List[Scenario]:
+    """Scan ``<root>/<split>``: every sub-folder with at least one CAV folder holding ``<ts>.yaml``."""
+    if not os.path.isdir(split_dir):
+        raise FileNotFoundError(f"{split_dir}: dataset split folder not found (root_dir / validate_dir / test_dir)")
+    out = []
+    for scen in sorted(os.listdir(split_dir)):
+        spath = os.path.join(split_dir, scen)
+        if not os.path.isdir(spath):
+            continue
+        cavs, cav_ts = [], {}
+        for cav in sorted(os.listdir(spath), key=_cav_sort_key):
+            cpath = os.path.join(spath, cav)
+            if not os.path.isdir(cpath):
+                continue
+            ts = {m.group(1) for m in (_TS.match(f) for f in os.listdir(cpath)) if m}
+            if ts:
+                cavs.append(cav)
+                cav_ts[cav] = ts
+        if not cavs:
+            continue
+        out.append(Scenario(scen, spath, cavs, sorted(cav_ts[cavs[0]]), cav_ts))
+    if not out:
+        raise FileNotFoundError(f"{split_dir}: no scenario with <cav_id>/<ts>.yaml frames found")
+    return out
+
+
+def read_frame_yaml(path: str) -> dict:
+    """Per-frame metadata; a missing or malformed file raises an error naming the path."""
+    try:
+        with open(path, "r") as fh:
+            data = yaml.load(fh, Loader=_LOADER)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:
+        raise ValueError(f"{path}: cannot parse frame yaml ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(data, dict) or "lidar_pose" not in data:
+        raise ValueError(f"{path}: frame yaml must be a mapping with at least 'lidar_pose'; got {type(data).__name__}")
+    pose = data["lidar_pose"]
+    if not isinstance(pose, (list, tuple)) or len(pose) != 6:
+        raise ValueError(f"{path}: lidar_pose: expected [x, y, z, roll, yaw, pitch], got {pose!r}")
+    return data

@@ -1,0 +1,543 @@
+"""``RadarIntermediateFusionDataset``: OPV2V-R frames -> the batch dict of docs/design.md.
+
+One class for every modality combination (``modality: {lidar, radar, camera}``), OpenCOOD's intermediate
+fusion semantics: the ego plus up to ``train_params.max_cav - 1`` CAVs within ``fusion.args.comm_range`` (m);
+GT boxes of all selected CAVs projected into the ego LiDAR frame, deduplicated by id (first seen wins,
+the ego's first), range-filtered, order ``hwl``, padded to ``postprocess.max_num``; per-CAV voxelised
+LiDAR / radar, optional camera tensors; ``pairwise_t_matrix`` ``[i, j]`` = CAV i frame -> CAV j frame
+(identity with ``proj_first``); anchors and labels from the postprocessor.
+
+Radar per CAV = the current scan plus ``radar.history_frames`` earlier scans of the same CAV, each turned
+into :data:`RADAR_FEATURES` by Eq. (1) -> Eq. (2) -> transform into the current frame (the CAV's own true
+poses) -> Eq. (3)-(4) (see :func:`opencood_radar.data.doppler.radar_frame_features`).
+"""
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+from typing import Dict, List, Optional
+
+import numpy as np
+import torch
+
+from opencood_radar.data import doppler
+from opencood_radar.data.collate import collate_voxels
+from opencood_radar.data.io import (DataIssues, MissingRadar, RadarScan, build_radar_reader, read_lidar_pcd)
+from opencood_radar.data.layout import index_split, read_frame_yaml
+from opencood_radar.data import voxelize as _voxelize  # noqa: F401  (registers RadarVoxelPreprocessor)
+from opencood_radar.data.wild import WildSetting
+from opencood_radar.registry import DATASETS, build_preprocessor
+from opencood_radar.utils.box_utils import boxes_to_corners_3d, corners_to_boxes
+from opencood_radar.utils.transforms import x1_to_x2, x_to_world
+
+PAPER_RANGE = [-140.0, -40.0, -4.0, 140.0, 40.0, 4.0]
+PAPER_VOXEL = [0.4, 0.4, 4.0]
+LIDAR_FEATURES = ("x", "y", "z", "intensity")
+
+_MODALITY_KEYS = {"lidar", "radar", "camera"}
+_RADAR_KEYS = {"format", "points_frame", "velocity_field", "dynamic_eps", "history_frames", "frame_dt",
+               "num_sensors", "ego_velocity", "history_compensation"}
+_CAMERA_KEYS = {"depth_source", "cams", "final_dim", "mean", "std"}
+_SLIM_KEYS = {"lidar_pose", "true_ego_pos", "ego_speed", "true_ego_velocity"}
+_FUSION_ARGS = {"proj_first", "comm_range", "cur_ego_pose_flag", "clip_pc"}
+# optical (x right, y down, z forward) from camera body (x forward, y left, z up): p_opt = R @ p_body
+_R_OPT_FROM_BODY = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+
+
+def _check_keys(sec: dict, allowed: set, where: str) -> dict:
+    if sec is None:
+        return {}
+    if not isinstance(sec, dict):
+        raise ValueError(f"{where}: expected a mapping, got {sec!r}")
+    bad = set(sec) - allowed
+    if bad:
+        raise ValueError(f"{where}: unknown key(s) {sorted(bad)}; expected a subset of {sorted(allowed)}")
+    return dict(sec)
+
+
+class _LRU:
+    def __init__(self, size: int):
+        self.size, self.d = size, OrderedDict()
+
+    def get(self, key, fn):
+        if key in self.d:
+            self.d.move_to_end(key)
+            return self.d[key]
+        val = fn()
+        self.d[key] = val
+        if len(self.d) > self.size:
+            self.d.popitem(last=False)
+        return val
+
+
+def mask_points_by_range(points: np.ndarray, lidar_range) -> np.ndarray:
+    """Keep points with ``range_min < xyz < range_max`` (OpenCOOD ``mask_points_by_range``, x/y/z)."""
+    r = lidar_range
+    m = ((points[:, 0] > r[0]) & (points[:, 0] < r[3]) & (points[:, 1] > r[1]) & (points[:, 1] < r[4])
+         & (points[:, 2] > r[2]) & (points[:, 2] < r[5]))
+    return points[m]
+
+
+def mask_ego_points(points: np.ndarray) -> np.ndarray:
+    """Drop LiDAR returns on the CAV's own body, |x| <= 1.95 m and |y| <= 1.1 m (OpenCOOD ``mask_ego_points``)."""
+    m = (points[:, 0] >= -1.95) & (points[:, 0] <= 1.95) & (points[:, 1] >= -1.1) & (points[:, 1] <= 1.1)
+    return points[~m]
+
+
+def project_world_objects(vehicles: dict, target_pose, gt_range, order: str = "hwl",
+                          min_corners: int = 8) -> "OrderedDict[int, np.ndarray]":
+    """Objects of one frame yaml -> ``{id: (7,) box}`` in the frame at ``target_pose`` (OpenCOOD semantics).
+
+    Box pose in the world = ``[location + center, angle]``; the 8 corners (extent = half sizes) are moved
+    by ``x1_to_x2(object_pose, target_pose)`` and turned back into a centre box; a box is kept if at least
+    ``min_corners`` corners lie inside ``gt_range`` (OpenCOOD ``mask_boxes_outside_range_numpy``).
+    """
+    out = OrderedDict()
+    if not vehicles:
+        return out
+    r = np.asarray(gt_range, np.float64)
+    T_target = np.linalg.inv(x_to_world(target_pose))
+    for oid, obj in vehicles.items():
+        loc, cen = np.asarray(obj["location"], np.float64), np.asarray(obj["center"], np.float64)
+        ang, ext = np.asarray(obj["angle"], np.float64), np.asarray(obj["extent"], np.float64)
+        pose = [loc[0] + cen[0], loc[1] + cen[1], loc[2] + cen[2], ang[0], ang[1], ang[2]]
+        local = boxes_to_corners_3d(np.array([[0, 0, 0, 2 * ext[2], 2 * ext[1], 2 * ext[0], 0.0]]), "hwl")[0]
+        T = T_target @ x_to_world(pose)
+        corners = local @ T[:3, :3].T + T[:3, 3]
+        inside = np.all((corners >= r[:3]) & (corners <= r[3:6]), axis=1).sum()
+        if inside < min_corners:
+            continue
+        out[int(oid)] = corners_to_boxes(corners[None], order)[0]
+    return out
+
+
+@DATASETS.register()
+class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
+    """Intermediate-fusion dataset with LiDAR / 4D radar / camera switches (see module docstring).
+
+    Args:
+        params: the hypes dict (OpenCOOD schema + ``modality``, ``radar``, ``camera`` sections; docs/data.md).
+        visualize: also return ``origin_lidar`` (all CAVs' LiDAR points in the ego frame).
+        train: picks ``root_dir`` (True) or ``validate_dir`` (False) and ``max_voxel_train/test``.
+        split_dir: explicit split folder, or the name of a hypes key (``'test_dir'``), overriding the train
+            flag's choice of ``root_dir`` / ``validate_dir``.
+        post_processor: an object with the VoxelPostprocessor interface (default: built from ``postprocess``).
+    """
+
+    def __init__(self, params: dict, visualize: bool = False, train: bool = True, split_dir: Optional[str] = None,
+                 post_processor=None):
+        self.params = params
+        self.visualize = bool(visualize)
+        self.train = bool(train)
+        src = params.get("__file__", "hypes")
+        if split_dir is None:
+            key = "root_dir" if train else "validate_dir"
+            if key not in params:
+                raise ValueError(f"{src}: {key}: missing; expected the path of the {'train' if train else 'validation'} split")
+            split_dir = params[key]
+        elif split_dir in ("root_dir", "validate_dir", "test_dir"):
+            if split_dir not in params:
+                raise ValueError(f"{src}: {split_dir}: missing; expected the path of that split")
+            split_dir = params[split_dir]
+        self.split_dir = str(split_dir)
+
+        mod = _check_keys(params.get("modality"), _MODALITY_KEYS, "modality")
+        self.use_lidar = bool(mod.get("lidar", True))
+        self.use_radar = bool(mod.get("radar", True))
+        self.use_camera = bool(mod.get("camera", False))
+        if not (self.use_lidar or self.use_radar or self.use_camera):
+            raise ValueError("modality: at least one of lidar / radar / camera must be true")
+
+        rad = _check_keys(params.get("radar"), _RADAR_KEYS, "radar")
+        self.radar_format = str(rad.get("format", "npy_multi"))
+        self.radar_reader = build_radar_reader(self.radar_format, rad.get("points_frame", "lidar"),
+                                               rad.get("velocity_field"), rad.get("num_sensors"))
+        self.dynamic_eps = float(rad.get("dynamic_eps", 0.5))
+        self.history_frames = int(rad.get("history_frames", 3))
+        if self.history_frames < 0:
+            raise ValueError(f"radar.history_frames: expected >= 0, got {self.history_frames}")
+        self.frame_dt = float(rad.get("frame_dt", 0.1))
+        self.ego_velocity_source = str(rad.get("ego_velocity", "poses"))
+        if self.ego_velocity_source not in ("poses", "speed", "estimate"):
+            raise ValueError(f"radar.ego_velocity: expected 'poses', 'speed' or 'estimate', got {self.ego_velocity_source!r}")
+        self.history_compensation = bool(rad.get("history_compensation", True))
+
+        cam = _check_keys(params.get("camera"), _CAMERA_KEYS, "camera")
+        self.depth_source = str(cam.get("depth_source", "lidar"))
+        if self.depth_source not in ("lidar", "radar"):
+            raise ValueError(f"camera.depth_source: expected 'lidar' or 'radar', got {self.depth_source!r}")
+        self.cams = [int(c) for c in cam.get("cams", [0, 1, 2, 3])]
+        self.final_dim = None if cam.get("final_dim") is None else [int(v) for v in cam["final_dim"]]
+        self.img_mean = np.asarray(cam.get("mean", [0.485, 0.456, 0.406]), np.float32)
+        self.img_std = np.asarray(cam.get("std", [0.229, 0.224, 0.225]), np.float32)
+
+        fus = params.get("fusion") or {}
+        fargs = _check_keys(fus.get("args"), _FUSION_ARGS, "fusion.args")
+        self.proj_first = bool(fargs.get("proj_first", False))
+        self.comm_range = float(fargs.get("comm_range", 70.0))
+        self.max_cav = int((params.get("train_params") or {}).get("max_cav", 5))
+
+        pre = params.get("preprocess")
+        if pre is None:
+            pre = {"core_method": "RadarVoxelPreprocessor", "cav_lidar_range": PAPER_RANGE,
+                   "args": {"voxel_size": PAPER_VOXEL, "max_points_per_voxel": 32, "max_voxel_train": 32000,
+                            "max_voxel_test": 70000}}
+        self.lidar_range = [float(v) for v in pre.get("cav_lidar_range", PAPER_RANGE)]
+        self.pre_processor = build_preprocessor(pre, train)
+        rpre = params.get("radar_preprocess")
+        if rpre is not None:
+            rpre = dict(rpre)
+            rpre.setdefault("cav_lidar_range", self.lidar_range)
+            self.radar_pre_processor = build_preprocessor(rpre, train)
+        else:
+            self.radar_pre_processor = self.pre_processor
+
+        post = params.get("postprocess") or {}
+        self.order = str(post.get("order", "hwl"))
+        if self.order != "hwl":
+            raise ValueError(f"postprocess.order: this dataset produces 'hwl' boxes, got {self.order!r}")
+        self.max_num = int(post.get("max_num", 100))
+        self.gt_range = [float(v) for v in post.get("gt_range", (post.get("anchor_args") or {}).get(
+            "cav_lidar_range", self.lidar_range))]
+        self._post_processor = post_processor
+        self.wild = WildSetting(params.get("wild_setting"), self.frame_dt)
+
+        self.issues = DataIssues()
+        self.scenarios = index_split(self.split_dir)
+        self.samples = [(si, ti) for si, s in enumerate(self.scenarios) for ti in range(len(s.timestamps))]
+        self._yaml_cache = _LRU(64)
+        self._slim_cache: Dict[str, dict] = {}
+        self._eq1_cache = _LRU(512)
+        self._anchors = None
+
+    # ------------------------------------------------------------------ feature sizes
+    @property
+    def lidar_feature_dim(self) -> int:
+        return len(LIDAR_FEATURES)
+
+    @property
+    def radar_feature_dim(self) -> int:
+        return doppler.RADAR_FEATURE_DIM
+
+    @property
+    def grid_size(self) -> np.ndarray:
+        return self.pre_processor.grid_size
+
+    @property
+    def post_processor(self):
+        if self._post_processor is None:
+            from opencood_radar.registry import build_postprocessor
+
+            post = dict(self.params.get("postprocess") or {})
+            anchor = dict(post.get("anchor_args") or {})
+            if "W" not in anchor or "H" not in anchor:  # fill grid-derived keys like load_point_pillar_params
+                grid = self.pre_processor.grid_size
+                stride = int(anchor.get("feature_stride", 1))
+                vs = self.pre_processor.voxel_size
+                anchor.update(vw=vs[0], vh=vs[1], vd=vs[2], W=int(grid[0]) // stride, H=int(grid[1]) // stride,
+                              D=int(grid[2]))
+                post["anchor_args"] = anchor
+            self._post_processor = build_postprocessor(post, self.train)
+        return self._post_processor
+
+    def anchor_box(self) -> np.ndarray:
+        if self._anchors is None:
+            self._anchors = np.asarray(self.post_processor.generate_anchor_box())
+        return self._anchors
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    # ------------------------------------------------------------------ reading
+    def _yaml(self, scen, cav: str, ts: str) -> dict:
+        """Full per-frame yaml (LRU cache)."""
+        path = os.path.join(scen.cav_dir(cav), f"{ts}.yaml")
+
+        def load():
+            meta = read_frame_yaml(path)
+            self._slim_cache.setdefault(path, {k: v for k, v in meta.items() if k in _SLIM_KEYS or k.startswith("radar")})
+            return meta
+
+        return self._yaml_cache.get(path, load)
+
+    def _slim(self, scen, cav: str, ts: str) -> dict:
+        """Poses, speed and radar extrinsics of a frame (kept for the whole run: history frames and ego
+        velocity need them, and re-parsing the full yaml is the dominant cost)."""
+        path = os.path.join(scen.cav_dir(cav), f"{ts}.yaml")
+        hit = self._slim_cache.get(path)
+        if hit is None:
+            self._yaml(scen, cav, ts)
+            hit = self._slim_cache[path]
+        return hit
+
+    def _radar_scan(self, scen, cav: str, ts: str) -> Optional[RadarScan]:
+        cav_dir = scen.cav_dir(cav)
+
+        def load():
+            try:
+                return self.radar_reader(cav_dir, ts, self._slim(scen, cav, ts), self.issues)
+            except MissingRadar as exc:
+                self.issues.add("missing_radar", 1, f"{exc}: no radar for CAV {cav} at {ts}")
+                return None
+
+        return load()
+
+    def _radar_eq1(self, scen, cav: str, ti: int):
+        """Cached per scan: (xyz, v_rel, v_r (Eq. 1), u) in the scan's LiDAR frame, or None if missing."""
+        ts = scen.timestamps[ti]
+
+        def load():
+            scan = self._radar_scan(scen, cav, ts)
+            if scan is None:
+                return None
+            xyz = scan.points[:, :3].astype(np.float64)
+            v_rel = scan.points[:, 3].astype(np.float64)
+            if len(scan) == 0:
+                return xyz, v_rel, v_rel, xyz
+            u = doppler.line_of_sight(xyz, scan.origins.astype(np.float64))
+            v_r = doppler.compensate_doppler(xyz, v_rel, self._ego_velocity(scen, cav, ti, scan),
+                                             scan.origins.astype(np.float64))
+            return xyz, v_rel, v_r, u
+
+        return self._eq1_cache.get((scen.path, cav, ts), load)
+
+    def _ego_velocity(self, scen, cav: str, ti: int, scan: RadarScan) -> np.ndarray:
+        """Ego velocity (m/s) in the CAV's LiDAR frame at timestamp index ``ti`` (``radar.ego_velocity``)."""
+        ts = scen.timestamps
+        cur = self._slim(scen, cav, ts[ti])
+        if self.ego_velocity_source == "estimate":
+            v, ratio, _ = doppler.estimate_ego_velocity_robust(scan.points[:, :3], scan.points[:, 3], scan.origins)
+            if ratio > 0:
+                return v
+        if self.ego_velocity_source in ("poses", "estimate"):
+            prev = self._slim(scen, cav, ts[ti - 1])["lidar_pose"] if ti > 0 and scen.has(cav, ts[ti - 1]) else None
+            nxt = (self._slim(scen, cav, ts[ti + 1])["lidar_pose"]
+                   if ti + 1 < len(ts) and scen.has(cav, ts[ti + 1]) else None)
+            v = doppler.ego_velocity_from_poses(cur["lidar_pose"], prev, nxt, self.frame_dt)
+            if v is not None:
+                return v
+        vehicle_pose = cur.get("true_ego_pos", cur["lidar_pose"])
+        return doppler.ego_velocity_from_speed(float(cur.get("ego_speed", 0.0)), vehicle_pose, cur["lidar_pose"])
+
+    def radar_features(self, scen, cav: str, ti: int) -> Optional[np.ndarray]:
+        """(N, 8) RADAR_FEATURES of CAV ``cav`` at timestamp index ``ti`` (current + history), in its LiDAR
+        frame at ``ti``; None if the current scan is missing. History frames that do not exist (start of the
+        sequence) or are missing are skipped."""
+        ts = scen.timestamps
+        cur_pose = self._slim(scen, cav, ts[ti])["lidar_pose"]
+        feats, have_current = [], False
+        for k in range(0, self.history_frames + 1):
+            tk = ti - k
+            if tk < 0:
+                break
+            if not scen.has(cav, ts[tk]):
+                continue
+            pre = self._radar_eq1(scen, cav, tk)
+            if pre is None:
+                continue
+            if k == 0:
+                have_current = True
+            if pre[0].shape[0] == 0:
+                continue
+            T = None if k == 0 else x1_to_x2(self._slim(scen, cav, ts[tk])["lidar_pose"], cur_pose)
+            feats.append(doppler.aggregate_scan_features(*pre, k * self.frame_dt, T, self.dynamic_eps,
+                                                         self.history_compensation))
+        if not have_current:
+            return None
+        if not feats:
+            return np.zeros((0, doppler.RADAR_FEATURE_DIM), np.float32)
+        return np.concatenate(feats, 0).astype(np.float32)
+
+    # ------------------------------------------------------------------ camera
+    def _camera(self, scen, cav: str, ts: str, meta: dict, depth_points: np.ndarray):
+        from PIL import Image
+
+        imgs, intr, extr, depth = [], [], [], []
+        for c in self.cams:
+            path = os.path.join(scen.cav_dir(cav), f"{ts}_camera{c}.png")
+            key = f"camera{c}"
+            if key not in meta:
+                raise ValueError(f"{os.path.join(scen.cav_dir(cav), ts + '.yaml')}: {key}: missing camera calibration")
+            try:
+                im = Image.open(path).convert("RGB")
+            except FileNotFoundError:
+                raise FileNotFoundError(f"{path}: camera image not found (modality.camera is true)")
+            except Exception as exc:
+                raise ValueError(f"{path}: cannot read camera image ({type(exc).__name__}: {exc})") from exc
+            W0, H0 = im.size
+            Hi, Wi = self.final_dim if self.final_dim is not None else (H0, W0)
+            if (Hi, Wi) != (H0, W0):
+                im = im.resize((Wi, Hi), Image.BILINEAR)
+            arr = (np.asarray(im, np.float32) / 255.0 - self.img_mean) / self.img_std
+            imgs.append(arr.transpose(2, 0, 1))
+            K = np.asarray(meta[key]["intrinsic"], np.float64).copy()
+            K[0] *= Wi / W0
+            K[1] *= Hi / H0
+            E_body = np.asarray(meta[key]["extrinsic"], np.float64)
+            B = np.eye(4)
+            B[:3, :3] = _R_OPT_FROM_BODY.T  # optical -> body
+            E = E_body @ B  # optical camera -> LiDAR
+            intr.append(K)
+            extr.append(E)
+            depth.append(self._sparse_depth(depth_points, E, K, Hi, Wi))
+        return {"imgs": np.stack(imgs).astype(np.float32), "intrins": np.stack(intr).astype(np.float32),
+                "extrinsics": np.stack(extr).astype(np.float32), "depth_map": np.stack(depth).astype(np.float32)}
+
+    @staticmethod
+    def _sparse_depth(points: np.ndarray, E: np.ndarray, K: np.ndarray, H: int, W: int) -> np.ndarray:
+        """Project LiDAR-frame points into one camera: (1, H, W) depth along the optical axis, nearest wins."""
+        d = np.zeros((1, H, W), np.float32)
+        if points is None or points.shape[0] == 0:
+            return d
+        Ti = np.linalg.inv(E)
+        p = points[:, :3].astype(np.float64) @ Ti[:3, :3].T + Ti[:3, 3]
+        z = p[:, 2]
+        ok = z > 0.1
+        p, z = p[ok], z[ok]
+        uv = p @ K.T
+        u = np.floor(uv[:, 0] / z).astype(np.int64)
+        v = np.floor(uv[:, 1] / z).astype(np.int64)
+        ok = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        u, v, z = u[ok], v[ok], z[ok]
+        order = np.argsort(-z)  # far first, so the nearest is written last
+        d[0, v[order], u[order]] = z[order]
+        return d
+
+    # ------------------------------------------------------------------ one sample
+    def __getitem__(self, idx: int) -> dict:
+        si, ti = self.samples[idx]
+        scen = self.scenarios[si]
+        ts_now = scen.timestamps[ti]
+        ego_cav = scen.cavs[0]
+        ego_meta = self._slim(scen, ego_cav, ts_now)
+        ego_pose = np.asarray(ego_meta["lidar_pose"], np.float64)
+
+        # --- choose CAVs: ego first, then by folder order, within comm range, at most max_cav
+        chosen = []
+        for rank, cav in enumerate(scen.cavs):
+            if not scen.has(cav, ts_now):
+                continue
+            is_ego = cav == ego_cav
+            delay = self.wild.delay_frames(idx, rank, is_ego)
+            td = max(ti - delay, 0)
+            while td < ti and not scen.has(cav, scen.timestamps[td]):
+                td += 1
+            meta_d = self._slim(scen, cav, scen.timestamps[td])
+            pose = self.wild.noisy_pose(meta_d["lidar_pose"], idx, rank, is_ego)
+            if not is_ego and np.hypot(pose[0] - ego_pose[0], pose[1] - ego_pose[1]) > self.comm_range:
+                continue
+            chosen.append((cav, rank, td, pose))
+            if len(chosen) >= self.max_cav:
+                break
+
+        # --- GT from the current frame of every chosen CAV, in the ego frame
+        objects = OrderedDict()
+        for cav, _, _, _ in chosen:
+            meta_now = self._yaml(scen, cav, ts_now)
+            for oid, box in project_world_objects(meta_now.get("vehicles") or {}, ego_pose, self.gt_range).items():
+                if oid not in objects:
+                    objects[oid] = box
+        ids = list(objects)[: self.max_num]
+        bbx = np.zeros((self.max_num, 7), np.float32)
+        mask = np.zeros(self.max_num, np.float32)
+        if ids:
+            bbx[: len(ids)] = np.stack([objects[i] for i in ids])
+            mask[: len(ids)] = 1.0
+
+        lidar_list, radar_list, cam_list, poses, origin_lidar = [], [], [], [], []
+        for cav, rank, td, pose in chosen:
+            ts_d = scen.timestamps[td]
+            T_to_ego = x1_to_x2(pose, ego_pose)
+            poses.append(pose)
+            lidar = None
+            need_lidar = self.use_lidar or self.visualize or (self.use_camera and self.depth_source == "lidar")
+            if need_lidar:
+                lidar = mask_ego_points(read_lidar_pcd(os.path.join(scen.cav_dir(cav), f"{ts_d}.pcd"), self.issues))
+            radar = None
+            if self.use_radar or (self.use_camera and self.depth_source == "radar"):
+                radar = self.radar_features(scen, cav, td)
+                if radar is None:
+                    radar = np.zeros((0, doppler.RADAR_FEATURE_DIM), np.float32)
+            if self.use_camera:
+                dpts = lidar if self.depth_source == "lidar" else radar
+                cam_list.append(self._camera(scen, cav, ts_d, self._yaml(scen, cav, ts_d), dpts))
+            if lidar is not None:
+                lid = lidar
+                if self.proj_first:
+                    lid = lid.copy()
+                    lid[:, :3] = (lid[:, :3].astype(np.float64) @ T_to_ego[:3, :3].T + T_to_ego[:3, 3]).astype(np.float32)
+                lid = mask_points_by_range(lid, self.lidar_range)
+                if self.visualize:
+                    vis = lid if self.proj_first else lid.copy()
+                    if not self.proj_first:
+                        vis[:, :3] = (vis[:, :3].astype(np.float64) @ T_to_ego[:3, :3].T + T_to_ego[:3, 3])
+                    origin_lidar.append(vis)
+                if self.use_lidar:
+                    lidar_list.append(self.pre_processor.preprocess(lid))
+            if self.use_radar:
+                rad = doppler.rotate_radar_features(radar, T_to_ego) if self.proj_first else radar
+                rad = mask_points_by_range(rad, self.lidar_range)
+                radar_list.append(self.radar_pre_processor.preprocess(rad))
+
+        n = len(chosen)
+        pairwise = np.tile(np.eye(4, dtype=np.float32), (self.max_cav, self.max_cav, 1, 1))
+        if not self.proj_first:
+            for i in range(n):
+                for j in range(n):
+                    if i != j:
+                        pairwise[i, j] = x1_to_x2(poses[i], poses[j])
+        anchors = self.anchor_box()
+        label = self.post_processor.generate_label(gt_box_center=bbx, anchors=anchors, mask=mask)
+        ego = {"object_bbx_center": bbx, "object_bbx_mask": mask, "object_ids": ids, "cav_num": n,
+               "anchor_box": anchors, "label_dict": label, "pairwise_t_matrix": pairwise,
+               "lidar_pose": np.stack(poses).astype(np.float32), "cav_ids": [c for c, _, _, _ in chosen],
+               "sample_idx": idx, "scenario": scen.name, "timestamp": ts_now}
+        if self.use_lidar:
+            ego["processed_lidar"] = lidar_list
+        if self.use_radar:
+            ego["processed_radar"] = radar_list
+        if self.use_camera:
+            ego["image_inputs"] = cam_list
+        if self.visualize:
+            ego["origin_lidar"] = np.concatenate(origin_lidar, 0) if origin_lidar else np.zeros((0, 4), np.float32)
+        return {"ego": ego}
+
+    # ------------------------------------------------------------------ batching
+    def collate_batch_train(self, batch_list: List[dict]) -> dict:
+        """List of samples -> ``{'ego': batch dict}`` (docs/design.md), any batch size >= 1."""
+        if not batch_list:
+            raise ValueError("collate_batch_train: empty batch")
+        eg = [b["ego"] for b in batch_list]
+        out = {"object_bbx_center": torch.from_numpy(np.stack([e["object_bbx_center"] for e in eg])),
+               "object_bbx_mask": torch.from_numpy(np.stack([e["object_bbx_mask"] for e in eg])),
+               "object_ids": [e["object_ids"] for e in eg],
+               "record_len": torch.tensor([e["cav_num"] for e in eg], dtype=torch.long),
+               "pairwise_t_matrix": torch.from_numpy(np.stack([e["pairwise_t_matrix"] for e in eg])).float(),
+               "lidar_pose": torch.from_numpy(np.concatenate([e["lidar_pose"] for e in eg], 0)).float(),
+               "anchor_box": torch.from_numpy(np.asarray(eg[0]["anchor_box"], np.float32)),
+               "label_dict": self.post_processor.collate_batch([e["label_dict"] for e in eg]),
+               "transformation_matrix": torch.eye(4, dtype=torch.float32)}
+        if self.use_lidar:
+            out["processed_lidar"] = collate_voxels([v for e in eg for v in e["processed_lidar"]])
+        if self.use_radar:
+            out["processed_radar"] = collate_voxels([v for e in eg for v in e["processed_radar"]])
+        if self.use_camera:
+            cams = [c for e in eg for c in e["image_inputs"]]
+            out["image_inputs"] = {k: torch.from_numpy(np.stack([c[k] for c in cams])).float()
+                                   for k in ("imgs", "intrins", "extrinsics", "depth_map")}
+        if self.visualize:
+            out["origin_lidar"] = [torch.from_numpy(e["origin_lidar"]) for e in eg]
+        return {"ego": out}
+
+    def collate_batch_test(self, batch_list: List[dict]) -> dict:
+        """Test-time collate (OpenCOOD: batch size 1), same keys as :meth:`collate_batch_train`."""
+        if len(batch_list) != 1:
+            raise ValueError(f"collate_batch_test: expected a batch of 1 sample (OpenCOOD test semantics), got {len(batch_list)}")
+        return self.collate_batch_train(batch_list)
+
+    def post_process(self, data_dict: dict, output_dict: dict):
+        """Delegate to the postprocessor: ``(pred_box_tensor, pred_score, gt_box_tensor)`` like OpenCOOD."""
+        pp = self.post_processor
+        pred_box, pred_score = pp.post_process(data_dict, output_dict)
+        gt = pp.generate_gt_bbx(data_dict) if hasattr(pp, "generate_gt_bbx") else None
+        return pred_box, pred_score, gt

@@ -1,0 +1,167 @@
+"""Pure-torch voxeliser with spconv ``PointToVoxel`` outputs, and the registered pre-processor.
+
+Outputs (like spconv 2.x ``PointToVoxel`` / OpenCOOD ``SpVoxelPreprocessor``):
+``voxel_features`` (M, P, C) zero-padded, ``voxel_coords`` (M, 3) int ``(z, y, x)``, ``voxel_num_points`` (M,).
+
+Deterministic policy, the same as spconv's sequential CPU/GPU hashing:
+- a point's voxel index is ``floor((p - range_min) / voxel_size)`` computed in float32; points with any index
+  outside ``[0, grid_size)`` are dropped (``grid_size = round((range_max - range_min) / voxel_size)``);
+- voxels are numbered in the order of their *first* point in the input ("first appearance");
+- once ``max_voxels`` voxels exist, points falling into further new voxels are dropped;
+- inside a voxel the first ``max_points_per_voxel`` points in input order are kept, later ones dropped.
+"""
+from __future__ import annotations
+
+from typing import Dict, Optional, Sequence
+
+import numpy as np
+import torch
+
+from opencood_radar.registry import PREPROCESSORS
+
+
+def grid_size_of(lidar_range: Sequence[float], voxel_size: Sequence[float]) -> np.ndarray:
+    """(nx, ny, nz) = round((range[3:6] - range[0:3]) / voxel_size) (design.md)."""
+    r = np.asarray(lidar_range, np.float64)
+    v = np.asarray(voxel_size, np.float64)
+    return np.round((r[3:6] - r[0:3]) / v).astype(np.int64)
+
+
+def voxelize_torch(points, voxel_size: Sequence[float], lidar_range: Sequence[float], max_points_per_voxel: int,
+                   max_voxels: int) -> Dict[str, torch.Tensor]:
+    """Voxelise (N, C) points (first three columns x, y, z in metres) -> spconv-style voxels.
+
+    Returns dict ``voxel_features`` float (M, P, C), ``voxel_coords`` int32 (M, 3) ``(z, y, x)``,
+    ``voxel_num_points`` int32 (M,), with M <= ``max_voxels``, P = ``max_points_per_voxel``.
+    """
+    pts = torch.as_tensor(points)
+    if pts.dtype not in (torch.float32, torch.float64):
+        pts = pts.float()
+    if pts.dim() != 2:
+        raise ValueError(f"voxelize: expected points of shape (N, C), got {tuple(pts.shape)}")
+    n, c = pts.shape
+    dev = pts.device
+    P = int(max_points_per_voxel)
+    grid = torch.as_tensor(grid_size_of(lidar_range, voxel_size), device=dev)
+    vmin = torch.as_tensor(np.asarray(lidar_range, np.float32)[:3], device=dev)
+    vsz = torch.as_tensor(np.asarray(voxel_size, np.float32), device=dev)
+
+    def empty():
+        return {"voxel_features": torch.zeros((0, P, c), dtype=pts.dtype, device=dev),
+                "voxel_coords": torch.zeros((0, 3), dtype=torch.int32, device=dev),
+                "voxel_num_points": torch.zeros((0,), dtype=torch.int32, device=dev)}
+
+    if n == 0 or max_voxels <= 0:
+        return empty()
+    ijk = torch.floor((pts[:, :3].float() - vmin) / vsz).long()  # x, y, z indices
+    valid = ((ijk >= 0) & (ijk < grid)).all(dim=1)
+    nx, ny = int(grid[0]), int(grid[1])
+    key_all = (ijk[:, 2] * ny + ijk[:, 1]) * nx + ijk[:, 0]
+    idx = torch.nonzero(valid, as_tuple=False).squeeze(1)
+    if idx.numel() == 0:
+        return empty()
+    key = key_all[idx]
+    # one stable sort groups the points by voxel and keeps input order inside each voxel
+    skey, perm = torch.sort(key, stable=True)
+    nv = skey.numel()
+    new_grp = torch.ones(nv, dtype=torch.bool, device=dev)
+    new_grp[1:] = skey[1:] != skey[:-1]
+    starts = torch.nonzero(new_grp, as_tuple=False).squeeze(1)  # group start positions (sorted-key order)
+    grp = torch.cumsum(new_grp.long(), 0) - 1  # group of each sorted point
+    slot = torch.arange(nv, device=dev) - starts[grp]  # rank of the point inside its voxel (input order)
+    first = perm[starts]  # earliest input position of each voxel
+    vox_order = torch.argsort(first)  # voxels by first appearance
+    rank = torch.empty_like(vox_order)
+    rank[vox_order] = torch.arange(vox_order.numel(), device=dev)
+    vid = rank[grp]
+    m = int(min(max_voxels, starts.numel()))
+    ok = (vid < m) & (slot < P)
+    feats = torch.zeros((m, P, c), dtype=pts.dtype, device=dev)
+    feats[vid[ok], slot[ok]] = pts[idx[perm[ok]]]
+    counts = torch.bincount(vid[vid < m], minlength=m)
+    num = torch.clamp(counts, max=P).to(torch.int32)
+    sel = vox_order[:m]  # groups of the kept voxels, in voxel-id order
+    vkey = skey[starts[sel]]  # linear key of each kept voxel -> (z, y, x)
+    coords = torch.stack([vkey // (nx * ny), (vkey // nx) % ny, vkey % nx], dim=1).to(torch.int32)
+    return {"voxel_features": feats, "voxel_coords": coords, "voxel_num_points": num}
+
+
+def voxelize_spconv(points, voxel_size, lidar_range, max_points_per_voxel: int, max_voxels: int,
+                    num_point_features: Optional[int] = None) -> Dict[str, torch.Tensor]:
+    """Same as :func:`voxelize_torch` with spconv's ``PointToVoxel`` (CPU); needs ``pip install spconv``."""
+    try:
+        from spconv.pytorch.utils import PointToVoxel
+    except Exception as exc:  # ImportError or a broken CUDA build
+        raise ImportError("preprocess.args.backend: 'spconv' needs the optional package spconv "
+                          "(pip install spconv, or spconv-cu1xx); use backend: torch otherwise") from exc
+    pts = torch.as_tensor(points).float().contiguous()
+    c = int(num_point_features or pts.shape[1])
+    gen = PointToVoxel(vsize_xyz=[float(v) for v in voxel_size], coors_range_xyz=[float(v) for v in lidar_range],
+                       num_point_features=c, max_num_voxels=int(max_voxels),
+                       max_num_points_per_voxel=int(max_points_per_voxel), device=torch.device("cpu"))
+    f, co, nump = gen(pts.cpu())
+    return {"voxel_features": f, "voxel_coords": co.to(torch.int32), "voxel_num_points": nump.to(torch.int32)}
+
+
+_ARGS = {"voxel_size", "max_points_per_voxel", "max_voxel_train", "max_voxel_test", "backend"}
+_TOP = {"core_method", "args", "cav_lidar_range"}
+
+
+@PREPROCESSORS.register()
+class RadarVoxelPreprocessor:
+    """Voxel pre-processor for LiDAR (C = 4) and radar (C = 8) points, OpenCOOD ``SpVoxelPreprocessor`` style.
+
+    ``preprocess_params``: ``{core_method: RadarVoxelPreprocessor, cav_lidar_range: [6], args: {voxel_size: [3],
+    max_points_per_voxel, max_voxel_train, max_voxel_test, backend: torch|spconv}}``. Any other key raises.
+    ``preprocess(points (N, C) np) -> dict(voxel_features (M, P, C), voxel_coords (M, 3) zyx, voxel_num_points (M,))``
+    as numpy arrays, like OpenCOOD.
+    """
+
+    def __init__(self, preprocess_params: dict, train: bool):
+        if not isinstance(preprocess_params, dict):
+            raise ValueError(f"preprocess: expected a mapping, got {preprocess_params!r}")
+        bad = set(preprocess_params) - _TOP
+        if bad:
+            raise ValueError(f"preprocess: unknown key(s) {sorted(bad)}; expected {sorted(_TOP)}")
+        args = preprocess_params.get("args") or {}
+        bad = set(args) - _ARGS
+        if bad:
+            raise ValueError(f"preprocess.args: unknown key(s) {sorted(bad)}; expected {sorted(_ARGS)}")
+        if "cav_lidar_range" not in preprocess_params:
+            raise ValueError("preprocess.cav_lidar_range: missing; expected [xmin, ymin, zmin, xmax, ymax, zmax]")
+        self.params = preprocess_params
+        self.train = bool(train)
+        self.lidar_range = [float(v) for v in preprocess_params["cav_lidar_range"]]
+        if len(self.lidar_range) != 6:
+            raise ValueError(f"preprocess.cav_lidar_range: expected 6 numbers, got {self.lidar_range}")
+        self.voxel_size = [float(v) for v in args.get("voxel_size", [0.4, 0.4, 4.0])]
+        if len(self.voxel_size) != 3 or min(self.voxel_size) <= 0:
+            raise ValueError(f"preprocess.args.voxel_size: expected 3 positive numbers, got {self.voxel_size}")
+        self.max_points_per_voxel = int(args.get("max_points_per_voxel", 32))
+        self.max_voxels = int(args.get("max_voxel_train", 32000) if train else args.get("max_voxel_test", 70000))
+        self.backend = str(args.get("backend", "torch"))
+        if self.backend not in ("torch", "spconv"):
+            raise ValueError(f"preprocess.args.backend: expected 'torch' or 'spconv', got {self.backend!r}")
+        if self.backend == "spconv":
+            try:
+                import spconv.pytorch.utils  # noqa: F401
+            except Exception as exc:
+                raise ImportError("preprocess.args.backend: 'spconv' needs the optional package spconv "
+                                  "(pip install spconv); use backend: torch otherwise") from exc
+        self.grid_size = grid_size_of(self.lidar_range, self.voxel_size)
+
+    def voxelize(self, points) -> Dict[str, torch.Tensor]:
+        fn = voxelize_torch if self.backend == "torch" else voxelize_spconv
+        return fn(points, self.voxel_size, self.lidar_range, self.max_points_per_voxel, self.max_voxels)
+
+    def preprocess(self, points: np.ndarray) -> Dict[str, np.ndarray]:
+        pts = np.ascontiguousarray(np.asarray(points, np.float32))
+        out = self.voxelize(torch.from_numpy(pts))
+        return {k: v.numpy() for k, v in out.items()}
+
+    @staticmethod
+    def collate_batch(batch):
+        """List of per-CAV ``preprocess`` dicts -> torch dict with ``voxel_coords`` (M, 4) [cav_idx, z, y, x]."""
+        from opencood_radar.data.collate import collate_voxels
+
+        return collate_voxels(batch)
