@@ -26,7 +26,7 @@ setup(
     extras_require={
         "spconv": ["spconv"],
         # the real host; see scripts/install_opencood_host.sh for the fixes it needs on a fresh machine
-        "opencood": ["opencoodx==0.1.19", "matplotlib<3.9", "cython", "spconv==2.3.8"],
+        "opencood": ["opencoodx==0.1.19", "matplotlib<3.9", "numpy<2", "cython", "spconv==2.3.8"],
         "truckscenes": ["truckscenes-devkit"],
         "test": ["pytest"],
     },
