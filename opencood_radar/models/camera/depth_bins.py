@@ -1,0 +1,47 @@
+"""Depth discretisation of the camera frustum (BM2CP / CaDDN: uniform ``UD`` or linear-increasing ``LID``)."""
+from __future__ import annotations
+
+import torch
+
+from ..vfe.args import ModelConfigError
+
+DEPTH_MODES = ("UD", "LID")
+
+
+def depth_bin_edges(d_min: float, d_max: float, num_bins: int, mode: str = "LID") -> torch.Tensor:
+    """Bin edges (num_bins + 1,) in metres along the optical axis.
+
+    ``UD``: equal widths. ``LID`` (CaDDN's linear-increasing discretisation): width of bin i grows
+    linearly, edge_i = d_min + delta * i (i + 1) / 2 with delta = 2 (d_max - d_min) / (D (D + 1)).
+    """
+    if mode not in DEPTH_MODES:
+        raise ModelConfigError(f"img_params.grid_conf.mode: expected one of {DEPTH_MODES}, got {mode!r}")
+    if not (0 <= d_min < d_max) or int(num_bins) < 1:
+        raise ModelConfigError(
+            f"img_params.grid_conf.ddiscr: expected [d_min, d_max, bins] with 0 <= d_min < d_max, bins >= 1; "
+            f"got {[d_min, d_max, num_bins]}")
+    i = torch.arange(int(num_bins) + 1, dtype=torch.float64)
+    if mode == "UD":
+        edges = d_min + (d_max - d_min) * i / num_bins
+    else:
+        delta = 2.0 * (d_max - d_min) / (num_bins * (num_bins + 1))
+        edges = d_min + delta * i * (i + 1) / 2.0
+    return edges.to(torch.float32)
+
+
+def depth_to_bin(depth: torch.Tensor, d_min: float, d_max: float, num_bins: int, mode: str = "LID") -> torch.Tensor:
+    """Bin index (long, same shape) of metric depths; -1 where depth <= 0 (no measurement) or outside [d_min, d_max).
+
+    Inverse of :func:`depth_bin_edges` (``LID``: i = floor(-0.5 + 0.5 sqrt(1 + 8 (d - d_min) / delta))).
+    """
+    d = depth.to(torch.float32)
+    if mode == "UD":
+        idx = torch.floor((d - d_min) / (d_max - d_min) * num_bins)
+    elif mode == "LID":
+        delta = 2.0 * (d_max - d_min) / (num_bins * (num_bins + 1))
+        idx = torch.floor(-0.5 + 0.5 * torch.sqrt((1.0 + 8.0 * (d - d_min) / delta).clamp(min=0.0)))
+    else:
+        raise ModelConfigError(f"img_params.grid_conf.mode: expected one of {DEPTH_MODES}, got {mode!r}")
+    idx = idx.clamp(max=num_bins - 1)  # rounding at d_max - eps
+    valid = (d > 0) & (d >= d_min) & (d < d_max)
+    return torch.where(valid, idx, torch.full_like(idx, -1)).long()

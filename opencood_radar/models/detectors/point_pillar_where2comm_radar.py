@@ -1,0 +1,74 @@
+"""Where2comm with 4D radar: L (LiDAR only), LR (LiDAR + radar BEV), LRA (LR + Doppler-guided attention).
+
+Paper §3.5 "Where2comm (LiDAR-radar)": radar pillar features are concatenated with the LiDAR's while a
+Doppler mask is computed in parallel; the pre-fusion gate modulates the combined BEV before the
+backbone and the communication, the channel gate follows the feature compression (shrink header),
+and the mask-guided spatial attention acts before the spatial confidence map is generated (and, with
+the same weights and the ego's mask, on the fused map before the final head).
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+
+from ...registry import MODELS
+from ..fusion.collaborative_pipeline import CollaborativeBEVPipeline, PillarBranch, build_doppler_mask, grid_size_from_range
+from ..fusion.communication import regroup
+from ..vfe.args import ModelConfigError, check_keys
+
+WHERE2COMM_KEYS = [
+    "voxel_size", "lidar_range", "anchor_number", "max_cav", "lidar_pillar", "radar_pillar", "doppler_mask",
+    "attention", "base_bev_backbone", "shrink_header", "fusion_args",
+]
+WHERE = "model.args (point_pillar_where2comm_radar)"
+
+
+@MODELS.register()
+class PointPillarWhere2commRadar(nn.Module):
+    """Variant by sections of ``model.args``: ``lidar_pillar`` (L), + ``radar_pillar`` and
+    ``doppler_mask`` (LR), + ``attention`` (LRA). ``radar_pillar`` alone gives a radar-only Where2comm."""
+
+    def __init__(self, args: dict):
+        super().__init__()
+        a = check_keys(args, WHERE, WHERE2COMM_KEYS,
+                       ["voxel_size", "lidar_range", "anchor_number", "base_bev_backbone", "fusion_args"])
+        self.voxel_size, self.lidar_range = a["voxel_size"], a["lidar_range"]
+        self.grid_size = grid_size_from_range(self.voxel_size, self.lidar_range, "model.args")
+        self.max_cav = int(a.get("max_cav", 5))
+        branches = nn.ModuleDict()
+        for key, kind in (("lidar_pillar", "lidar"), ("radar_pillar", "radar")):
+            if a.get(key) is not None:
+                branches[kind] = PillarBranch(a[key], kind, self.voxel_size, self.lidar_range, f"model.args.{key}")
+        if not branches:
+            raise ModelConfigError(f"{WHERE}: needs lidar_pillar and/or radar_pillar")
+        self.branches = branches
+        if a.get("doppler_mask") is not None and "radar" not in branches:
+            raise ModelConfigError("model.args.doppler_mask: needs radar_pillar (radar input)")
+        self.doppler = build_doppler_mask(a.get("doppler_mask"), self.grid_size)
+        if a.get("attention") is not None and self.doppler is None:
+            raise ModelConfigError("model.args.attention: needs model.args.doppler_mask")
+        bev_channels = sum(b.out_channels for b in branches.values())
+        self.pipeline = CollaborativeBEVPipeline(
+            bev_channels, a["base_bev_backbone"], a.get("shrink_header"), a["fusion_args"], a.get("attention"),
+            "shrink", int(a["anchor_number"]), self.voxel_size, self.lidar_range)
+
+    def forward(self, batch: dict) -> dict:
+        """Reads ``processed_lidar`` / ``processed_radar`` (per the variant; voxel coords [cav_idx, z, y, x]
+        over the N = sum(record_len) CAVs), ``record_len`` (B,), ``pairwise_t_matrix`` (B, L, L, 4, 4)
+        i -> j metric (identity with proj_first).
+        Writes ``psm`` (B, A, H, W) logits, ``rm`` (B, 7A, H, W), ``psm_single``/``rm_single`` (N, ...)
+        single-agent outputs, ``comm_rate`` 0-dim in [0, 1], and with radar ``doppler_mask`` (B, 1, ny, nx)
+        (the ego's mask, BEV grid) -- all in the ego LiDAR frame.
+        """
+        record_len = batch["record_len"]
+        n_cav = int(record_len.sum())
+        bevs = [branch(batch, n_cav) for branch in self.branches.values()]
+        S = torch.cat(bevs, 1) if len(bevs) > 1 else bevs[0]
+        M = None
+        if self.doppler is not None:
+            r = batch["processed_radar"]
+            M = self.doppler(r["voxel_features"], r["voxel_num_points"], r["voxel_coords"], n_cav)
+        out = self.pipeline(S, M, record_len, batch["pairwise_t_matrix"])
+        if M is not None:
+            out["doppler_mask"] = torch.stack([m[0] for m in regroup(M, record_len)], 0)
+        return out

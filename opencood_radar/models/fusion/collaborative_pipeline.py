@@ -1,0 +1,214 @@
+"""Parts shared by the two cooperative detector families (Where2comm-style and BM2CP-style).
+
+``PillarBranch``: PillarVFE (LiDAR) or RadarPillarVFE -> scatter -> BEV map.
+``CollaborativeBEVPipeline``: (pre-fusion gate) -> BEV backbone -> (channel gate) -> shrink ->
+(channel gate) -> (mask spatial attention) -> single-agent head -> Where2comm communication and
+fusion -> (same gates) -> head. Where the channel gate sits is the one difference between the
+families (paper §3.5: after the compression in Where2comm, inside the backbone in BM2CP).
+"""
+from __future__ import annotations
+
+from typing import Optional, Sequence
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from ..bev import BaseBEVBackbone, DownsampleConv, PointPillarScatter
+from ..doppler import ChannelGate, DopplerMask, MaskSpatialAttention, PreFusionGate
+from ..heads import AnchorHead
+from ..vfe import PillarVFE, RadarPillarVFE
+from ..vfe.args import ModelConfigError, as_float_list, as_int_list, check_keys
+from .communication import regroup
+from .where2comm_fusion import Where2commFusion
+
+LIDAR_POINT_FEATURES = 4  # x, y, z, intensity
+RADAR_POINT_FEATURES = 8  # RADAR_FEATURES of data/doppler.py
+ATTENTION_KEYS = ["pre_fusion_gate", "channel_gate", "spatial_attention"]
+
+
+def grid_size_from_range(voxel_size: Sequence[float], lidar_range: Sequence[float], where: str) -> list:
+    """(nx, ny, nz) = round((range[3:6] - range[0:3]) / voxel_size) (docs/design.md)."""
+    v = as_float_list(voxel_size, f"{where}.voxel_size", 3)
+    r = as_float_list(lidar_range, f"{where}.lidar_range", 6)
+    g = [int(round((r[i + 3] - r[i]) / v[i])) for i in range(3)]
+    if min(g) < 1:
+        raise ModelConfigError(f"{where}: lidar_range {r} and voxel_size {v} give an empty grid {g}")
+    return g
+
+
+class PillarBranch(nn.Module):
+    """One point-cloud modality to a BEV map: ``{pillar_vfe, point_pillar_scatter}`` section.
+
+    ``kind`` is ``lidar`` (PillarVFE, 4 features, reads ``processed_lidar``) or ``radar``
+    (RadarPillarVFE, 8 features, reads ``processed_radar``). ``point_pillar_scatter.grid_size`` may be
+    left out (then taken from the range); if present it must equal the range's grid.
+    """
+
+    def __init__(self, cfg: dict, kind: str, voxel_size, lidar_range, where: str):
+        super().__init__()
+        c = check_keys(cfg, where, ["pillar_vfe", "point_pillar_scatter"], ["pillar_vfe", "point_pillar_scatter"])
+        grid = grid_size_from_range(voxel_size, lidar_range, "model.args")
+        sc = check_keys(c["point_pillar_scatter"], f"{where}.point_pillar_scatter", ["num_features", "grid_size"], ["num_features"])
+        if sc.get("grid_size") is not None and as_int_list(sc["grid_size"], f"{where}.point_pillar_scatter.grid_size", 3) != grid:
+            raise ModelConfigError(
+                f"{where}.point_pillar_scatter.grid_size: {sc['grid_size']} disagrees with lidar_range/voxel_size grid {grid}")
+        if kind == "lidar":
+            self.vfe = PillarVFE.from_config(c["pillar_vfe"], LIDAR_POINT_FEATURES, voxel_size, lidar_range)
+            self.input_key = "processed_lidar"
+        elif kind == "radar":
+            self.vfe = RadarPillarVFE.from_config(c["pillar_vfe"], RADAR_POINT_FEATURES, voxel_size, lidar_range)
+            self.input_key = "processed_radar"
+        else:
+            raise ModelConfigError(f"{where}: kind must be 'lidar' or 'radar', got {kind!r}")
+        if int(sc["num_features"]) != self.vfe.out_channels:
+            raise ModelConfigError(
+                f"{where}.point_pillar_scatter.num_features: {sc['num_features']} but pillar_vfe gives {self.vfe.out_channels}")
+        self.scatter = PointPillarScatter(self.vfe.out_channels, grid)
+        self.grid_size = grid
+        self.out_channels = self.scatter.out_channels
+
+    def forward(self, batch: dict, n_cav: int) -> torch.Tensor:
+        """Reads ``batch[input_key]``: voxel_features (M, P, 4|8), voxel_num_points (M,), voxel_coords (M, 4)
+        [cav_idx, z, y, x]; writes the BEV map (n_cav, C * nz, ny, nx) in each CAV's (or, with
+        ``proj_first``, the ego's) LiDAR frame."""
+        if self.input_key not in batch:
+            raise KeyError(f"batch: missing {self.input_key!r} (the model's modality needs it; have {sorted(batch)})")
+        p = batch[self.input_key]
+        feats = self.vfe(p["voxel_features"], p["voxel_num_points"], p["voxel_coords"])
+        return self.scatter(feats, p["voxel_coords"], n_cav)
+
+
+def build_doppler_mask(cfg: Optional[dict], grid_size) -> Optional[DopplerMask]:
+    return None if cfg is None else DopplerMask.from_config(cfg, grid_size)
+
+
+class AttentionStages(nn.Module):
+    """The three optional Doppler-guided stages (§3.4) from an ``attention`` section.
+
+    ``{pre_fusion_gate: {init_gamma}, channel_gate: {reduction, init_gamma}, spatial_attention:
+    {kernel_size, norm, init_gamma}}``; a missing sub-section leaves that stage out.
+    """
+
+    def __init__(self, cfg: Optional[dict], pre_channels: int, gate_channels: int, where: str = "model.args.attention"):
+        super().__init__()
+        c = check_keys(cfg or {}, where, ATTENTION_KEYS)
+        self.pre = None
+        self.channel = None
+        self.spatial = None
+        if c.get("pre_fusion_gate") is not None:
+            p = check_keys(c["pre_fusion_gate"], f"{where}.pre_fusion_gate", ["init_gamma"])
+            self.pre = PreFusionGate(**p)
+        if c.get("channel_gate") is not None:
+            p = check_keys(c["channel_gate"], f"{where}.channel_gate", ["reduction", "init_gamma"])
+            self.channel = ChannelGate(gate_channels, **p)
+        if c.get("spatial_attention") is not None:
+            p = check_keys(c["spatial_attention"], f"{where}.spatial_attention", ["kernel_size", "norm", "init_gamma"])
+            self.spatial = MaskSpatialAttention(**p)
+
+    @property
+    def any(self) -> bool:
+        return any(m is not None for m in (self.pre, self.channel, self.spatial))
+
+
+class CollaborativeBEVPipeline(nn.Module):
+    """BEV map of every CAV -> fused ego detections.
+
+    Args:
+        in_channels: channels of the BEV map given to :meth:`forward`.
+        backbone_cfg, shrink_cfg (or None), fusion_cfg: OpenCOOD/Where2comm sections.
+        attention_cfg: see :class:`AttentionStages` (None: plain model).
+        channel_gate_at: ``shrink`` (Where2comm: after the compression) or ``backbone`` (BM2CP: on the
+            backbone output, before the compression).
+        anchor_number, voxel_size, lidar_range: geometry; the fusion's ``downsample_rate`` must be 1 for
+            multi-scale and the backbone x shrink stride for single-scale (checked).
+    """
+
+    def __init__(self, in_channels: int, backbone_cfg: dict, shrink_cfg: Optional[dict], fusion_cfg: dict,
+                 attention_cfg: Optional[dict], channel_gate_at: str, anchor_number: int, voxel_size, lidar_range,
+                 where: str = "model.args"):
+        super().__init__()
+        if channel_gate_at not in ("shrink", "backbone"):
+            raise ValueError(f"channel_gate_at must be 'shrink' or 'backbone', got {channel_gate_at!r}")
+        self.backbone = BaseBEVBackbone.from_config(backbone_cfg, in_channels)
+        self.shrink = DownsampleConv.from_config(shrink_cfg, self.backbone.out_channels) if shrink_cfg else None
+        head_in = self.shrink.out_channels if self.shrink is not None else self.backbone.out_channels
+        gate_ch = head_in if channel_gate_at == "shrink" else self.backbone.out_channels
+        self.channel_gate_at = channel_gate_at
+        self.attention = AttentionStages(attention_cfg, in_channels, gate_ch, f"{where}.attention")
+        r = as_float_list(lidar_range, f"{where}.lidar_range", 6)
+        self.fusion = Where2commFusion.from_config(fusion_cfg, (r[0], r[1]), f"{where}.fusion_args")
+        fv = self.fusion.voxel_size
+        vs = as_float_list(voxel_size, f"{where}.voxel_size", 3)
+        if any(abs(a - b) > 1e-9 for a, b in zip(fv, vs)):
+            raise ModelConfigError(f"{where}.fusion_args.voxel_size: {fv} differs from {where}.voxel_size {vs}")
+        shrink_stride = 1
+        if shrink_cfg:
+            for s in as_int_list(shrink_cfg["stride"], f"{where}.shrink_header.stride"):
+                shrink_stride *= s
+        want = 1.0 if self.fusion.multi_scale else float(self.backbone.stride) * shrink_stride
+        if abs(self.fusion.downsample_rate - want) > 1e-9:
+            raise ModelConfigError(
+                f"{where}.fusion_args.downsample_rate: expected {want:g} for multi_scale={self.fusion.multi_scale} "
+                f"(backbone stride {self.backbone.stride:g}, shrink stride {shrink_stride}), got {self.fusion.downsample_rate:g}")
+        if self.fusion.in_channels != head_in:
+            raise ModelConfigError(
+                f"{where}.fusion_args.in_channels: expected {head_in} (the channels of the features the head reads), "
+                f"got {self.fusion.in_channels}")
+        self.head = AnchorHead(head_in, anchor_number)
+        # the backbone levels only align when the map is a multiple of prod(layer_strides): the paper's
+        # 700 x 200 grid (0.4 m over [-140, 140] x [-40, 40]) is padded to 704 x 200 and the outputs cropped
+        self.pad_multiple = 1
+        for s_ in self.backbone.layer_strides:
+            self.pad_multiple *= int(s_)
+        self.out_stride = float(self.backbone.stride) * shrink_stride
+        self.out_channels = head_in
+
+    def _post_backbone(self, x: torch.Tensor, M: Optional[torch.Tensor]) -> torch.Tensor:
+        """backbone output -> (channel gate) -> shrink -> (channel gate): the features to detect from."""
+        a = self.attention
+        if a.channel is not None and self.channel_gate_at == "backbone":
+            x = a.channel(x)
+        if self.shrink is not None:
+            x = self.shrink(x)
+        if a.channel is not None and self.channel_gate_at == "shrink":
+            x = a.channel(x)
+        return x
+
+    def _detect(self, x: torch.Tensor, M: Optional[torch.Tensor]):
+        if self.attention.spatial is not None:
+            x = self.attention.spatial(x, DopplerMask.resample(M, tuple(x.shape[-2:])))
+        return self.head(x)
+
+    def forward(self, S: torch.Tensor, M: Optional[torch.Tensor], record_len: torch.Tensor,
+                pairwise_t_matrix: torch.Tensor) -> dict:
+        """Reads ``S`` (N, C, ny, nx) BEV maps of all CAVs (CAV LiDAR frames), ``M`` (N, 1, ny, nx)
+        Doppler mask in [0, 1] or None, ``record_len`` (B,), ``pairwise_t_matrix`` (B, L, L, 4, 4).
+        Writes ``{psm (B, A, H, W), rm (B, 7A, H, W), psm_single (N, A, H, W), rm_single (N, 7A, H, W),
+        comm_rate 0-dim}``; H, W = (ny, nx) / output stride.
+        """
+        a = self.attention
+        if a.any and M is None:
+            raise ValueError("the attention stages need a Doppler mask (model.args.doppler_mask and radar input)")
+        ny, nx = S.shape[-2:]
+        out_hw = (int(ny // self.out_stride), int(nx // self.out_stride))
+        py, px = (-ny) % self.pad_multiple, (-nx) % self.pad_multiple
+        if py or px:  # zeros = empty space beyond the range
+            S = F.pad(S, (0, px, 0, py))
+            M = None if M is None else F.pad(M, (0, px, 0, py))
+        if a.pre is not None:
+            S = a.pre(S, M)
+        feats = self._post_backbone(self.backbone(S), M)
+        psm_single, rm_single = self._detect(feats, M)
+        M_ego = None
+        if M is not None:
+            M_ego = torch.stack([m[0] for m in regroup(M, record_len)], 0)
+        if self.fusion.multi_scale:
+            fused, rate = self.fusion(S, psm_single, record_len, pairwise_t_matrix, self.backbone, out_hw)
+            fused = self._post_backbone(fused, M_ego)
+        else:
+            fused, rate = self.fusion(feats, psm_single, record_len, pairwise_t_matrix, valid_hw=out_hw)
+        psm, rm = self._detect(fused, M_ego)
+        h, w = out_hw
+        return {"psm": psm[..., :h, :w], "rm": rm[..., :h, :w], "psm_single": psm_single[..., :h, :w],
+                "rm_single": rm_single[..., :h, :w], "comm_rate": rate}

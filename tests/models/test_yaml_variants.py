@@ -1,0 +1,104 @@
+"""The Where2comm and BM2CP hypes families: complete OpenCOOD-schema files whose variants differ only in
+the keys the paper's variant changes; paper geometry in hypes_yaml/opv2v_r."""
+import os
+
+import pytest
+import yaml
+
+from opencood_radar.config import load_hypes
+
+ROOT = os.path.join(os.path.dirname(__file__), "..", "..", "hypes_yaml")
+GEOS = ["opv2v_r", "tiny"]
+FAMILIES = {"where2comm": ["l", "lr", "lra"], "bm2cp": ["lc", "rc", "rca"]}
+TOP_KEYS = {"name", "root_dir", "validate_dir", "test_dir", "yaml_parser", "train_params", "fusion", "modality",
+            "radar", "camera", "preprocess", "data_augment", "postprocess", "model", "loss", "optimizer",
+            "lr_scheduler", "wild_setting"}
+
+
+def raw(geo, family, var):
+    with open(os.path.join(ROOT, geo, f"{family}_{var}.yaml")) as f:
+        return yaml.safe_load(f)
+
+
+def leaves(d, prefix=""):
+    """{dotted key path: value} of every non-mapping value (lists are leaves)."""
+    out = {}
+    for k, v in d.items():
+        p = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            out.update(leaves(v, p + "."))
+        else:
+            out[p] = v
+    return out
+
+
+def differing(a, b):
+    la, lb = leaves(a), leaves(b)
+    return {k for k in set(la) | set(lb) if la.get(k, "<absent>") != lb.get(k, "<absent>")}
+
+
+def _under(paths, prefix):
+    return {p for p in paths if p.startswith(prefix + ".")}
+
+
+@pytest.mark.parametrize("geo", GEOS)
+def test_where2comm_family_differs_only_in_variant_keys(geo):
+    l, lr, lra = (raw(geo, "where2comm", v) for v in FAMILIES["where2comm"])
+    radar_keys = _under(leaves(lr), "model.args.radar_pillar") | _under(leaves(lr), "model.args.doppler_mask")
+    assert radar_keys and differing(l, lr) == {"name", "modality.radar"} | radar_keys
+    att = _under(leaves(lra), "model.args.attention")
+    assert att and differing(lr, lra) == {"name"} | att
+
+
+@pytest.mark.parametrize("geo", GEOS)
+def test_bm2cp_family_differs_only_in_variant_keys(geo):
+    lc, rc, rca = (raw(geo, "bm2cp", v) for v in FAMILIES["bm2cp"])
+    vfe = _under(leaves(lc), "model.args.pc_params.pillar_vfe") | _under(leaves(rc), "model.args.pc_params.pillar_vfe")
+    dop = _under(leaves(rc), "model.args.doppler_mask")
+    # the two VFEs share use_norm and num_filters: only the keys that differ are listed
+    vfe_diff = {p for p in vfe if leaves(lc).get(p, "<absent>") != leaves(rc).get(p, "<absent>")}
+    assert "model.args.pc_params.pillar_vfe.velocity_scale" in vfe_diff
+    assert differing(lc, rc) == {"name", "modality.lidar", "modality.radar", "camera.depth_source",
+                                 "model.args.pillar_modality"} | vfe_diff | dop
+    att = _under(leaves(rca), "model.args.attention")
+    assert att and differing(rc, rca) == {"name"} | att
+
+
+@pytest.mark.parametrize("geo", GEOS)
+@pytest.mark.parametrize("name", [f"{f}_{v}" for f, vs in FAMILIES.items() for v in vs])
+def test_complete_schema_loads_and_parses(geo, name):
+    path = os.path.join(ROOT, geo, f"{name}.yaml")
+    with open(path) as f:
+        text = f.read()
+    assert "_base_" not in text  # no inheritance: OpenCOOD cannot resolve it
+    plain = yaml.safe_load(text)  # OpenCOOD's own loader reads plain YAML (anchors resolved)
+    assert set(plain) == TOP_KEYS
+    assert plain["fusion"]["core_method"] == "RadarIntermediateFusionDataset"
+    assert plain["preprocess"]["core_method"] == "RadarVoxelPreprocessor"
+    assert plain["postprocess"]["core_method"] == "VoxelPostprocessor"
+    assert plain["loss"]["core_method"] == "point_pillar_loss"
+    assert plain["data_augment"] == []
+    h = load_hypes(path)  # validation + load_radar_point_pillar_params
+    rng, vox = h["preprocess"]["cav_lidar_range"], h["preprocess"]["args"]["voxel_size"]
+    grid = [round((rng[i + 3] - rng[i]) / vox[i]) for i in range(3)]
+    args = h["model"]["args"]
+    for key in ("lidar_pillar", "radar_pillar", "pc_params"):
+        if key in args:
+            assert args[key]["point_pillar_scatter"]["grid_size"] == grid
+    assert args["lidar_range"] == rng and args["voxel_size"] == vox
+    assert h["postprocess"]["anchor_args"]["cav_lidar_range"] == rng
+
+
+@pytest.mark.parametrize("name", [f"{f}_{v}" for f, vs in FAMILIES.items() for v in vs])
+def test_paper_settings(name):
+    h = raw("opv2v_r", *name.split("_"))
+    assert h["preprocess"]["cav_lidar_range"] == [-140.0, -40.0, -4.0, 140.0, 40.0, 4.0]
+    assert h["preprocess"]["args"]["voxel_size"] == [0.4, 0.4, 4.0]
+    assert h["fusion"]["args"]["comm_range"] == 70.0 and h["train_params"]["max_cav"] == 5
+    a = h["postprocess"]["anchor_args"]
+    assert (a["l"], a["w"], a["h"], a["r"]) == (3.9, 1.6, 1.56, [0, 90])
+    m = h["model"]["args"]
+    assert m["fusion_args"]["communication"]["thre"] == 0.01
+    if name.startswith("bm2cp"):
+        assert m["img_params"]["grid_conf"]["ddiscr"] == [2.0, 50.0, 48] and m["img_params"]["grid_conf"]["mode"] == "LID"
+        assert m["img_params"]["grid_conf"]["xbound"][:2] == [-140.0, 140.0]
