@@ -27,7 +27,7 @@ setup(
         "spconv": ["spconv"],
         # the real host; see scripts/install_opencood_host.sh for the fixes it needs on a fresh machine
         "opencood": ["opencoodx==0.1.19", "matplotlib<3.9", "numpy<2", "cython", "spconv==2.3.8"],
-        "truckscenes": ["truckscenes-devkit"],
+        "truckscenes": ["truckscenes-devkit>=1.2"],
         "test": ["pytest"],
     },
     entry_points={"console_scripts": ["opencood-radar=opencood_radar.tools.cli:main"]},

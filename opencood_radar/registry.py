@@ -104,7 +104,7 @@ class Registry:
 
 MODELS = Registry("model", ["opencood_radar.models"])
 LOSSES = Registry("loss", ["opencood_radar.loss"])
-DATASETS = Registry("dataset", ["opencood_radar.data"])
+DATASETS = Registry("dataset", ["opencood_radar.data", "opencood_radar.data.truckscenes_dataset"])
 PREPROCESSORS = Registry("preprocessor", ["opencood_radar.data"])
 POSTPROCESSORS = Registry("postprocessor", ["opencood_radar.postprocess"])
 RADAR_READERS = Registry("radar reader", ["opencood_radar.data"])

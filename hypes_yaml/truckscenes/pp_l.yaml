@@ -17,7 +17,7 @@ modality: &modality
 
 radar:
   history_frames: 0   # earlier radar scans aggregated with Eq. (2) (0 = current scan only)
-  frame_dt: 0.05   # nominal radar sweep period (s), unverified assumption of 20 Hz; a TruckScenes dataset should take dt from the sweep timestamps
+  frame_dt: 0.05   # not used by TruckScenesDataset: dt comes from the sweep timestamps
   dynamic_eps: &dynamic_eps 0.5   # m/s, |v_r| > eps marks a dynamic point (Sec. 3.1)
 
 train_params:
@@ -27,8 +27,19 @@ train_params:
   save_freq: 2
   max_cav: 1   # single vehicle
 
+truckscenes:   # TruckScenesDataset options (docs/truckscenes.md); dataroot/version: your MAN TruckScenes copy
+  dataroot: null
+  version: null
+  categories: {vehicle.car: car}
+  area_tags: [area.highway, area.city, area.residential, area.rural]
+  subsets: {clear: [weather.clear, weather.overcast], fog: [weather.fog]}
+  split_fractions: [0.8, 0.1, 0.1]
+  split_seed: 0
+  split_by: scene
+  fog_eval: test
+
 fusion:
-  core_method: RadarIntermediateFusionDataset   # placeholder until the TruckScenes dataset class exists
+  core_method: TruckScenesDataset   # MAN TruckScenes through truckscenes-devkit (docs/truckscenes.md)
   args:
     proj_first: false
     cur_ego_pose_flag: true

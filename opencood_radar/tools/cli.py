@@ -18,6 +18,8 @@ COMMANDS = {
     "inference": ("opencood_radar.tools.inference", "evaluate a trained model (AP@0.3/0.5/0.7)"),
     "reproduce": ("opencood_radar.tools.reproduce", "reproduce the paper's tables and figures"),
     "demo": ("opencood_radar.tools.demo", "simulate, train tiny LiDAR / LiDAR-radar models, evaluate clear vs fog"),
+    "truckscenes-prepare": ("opencood_radar.tools.truckscenes_prepare",
+                            "split MAN TruckScenes (clear/overcast vs fog, 80/10/10) for the PointPillars ablation"),
     "bench": ("opencood_radar.tools.bench", "speed and memory benchmarks, figures side by side"),
     "host-train": ("opencood_radar.host.train", "run OpenCOOD's own training with the radar plugin registered"),
     "host-inference": ("opencood_radar.host.inference", "run OpenCOOD's own inference with the plugin registered"),

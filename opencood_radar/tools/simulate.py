@@ -17,8 +17,13 @@ def _image_size(text: str):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="dataset root; files go to <out>/<split>/<scenario>/...")
     parser.add_argument("--split", default="train", choices=["train", "validate", "test"])
-    parser.add_argument("--scenarios", type=int, default=1, help="number of scenarios (default 1)")
-    parser.add_argument("--frames", type=int, default=10, help="frames per scenario at 10 Hz (default 10)")
+    parser.add_argument("--format", choices=["opv2v", "truckscenes"], default="opv2v",
+                        help="opv2v: OPV2V-R layout (default); truckscenes: a tiny MAN TruckScenes-format set "
+                             "(devkit JSON tables + PCD) for the single-vehicle loader")
+    parser.add_argument("--scenarios", type=int, default=None,
+                        help="number of scenarios (default 1; truckscenes: scenes, default 6)")
+    parser.add_argument("--frames", type=int, default=None,
+                        help="frames per scenario at 10 Hz (default 10; truckscenes: key frames per scene, default 3)")
     parser.add_argument("--cavs", type=int, default=3, help="connected vehicles per scenario, 2..5 (default 3)")
     parser.add_argument("--density", default="sparse", choices=["sparse", "dense"],
                         help="traffic: sparse ~10, dense ~40 moving vehicles")
@@ -30,9 +35,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--image-size", type=_image_size, default=(160, 96), metavar="WxH")
     parser.add_argument("--no-camera", action="store_true", help="skip images and depth maps")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    from opencood_radar.sim.truckscenes_writer import add_truckscenes_arguments
+
+    add_truckscenes_arguments(parser)
 
 
 def run(args) -> int:
+    if args.format == "truckscenes":
+        from opencood_radar.sim.truckscenes_writer import run_truckscenes
+
+        args.scenarios = 6 if args.scenarios is None else args.scenarios
+        args.frames = 3 if args.frames is None else args.frames
+        return run_truckscenes(args)
+    args.scenarios = 1 if args.scenarios is None else args.scenarios
+    args.frames = 10 if args.frames is None else args.frames
     from opencood_radar.sim import SimulationError, generate
 
     t0 = time.perf_counter()
