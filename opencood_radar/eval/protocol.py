@@ -1,0 +1,428 @@
+"""The paper's evaluation protocol (§4): inference over a split, AP@0.3/0.5/0.7 as OpenCOOD computes it,
+Sparse / Dense / Combined splits, wild_setting overrides, and the Markdown / CSV writers of Tables 1, 3-6.
+
+Splits. A split folder holds scenarios; a scenario whose ``data_protocol.yaml`` has ``density: sparse`` or
+``density: dense`` belongs to S or D. When both kinds exist, S and D are evaluated on folders of symlinks to
+their scenarios, and C (combined) is the concatenation of the S and D per-frame TP/FP records (OpenCOOD
+concatenates frames in dataset order, so C equals an evaluation of a folder holding the S scenarios first,
+then the D ones). Untagged or single-density splits report C only (plus S or D when all are of one kind).
+
+AP values are fractions in [0, 1] (as ``eval_final_results`` returns them); tables print percentages.
+"""
+from __future__ import annotations
+
+import copy
+import csv
+import io
+import os
+import tempfile
+from typing import Any, Dict, Iterable, List, Optional, Sequence
+
+import numpy as np
+import torch
+import yaml
+
+from opencood_radar.eval.latency import ForwardTimer
+from opencood_radar.utils.atomic import atomic_write_text
+
+IOU_THRESHOLDS = (0.3, 0.5, 0.7)
+AP_KEYS = ("ap_30", "ap_50", "ap_70")
+DENSITIES = {"sparse": "S", "dense": "D"}
+
+# OpenCOOD basedataset wild_setting keys (HOST_FACTS §6)
+WILD_KEYS = ("seed", "async", "async_overhead", "async_mode", "loc_err", "xyz_std", "ryp_std",
+             "data_size", "transmission_speed", "backbone_delay")
+
+
+# ----------------------------------------------------------------------------------------------------------
+# wild_setting overrides
+# ----------------------------------------------------------------------------------------------------------
+def parse_wild(items: Optional[Iterable[str]]) -> Dict[str, Any]:
+    """``["xyz_std=0.2", "async=true"]`` -> ``{"xyz_std": 0.2, "async": True}`` (values parsed as YAML)."""
+    out: Dict[str, Any] = {}
+    for item in items or ():
+        if "=" not in item:
+            raise ValueError(f"--wild {item!r}: expected key=value, e.g. xyz_std=0.2")
+        key, val = item.split("=", 1)
+        key = key.strip()
+        if key not in WILD_KEYS:
+            raise ValueError(f"--wild {item!r}: unknown wild_setting key {key!r}; known: {', '.join(WILD_KEYS)}")
+        out[key] = yaml.safe_load(val)
+    return out
+
+
+def apply_wild(hypes: dict, overrides: Dict[str, Any]) -> dict:
+    """Copy of ``hypes`` with ``wild_setting`` keys replaced (the section is created when missing)."""
+    hypes = copy.deepcopy(hypes)
+    if overrides:
+        ws = hypes.get("wild_setting")
+        if ws is None:
+            ws = hypes["wild_setting"] = {}
+        if not isinstance(ws, dict):
+            raise ValueError(f"{hypes.get('__file__', 'hypes')}: wild_setting: expected a mapping, got {ws!r}")
+        for k, v in overrides.items():
+            if k not in WILD_KEYS:
+                raise ValueError(f"wild_setting.{k}: unknown key; known: {', '.join(WILD_KEYS)}")
+            ws[k] = v
+    return hypes
+
+
+def pose_error_setting(err: float) -> Dict[str, Any]:
+    """Fig. 6 (left): Gaussian pose noise of ``err`` metres on x/y/z and ``err`` degrees on the angles."""
+    return {"loc_err": err > 0, "xyz_std": float(err), "ryp_std": float(err)}
+
+
+def latency_setting(ms: float) -> Dict[str, Any]:
+    """Fig. 6 (right): a fixed communication delay of ``ms`` (OpenCOOD ``async_mode: sim``)."""
+    return {"async": ms > 0, "async_mode": "sim", "async_overhead": float(ms)}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# sparse / dense splits
+# ----------------------------------------------------------------------------------------------------------
+def scenario_densities(split_dir: str) -> Dict[str, Optional[str]]:
+    """``{scenario: "sparse" | "dense" | None}`` read from each scenario's ``data_protocol.yaml``."""
+    if not os.path.isdir(split_dir):
+        raise FileNotFoundError(f"{split_dir}: split folder not found")
+    out: Dict[str, Optional[str]] = {}
+    for name in sorted(os.listdir(split_dir)):
+        sdir = os.path.join(split_dir, name)
+        if name.startswith(".") or not os.path.isdir(sdir):  # e.g. a converter's .weather_state
+            continue
+        dens = None
+        proto = os.path.join(sdir, "data_protocol.yaml")
+        if os.path.isfile(proto):
+            with open(proto) as fh:
+                meta = yaml.safe_load(fh) or {}
+            d = meta.get("density") if isinstance(meta, dict) else None
+            if d is not None:
+                if d not in DENSITIES:
+                    raise ValueError(f"{proto}: density: expected one of {list(DENSITIES)}, got {d!r}")
+                dens = d
+        out[name] = dens
+    return out
+
+
+def make_density_views(split_dir: str, views_root: str) -> Dict[str, str]:
+    """Folders of symlinks ``views_root/{sparse,dense}/<scenario>`` when the split holds both densities.
+
+    Returns ``{"S": dir, "D": dir}`` in that case; ``{}`` when the split is untagged, mixed with untagged
+    scenarios, or of one density only (the caller then evaluates the split itself as C).
+    """
+    dens = scenario_densities(split_dir)
+    kinds = set(dens.values())
+    if None in kinds or kinds != set(DENSITIES):
+        return {}
+    views = {}
+    for d, tag in DENSITIES.items():
+        vdir = os.path.join(views_root, d)
+        os.makedirs(vdir, exist_ok=True)
+        for scen, sd in dens.items():
+            if sd == d:
+                link = os.path.join(vdir, scen)
+                if not os.path.lexists(link):
+                    os.symlink(os.path.abspath(os.path.join(split_dir, scen)), link)
+        views[tag] = vdir
+    return views
+
+
+def single_density(split_dir: str) -> Optional[str]:
+    """"S" or "D" when every scenario of the split is of that density, else None."""
+    kinds = set(scenario_densities(split_dir).values())
+    if len(kinds) == 1:
+        k = next(iter(kinds))
+        return DENSITIES.get(k) if k else None
+    return None
+
+
+# ----------------------------------------------------------------------------------------------------------
+# result stats
+# ----------------------------------------------------------------------------------------------------------
+def _ap():
+    from opencood_radar.eval import ap
+
+    return ap
+
+
+def merge_result_stats(*stats):
+    """Concatenate per-frame records of several ``result_stat``s (lists joined in order, counts added)."""
+    if not stats:
+        raise ValueError("merge_result_stats: nothing to merge")
+    first = stats[0]
+    if isinstance(first, dict):
+        keys = list(first)
+        for s in stats[1:]:
+            if not isinstance(s, dict) or list(s) != keys:
+                raise ValueError("merge_result_stats: result stats with different layouts")
+        return {k: merge_result_stats(*[s[k] for s in stats]) for k in keys}
+    if isinstance(first, list):
+        out: list = []
+        for s in stats:
+            out.extend(s)
+        return out
+    if isinstance(first, (int, float, np.integer, np.floating)):
+        return sum(stats)
+    raise TypeError(f"merge_result_stats: unexpected leaf {type(first).__name__}")
+
+
+def final_aps(result_stat, global_sort: bool = False) -> Dict[str, float]:
+    """``eval_final_results`` of ``opencood_radar.eval.ap`` -> ``{ap_30, ap_50, ap_70}`` as floats."""
+    res = _ap().eval_final_results(copy.deepcopy(result_stat), global_sort_detections=global_sort)
+    return {k: float(res[k]) for k in AP_KEYS}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# inference
+# ----------------------------------------------------------------------------------------------------------
+def build_eval_dataset(hypes: dict, split_dir: str):
+    """The fusion dataset in test mode over ``split_dir`` (OpenCOOD: ``validate_dir`` with ``train=False``)."""
+    from opencood_radar.registry import build_dataset
+
+    h = copy.deepcopy(hypes)
+    h["validate_dir"] = split_dir
+    h["test_dir"] = split_dir
+    return build_dataset(h, visualize=False, train=False)
+
+
+def _post_process(dataset, batch, out):
+    """(pred corners, scores, GT corners): the dataset's ``post_process`` returns either OpenCOOD's
+    ``(pred, score, gt)`` or ``(pred, score)``, the GT then coming from ``post_processor.generate_gt_bbx``."""
+    res = dataset.post_process(batch, {"ego": out})
+    if not isinstance(res, (tuple, list)) or len(res) not in (2, 3):
+        raise TypeError(f"{type(dataset).__name__}.post_process: expected (pred, score[, gt]), got {type(res).__name__}")
+    if len(res) == 3 and res[2] is not None:
+        return res[0], res[1], res[2]
+    return res[0], res[1], dataset.post_processor.generate_gt_bbx(batch)
+
+
+@torch.no_grad()
+def run_inference(model: torch.nn.Module, hypes: dict, split_dir: str, device="cpu", progress: bool = True,
+                  max_frames: Optional[int] = None, desc: str = "inference", timer: Optional[ForwardTimer] = None,
+                  amp: bool = False) -> Dict[str, Any]:
+    """Run ``model`` over ``split_dir`` frame by frame (batch size 1, ``collate_batch_test``).
+
+    Per frame: ``output = {'ego': model(batch['ego'])}``, ``dataset.post_process(batch, output)`` ->
+    pred corners (K, 8, 3), scores (K,) and GT corners (see :func:`_post_process`),
+    and ``calculate_tp_fp`` at IoU 0.3 / 0.5 / 0.7. Returns ``{result_stat, comm_rates, frames}``;
+    forward times go into ``timer``.
+    """
+    from tqdm import tqdm
+
+    from opencood_radar.train_utils import make_loader, to_device
+
+    ap = _ap()
+    device = torch.device(device)
+    dataset = build_eval_dataset(hypes, split_dir)
+    loader = make_loader(dataset, 1, train=False, collate="test")
+    stat = ap.new_result_stat()
+    comm: List[float] = []
+    timer = timer if timer is not None else ForwardTimer()
+    model.eval()
+    n = len(loader) if max_frames is None else min(len(loader), max_frames)
+    for i, batch in enumerate(tqdm(loader, total=n, desc=desc, disable=not progress, leave=False)):
+        if i >= n:
+            break
+        batch = to_device(batch, device)
+        with timer.measure(device):
+            with torch.autocast(device_type="cuda", dtype=torch.float16, enabled=bool(amp)):
+                out = model(batch["ego"])
+        pred_box, pred_score, gt_box = _post_process(dataset, batch, out)
+        for thr in IOU_THRESHOLDS:
+            ap.calculate_tp_fp(pred_box, pred_score, gt_box, stat, thr)
+        cr = out.get("comm_rate") if isinstance(out, dict) else None
+        if cr is not None:
+            comm.append(float(cr.detach().float().mean().item()) if torch.is_tensor(cr) else float(cr))
+    return {"result_stat": stat, "comm_rates": comm, "frames": n}
+
+
+def evaluate_split(model: torch.nn.Module, hypes: dict, split_dir: str, device="cpu", progress: bool = True,
+                   global_sort: bool = False, max_frames: Optional[int] = None, amp: bool = False) -> Dict[str, Any]:
+    """Evaluate one split folder: S, D and C when both densities exist, else C (and S or D if uniform).
+
+    Returns ``{"splits": {tag: {ap_30, ap_50, ap_70, frames}}, "comm_rate", "latency_ms", "frames",
+    "result_stats": {tag: result_stat}}`` (the raw stats let callers pool several sets).
+    """
+    timer = ForwardTimer()
+    with tempfile.TemporaryDirectory(prefix="ocr_views_") as tmp:
+        views = make_density_views(split_dir, tmp)
+        runs: Dict[str, Dict[str, Any]] = {}
+        if views:
+            for tag in ("S", "D"):
+                runs[tag] = run_inference(model, hypes, views[tag], device, progress, max_frames,
+                                          desc=f"inference {tag}", timer=timer, amp=amp)
+        else:
+            runs["C"] = run_inference(model, hypes, split_dir, device, progress, max_frames, timer=timer, amp=amp)
+    stats = {tag: r["result_stat"] for tag, r in runs.items()}
+    if views:
+        stats["C"] = merge_result_stats(stats["S"], stats["D"])
+    else:
+        tag = single_density(split_dir)
+        if tag:
+            stats[tag] = stats["C"]
+    frames = {tag: r["frames"] for tag, r in runs.items()}
+    if views:
+        frames["C"] = frames["S"] + frames["D"]
+    elif len(stats) > 1:
+        frames.update({t: frames["C"] for t in stats})
+    comm = [c for r in runs.values() for c in r["comm_rates"]]
+    splits = {}
+    for tag in ("S", "D", "C"):
+        if tag in stats:
+            splits[tag] = dict(final_aps(stats[tag], global_sort), frames=int(frames[tag]))
+    return {
+        "splits": splits,
+        "comm_rate": float(np.mean(comm)) if comm else 0.0,
+        "latency_ms": timer.mean_ms,
+        "frames": int(frames["C"]),
+        "result_stats": stats,
+    }
+
+
+def eval_record(result: Dict[str, Any], **meta) -> Dict[str, Any]:
+    """The ``eval.yaml`` content: top-level ``ap_30/ap_50/ap_70`` of the combined split (OpenCOOD's keys),
+    ``comm_rate`` (mean over frames), ``latency_ms`` (mean model forward), per-split APs and ``meta``."""
+    c = result["splits"]["C"]
+    rec: Dict[str, Any] = {k: round(float(c[k]), 6) for k in AP_KEYS}
+    rec["comm_rate"] = round(float(result["comm_rate"]), 6)
+    lat = float(result["latency_ms"])
+    rec["latency_ms"] = None if np.isnan(lat) else round(lat, 3)
+    rec["frames"] = int(result["frames"])
+    rec["splits"] = {t: {k: (round(float(v), 6) if k in AP_KEYS else int(v)) for k, v in s.items()}
+                     for t, s in result["splits"].items()}
+    rec.update(meta)
+    return rec
+
+
+def write_eval_yaml(path: str, record: Dict[str, Any]) -> None:
+    atomic_write_text(path, yaml.safe_dump(record, sort_keys=False))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# tables
+# ----------------------------------------------------------------------------------------------------------
+VARIANT_LABELS = {
+    "bm2cp_lc": "BM2CP (LiDAR-camera)",
+    "bm2cp_rc": "BM2CP-RC",
+    "bm2cp_rca": "BM2CP-RCA",
+    "where2comm_l": "Where2comm (LiDAR)",
+    "where2comm_lr": "Where2comm-LR",
+    "where2comm_lra": "Where2comm-LRA",
+    "bm2cp_rc_a": "RC + A",
+    "bm2cp_rc_vel_a": "RC + Vel + A",
+}
+VARIANT_MODALITY = {
+    "bm2cp_lc": "LiDAR-camera", "bm2cp_rc": "radar-camera", "bm2cp_rca": "radar-camera",
+    "where2comm_l": "LiDAR", "where2comm_lr": "LiDAR-radar", "where2comm_lra": "LiDAR-radar",
+    "bm2cp_rc_a": "radar-camera", "bm2cp_rc_vel_a": "radar-camera",
+}
+WEATHER_LABELS = {"clear": "Clear", "soft_rain": "Soft Rain", "heavy_rain": "Heavy Rain", "fog": "Fog",
+                  "fog_rain": "Fog+Rain"}
+# Table 5: (label, variant, Vel, A, Temp)
+ABLATION_ROWS = (
+    ("LC (LiDAR-camera baseline)", "bm2cp_lc", False, False, False),
+    ("RC (radar-camera)", "bm2cp_rc", False, False, False),
+    ("RC + A", "bm2cp_rc_a", False, True, False),
+    ("RC + Vel + A", "bm2cp_rc_vel_a", True, True, False),
+    ("RCA (Full Model)", "bm2cp_rca", True, True, True),
+)
+
+
+def label(variant: str) -> str:
+    return VARIANT_LABELS.get(variant, variant)
+
+
+def fmt_ap(v) -> str:
+    """Fraction -> percentage with two decimals; missing -> ``n/a``."""
+    if v is None or (isinstance(v, float) and np.isnan(v)):
+        return "n/a"
+    return f"{100.0 * float(v):.2f}"
+
+
+def fmt_ms(v) -> str:
+    if v is None or (isinstance(v, float) and np.isnan(v)):
+        return "n/a"
+    return f"{float(v):.1f}"
+
+
+class Table:
+    """A titled grid of strings, rendered as GitHub Markdown or CSV."""
+
+    def __init__(self, title: str, header: Sequence[str], rows: Sequence[Sequence[str]], note: str = ""):
+        self.title, self.header, self.rows, self.note = title, list(header), [list(r) for r in rows], note
+        for r in self.rows:
+            if len(r) != len(self.header):
+                raise ValueError(f"table {title!r}: row {r} has {len(r)} cells, header has {len(self.header)}")
+
+    def markdown(self) -> str:
+        out = [f"### {self.title}", ""]
+        out.append("| " + " | ".join(self.header) + " |")
+        out.append("|" + "|".join(["---"] + [":---:"] * (len(self.header) - 1)) + "|")
+        out += ["| " + " | ".join(r) + " |" for r in self.rows]
+        if self.note:
+            out += ["", self.note]
+        return "\n".join(out) + "\n"
+
+    def csv(self) -> str:
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(self.header)
+        w.writerows(self.rows)
+        return buf.getvalue()
+
+    def write(self, stem: str) -> List[str]:
+        """Write ``<stem>.md`` and ``<stem>.csv`` atomically; returns both paths."""
+        atomic_write_text(stem + ".md", self.markdown())
+        atomic_write_text(stem + ".csv", self.csv())
+        return [stem + ".md", stem + ".csv"]
+
+
+def table1(results: Dict[str, Dict[str, float]], variants: Sequence[str], note: str = "") -> Table:
+    """Table 1: clear test set, ``results[variant] = {ap_30, ap_50, ap_70}`` (combined split)."""
+    rows = [[label(v)] + [fmt_ap(results.get(v, {}).get(k)) for k in AP_KEYS] for v in variants]
+    return Table("Table 1: clear weather (OPV2V-R test split, combined)", ["Model Variant", "AP@0.3", "AP@0.5", "AP@0.7"],
+                 rows, note)
+
+
+def table3(results: Dict[str, Dict[str, Dict[str, float]]], variants: Sequence[str], weathers: Sequence[str],
+           note: str = "") -> Table:
+    """Table 3: zero-shot AP@0.5, ``results[variant][weather] = {"S": ap, "D": ap}`` -> cells ``S / D``."""
+    rows = []
+    for w in weathers:
+        row = [WEATHER_LABELS.get(w, w)]
+        for v in variants:
+            cell = results.get(v, {}).get(w, {})
+            row.append(f"{fmt_ap(cell.get('S'))} / {fmt_ap(cell.get('D'))}")
+        rows.append(row)
+    return Table("Table 3: zero-shot AP@0.5 on the Adver-City-R-like sets (S / D)",
+                 ["Weather"] + [f"{label(v)} S/D" for v in variants], rows, note)
+
+
+def table4(results: Dict[str, Dict[str, float]], variants: Sequence[str], note: str = "") -> Table:
+    """Table 4 (our variants): combined split AP@0.5 / AP@0.7 and mean model latency (ms)."""
+    rows = [[label(v), VARIANT_MODALITY.get(v, "?"), fmt_ap(results.get(v, {}).get("ap_50")),
+             fmt_ap(results.get(v, {}).get("ap_70")), fmt_ms(results.get(v, {}).get("latency_ms"))] for v in variants]
+    return Table("Table 4: Adver-City-R-like, combined split (all weathers pooled)",
+                 ["Method", "Modality", "AP@0.5", "AP@0.7", "Latency (ms)"], rows, note)
+
+
+def table5(results: Dict[str, float], note: str = "", flags: Optional[Dict[str, Sequence[bool]]] = None) -> Table:
+    """Table 5: ablation of the radar-camera pipeline, ``results[variant] = AP@0.5`` (rows of ABLATION_ROWS).
+
+    ``flags[variant] = (Vel, A, Temp)`` as read from the configs actually trained; rows without flags show
+    the paper's nominal marks."""
+    ck = lambda b: "x" if b else ""  # noqa: E731
+    flags = flags or {}
+    rows = []
+    for name, v, vel, a, temp in ABLATION_ROWS:
+        vel, a, temp = flags.get(v, (vel, a, temp))
+        rows.append([name, ck(vel), ck(a), ck(temp), fmt_ap(results.get(v))])
+    return Table("Table 5: ablation (AP@0.5, combined split, all weathers pooled)",
+                 ["Variant", "Vel", "A", "Temp", "AP@0.5"], rows, note)
+
+
+def table6(results: Dict[str, Dict[str, float]], variants: Sequence[Sequence[str]], note: str = "") -> Table:
+    """Table 6: TruckScenes PP family, ``results[name] = {clear, foggy, latency_ms}``; ``variants`` = (name, label)."""
+    rows = [[lab, fmt_ap(results.get(n, {}).get("clear")), fmt_ap(results.get(n, {}).get("foggy")),
+             fmt_ms(results.get(n, {}).get("latency_ms"))] for n, lab in variants]
+    return Table("Table 6: MAN TruckScenes (single vehicle, car, AP@0.5)",
+                 ["Model Variant", "Clear/Overcast", "Foggy", "Latency (ms)"], rows, note)

@@ -1,0 +1,58 @@
+"""``opencood-radar demo``: the README's one-command demo, built from ``reproduce``'s cached steps.
+
+On a fresh machine it simulates a small OPV2V-R-like dataset (sparse and dense scenarios), trains the tiny
+LiDAR-only (``where2comm_l``) and LiDAR-radar (``where2comm_lra``) models on clear weather, makes clear and
+fog copies of a held-out set with the LISA-style converter, evaluates both models zero-shot on them (S / D),
+prints the table and writes the figures. Rerunning continues where it stopped. The numbers are whatever
+this run measures on synthetic data with tiny CPU models; they are printed as measured.
+"""
+from __future__ import annotations
+
+import time
+
+from opencood_radar.eval import protocol
+from opencood_radar.tools import reproduce
+
+DEMO_VARIANTS = ["where2comm_l", "where2comm_lra"]
+DEMO_WEATHERS = ["clear", "fog"]
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--out", default="demo_out", help="output folder (default: %(default)s)")
+    parser.add_argument("--epochs", type=int, default=None, help="override the demo preset's epochs")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
+    parser.add_argument("--no_progress", action="store_true")
+
+
+def demo_table(summary: dict) -> protocol.Table:
+    """Clear vs fog AP@0.5 (S / D / C) per model, and the fog - clear change of C."""
+    rows = []
+    for v in DEMO_VARIANTS:
+        zs = summary["zero_shot"].get(v, {})
+        for w in DEMO_WEATHERS:
+            sp = zs.get(w, {}).get("splits", {})
+            rows.append([protocol.label(v), protocol.WEATHER_LABELS[w]] +
+                        [protocol.fmt_ap(sp.get(t, {}).get("ap_50")) for t in ("S", "D", "C")])
+        if all(w in zs for w in DEMO_WEATHERS):
+            d = zs["fog"]["splits"]["C"]["ap_50"] - zs["clear"]["splits"]["C"]["ap_50"]
+            rows.append([protocol.label(v), "Fog - Clear", "", "", f"{100.0 * d:+.2f}"])
+    return protocol.Table("Demo: zero-shot AP@0.5 (%) on the Adver-City-R-like clear and fog sets",
+                          ["Model", "Weather", "S", "D", "C"], rows,
+                          "tiny CPU models trained on synthetic clear-weather data; measured, not tuned")
+
+
+def run(args) -> int:
+    t0 = time.time()
+    plan = reproduce.Plan(preset="demo", out=args.out, variants=list(DEMO_VARIANTS), weathers=list(DEMO_WEATHERS),
+                          seed=args.seed, device=args.device, epochs=args.epochs, sweeps=False, figures=True,
+                          progress=not args.no_progress)
+    summary = reproduce.Reproduction(plan).run()
+    t = demo_table(summary)
+    t.write(f"{args.out}/tables/demo")
+    print(summary["tables"]["table1"].markdown())
+    print(t.markdown())
+    print("figures:", ", ".join(f for f in summary["files"] if f.endswith(".png")))
+    print(f"demo wall time {time.time() - t0:.1f} s (steps run {len(summary['steps_ran'])}, "
+          f"cached {len(summary['steps_cached'])})")
+    return 0

@@ -1,0 +1,71 @@
+"""``opencood-radar inference``: evaluate a trained run folder, write ``eval.yaml``.
+
+``eval.yaml`` holds OpenCOOD's ``ap_30, ap_50, ap_70`` (combined split), the mean ``comm_rate``, the mean
+model-only forward latency ``latency_ms`` and, per split present (S sparse, D dense, C combined), the three APs.
+"""
+from __future__ import annotations
+
+import os
+
+from opencood_radar import train_utils
+from opencood_radar.eval import protocol
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--model_dir", required=True, help="run folder with config.yaml and net_epoch<N>.pth")
+    parser.add_argument("--split", default="test", choices=("test", "validate", "train"),
+                        help="which split of the dataset (default: test)")
+    parser.add_argument("--data_dir", default=None, help="dataset root holding <split>/ (default: from config.yaml)")
+    parser.add_argument("--split_dir", default=None, help="evaluate exactly this folder of scenarios (overrides --split)")
+    parser.add_argument("--epoch", type=int, default=None, help="checkpoint to load (default: the latest)")
+    parser.add_argument("--wild", nargs="*", default=[], metavar="KEY=VALUE",
+                        help=f"override wild_setting keys ({', '.join(protocol.WILD_KEYS)})")
+    parser.add_argument("--global_sort", action="store_true", help="sort detections globally by score (OpenCOOD option)")
+    parser.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
+    parser.add_argument("--output", default=None, help="eval YAML path (default: <model_dir>/eval.yaml)")
+    parser.add_argument("--max_frames", type=int, default=None, help="evaluate only the first N frames (per split)")
+    parser.add_argument("--no_progress", action="store_true")
+
+
+def split_folder(hypes: dict, split: str, data_dir=None) -> str:
+    """The folder of ``split``: ``<data_dir>/<split>`` or the hypes' ``root_dir`` / ``validate_dir`` / ``test_dir``."""
+    if data_dir:
+        return os.path.join(data_dir, split)
+    key = {"train": "root_dir", "validate": "validate_dir", "test": "test_dir"}[split]
+    path = hypes.get(key) or (hypes.get("validate_dir") if split == "test" else None)
+    if not path:
+        raise ValueError(f"{hypes.get('__file__', 'config.yaml')}: {key}: no folder for split {split!r}; pass --data_dir")
+    return path
+
+
+def load_trained(model_dir: str, device, epoch=None):
+    """(hypes, model, epoch) of a run folder, model in eval mode on ``device``."""
+    from opencood_radar.config import load_hypes
+    from opencood_radar.registry import create_model
+
+    cfg = os.path.join(model_dir, "config.yaml")
+    if not os.path.isfile(cfg):
+        raise FileNotFoundError(f"{cfg}: not found (is --model_dir a run folder?)")
+    hypes = load_hypes(cfg)
+    model = create_model(hypes)
+    ep = train_utils.load_model_weights(model, model_dir, epoch, map_location="cpu")
+    return hypes, model.to(device).eval(), ep
+
+
+def run(args) -> int:
+    device = train_utils.resolve_device(args.device)
+    hypes, model, ep = load_trained(args.model_dir, device, args.epoch)
+    wild = protocol.parse_wild(args.wild)
+    hypes = protocol.apply_wild(hypes, wild)
+    split_dir = args.split_dir or split_folder(hypes, args.split, args.data_dir)
+    res = protocol.evaluate_split(model, hypes, split_dir, device, progress=not args.no_progress,
+                                  global_sort=args.global_sort, max_frames=args.max_frames)
+    rec = protocol.eval_record(res, split=args.split, split_dir=os.path.abspath(split_dir), epoch=ep, wild=wild,
+                               global_sort=bool(args.global_sort))
+    out = args.output or os.path.join(args.model_dir, "eval.yaml")
+    protocol.write_eval_yaml(out, rec)
+    for tag, s in rec["splits"].items():
+        print(f"{tag}: AP@0.3 {protocol.fmt_ap(s['ap_30'])}  AP@0.5 {protocol.fmt_ap(s['ap_50'])}  "
+              f"AP@0.7 {protocol.fmt_ap(s['ap_70'])}  ({s['frames']} frames)")
+    print(f"comm_rate {rec['comm_rate']:.4f}  latency {protocol.fmt_ms(rec['latency_ms'])} ms  -> {out}")
+    return 0

@@ -1,0 +1,604 @@
+"""``opencood-radar reproduce``: the paper's protocol (§4) end to end, every step cached.
+
+Steps (each writes its outputs and a ``done.json`` marker keyed by a hash of its configuration under
+``<out>/steps/<step>/``; a rerun skips finished steps and resumes a half-finished training):
+
+1. data: OPV2V-R (``--data_dir``) or, without it, a synthetic stand-in simulated here
+   (``<out>/data/opv2v_r/{train,validate,test}``, sparse and dense scenarios), plus a clear-weather
+   Adver-City-R-like source (``--adver_dir``, or a second simulated set with other seeds);
+2. weather: Adver-City-R-like copies per condition (clear, soft_rain, heavy_rain, fog, fog_rain) made by the
+   LISA-style converter (``opencood_radar.weather``: LiDAR and cameras degraded, radar untouched);
+3. train: each variant on clear data (``<out>/steps/train_<variant>/run``, an OpenCOOD run folder);
+4. eval: clear test split (Table 1) and zero-shot on every weather set, S / D / C (Tables 3, 4, 5);
+5. sweeps: pose error 0-0.6 deg/m and latency 0-600 ms on the fog_rain set (Fig. 6);
+6. tables (Markdown + CSV) and figures (PNG) under ``<out>/tables`` and ``<out>/figures``.
+
+Variants: ``hypes_yaml/<preset dir>/<variant>.yaml`` for the six paper variants; the ablation variants of
+Table 5 are derived from ``bm2cp_rca`` by the key overrides in :data:`ABLATIONS`.
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import os
+import pickle
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Callable, Dict, List, Optional, Tuple
+
+
+from opencood_radar import train_utils
+from opencood_radar.eval import protocol
+from opencood_radar.eval.sweeps import sweep_settings
+from opencood_radar.utils.atomic import atomic_path, atomic_write_text
+
+PAPER_VARIANTS = ("bm2cp_lc", "bm2cp_rc", "bm2cp_rca", "where2comm_l", "where2comm_lr", "where2comm_lra")
+# Table 5 ablation, derived from bm2cp_rca (dotted hypes key -> value). Temp = radar history frames with
+# Eq. (2) compensation; Vel = the velocity MLP of Eq. (5) in the radar PillarVFE.
+ABLATIONS: Dict[str, Dict[str, Any]] = {
+    "bm2cp_rc_vel_a": {"radar.history_frames": 0},
+    "bm2cp_rc_a": {"radar.history_frames": 0, "model.args.pc_params.pillar_vfe.use_velocity_mlp": False},
+}
+ABLATION_BASE = "bm2cp_rca"
+ALL_VARIANTS = PAPER_VARIANTS + tuple(ABLATIONS)
+WEATHERS = ("clear", "soft_rain", "heavy_rain", "fog", "fog_rain")
+SWEEP_SET = "fog_rain"  # the paper's "combined fog and heavy rain" set
+SWEEP_VARIANTS = ("bm2cp_rca", "where2comm_lra")
+TRUCKSCENES = (("pp_l", "PP-L (LiDAR-only)"), ("pp_lr", "PP-LR (LiDAR-radar)"), ("pp_lr_a", "PP-LR + A"),
+               ("pp_lr_a_vel", "PP-LR + A + Vel"), ("pp_lr_a_vel_temp", "PP-LR + A + Vel + Temp"))
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+@dataclass
+class SimSpec:
+    """Scenarios per density, frames per scenario and CAVs for one simulated split."""
+
+    sparse: int
+    dense: int
+    frames: int
+    cavs: int
+
+
+@dataclass
+class Preset:
+    hypes_dir: str
+    sim: Optional[Dict[str, SimSpec]]  # None: needs --data_dir
+    adver: Optional[SimSpec]
+    epochs: Optional[int]  # None: train_params.epoches of the YAML
+    pose_errors: Tuple[float, ...]
+    latencies_ms: Tuple[float, ...]
+    image_size: Tuple[int, int] = (96, 64)
+    max_eval_frames: Optional[int] = None
+    note: str = ""
+
+
+PRESETS: Dict[str, Preset] = {
+    # plumbing check (seconds to minutes): every file is produced, the numbers mean nothing
+    "tiny": Preset("hypes_yaml/tiny",
+                   {"train": SimSpec(1, 1, 3, 2), "validate": SimSpec(1, 0, 2, 2), "test": SimSpec(1, 1, 2, 2)},
+                   SimSpec(1, 1, 2, 2), 1, (0.0, 0.6), (0.0, 300.0),
+                   note="tiny preset: 1 epoch on 6 frames; a plumbing check, not a result"),
+    # what runs on a 2-core CPU in about 15-30 min
+    "small": Preset("hypes_yaml/tiny",
+                    {"train": SimSpec(2, 2, 5, 2), "validate": SimSpec(1, 0, 2, 2), "test": SimSpec(1, 1, 4, 2)},
+                    SimSpec(1, 1, 4, 2), 3, (0.0, 0.3, 0.6), (0.0, 300.0, 600.0),
+                    note="small preset: tiny CPU models, 3 epochs on 20 synthetic frames"),
+    # the demo's two models (where2comm_l / where2comm_lra), more data per model
+    "demo": Preset("hypes_yaml/tiny",
+                   {"train": SimSpec(3, 3, 8, 2), "validate": SimSpec(1, 0, 2, 2), "test": SimSpec(2, 2, 5, 2)},
+                   SimSpec(2, 2, 5, 2), 6, (0.0, 0.6), (0.0, 600.0),
+                   note="demo preset: tiny CPU models, 6 epochs on 48 synthetic frames"),
+    # the paper's settings (real OPV2V-R / Adver-City-R, a GPU); not run on a CPU
+    "paper": Preset("hypes_yaml/opv2v_r", None, None, None, (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6),
+                    (0.0, 100.0, 200.0, 300.0, 400.0, 500.0, 600.0), note="paper preset"),
+    "truckscenes": Preset("hypes_yaml/truckscenes", None, None, None, (), ()),
+}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# step cache
+# ----------------------------------------------------------------------------------------------------------
+def config_key(config: Any) -> str:
+    return hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+class Steps:
+    """``<root>/steps/<name>/done.json`` = {key, config, result, seconds}; a step runs unless its marker
+    exists with the same key. ``fn(step_dir, fresh)`` gets ``fresh=False`` when the folder holds a partial
+    run of the same configuration (so it may resume) and ``True`` after a changed configuration was wiped."""
+
+    def __init__(self, root: str, log=print):
+        self.root = os.path.join(root, "steps")
+        self.log = log
+        self.ran: List[str] = []
+        self.cached: List[str] = []
+        self.keys: Dict[str, str] = {}  # step -> config key (later steps put their inputs' keys in their config)
+
+    def dir(self, name: str) -> str:
+        return os.path.join(self.root, name)
+
+    def run(self, name: str, config: dict, fn: Callable[[str, bool], Any]) -> Any:
+        key = config_key(config)
+        self.keys[name] = key
+        d = self.dir(name)
+        marker = os.path.join(d, "done.json")
+        if os.path.isfile(marker):
+            with open(marker) as fh:
+                m = json.load(fh)
+            if m.get("key") == key:
+                self.cached.append(name)
+                return m["result"]
+        keyfile = os.path.join(d, "config_key")
+        fresh = True
+        if os.path.isdir(d):
+            same = os.path.isfile(keyfile) and open(keyfile).read().strip() == key
+            if same:
+                fresh = False
+            else:
+                shutil.rmtree(d)  # our own output of another configuration
+        os.makedirs(d, exist_ok=True)
+        atomic_write_text(keyfile, key)
+        t0 = time.time()
+        self.log(f"[step] {name} ...")
+        result = fn(d, fresh)
+        dt = time.time() - t0
+        atomic_write_text(marker, json.dumps({"key": key, "config": config, "result": result, "seconds": dt},
+                                             indent=1, default=str))
+        self.log(f"[step] {name} done in {dt:.1f} s")
+        self.ran.append(name)
+        return result
+
+
+# ----------------------------------------------------------------------------------------------------------
+# hypes of the variants
+# ----------------------------------------------------------------------------------------------------------
+def set_dotted(hypes: dict, dotted: str, value: Any, src: str = "hypes") -> None:
+    """Set an existing key ``a.b.c``; a path that does not exist is an error naming it."""
+    cur = hypes
+    parts = dotted.split(".")
+    for i, p in enumerate(parts):
+        if not isinstance(cur, dict) or p not in cur:
+            raise KeyError(f"{src}: {'.'.join(parts[:i + 1])}: key not found (ablation override {dotted!r})")
+        if i == len(parts) - 1:
+            cur[p] = value
+        else:
+            cur = cur[p]
+
+
+def variant_hypes(variant: str, hypes_dir: str) -> dict:
+    """Load ``<hypes_dir>/<variant>.yaml``, or derive an ablation variant from ``bm2cp_rca``."""
+    from opencood_radar.config import load_hypes
+
+    base = ABLATION_BASE if variant in ABLATIONS else variant
+    path = os.path.join(hypes_dir, f"{base}.yaml")
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: hypes YAML of variant {variant!r} not found")
+    hypes = load_hypes(path)
+    if variant in ABLATIONS:
+        for k, v in ABLATIONS[variant].items():
+            set_dotted(hypes, k, v, path)
+        hypes["name"] = f"{hypes['name']}__{variant}"
+    return hypes
+
+
+def _get(h: dict, dotted: str, default=None):
+    cur = h
+    for p in dotted.split("."):
+        if not isinstance(cur, dict) or p not in cur:
+            return default
+        cur = cur[p]
+    return cur
+
+
+def module_flags(hypes: dict) -> Tuple[bool, bool, bool]:
+    """(Vel, A, Temp) of a radar variant, read from its hypes: velocity MLP, attention section, radar history."""
+    mod = hypes.get("modality") or {}
+    if not mod.get("radar", False):
+        return False, False, False
+    args = _get(hypes, "model.args", {}) or {}
+    vel = bool(_get(args, "pc_params.pillar_vfe.use_velocity_mlp", False) or
+               _get(args, "radar_pillar.pillar_vfe.use_velocity_mlp", False))
+    att = args.get("attention") is not None
+    temp = int(_get(hypes, "radar.history_frames", 0) or 0) > 0
+    return vel, att, temp
+
+
+def uses_camera(hypes: dict) -> bool:
+    return bool((hypes.get("modality") or {}).get("camera", False))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# data
+# ----------------------------------------------------------------------------------------------------------
+def simulate_root(root: str, specs: Dict[str, SimSpec], seed: int, image_size, cameras: bool, progress: bool) -> None:
+    """Simulate ``<root>/<split>/{sparse,dense}_scene_XXXX`` (sparse and dense scenarios in one split)."""
+    from opencood_radar.sim import generate
+
+    stage = root + ".stage"
+    if os.path.isdir(stage):
+        shutil.rmtree(stage)
+    if os.path.isdir(root):
+        shutil.rmtree(root)
+    for si, (split, spec) in enumerate(specs.items()):
+        os.makedirs(os.path.join(root, split), exist_ok=True)
+        for di, density in enumerate(("sparse", "dense")):
+            n = getattr(spec, density)
+            if n <= 0:
+                continue
+            sroot = os.path.join(stage, density)
+            generate(sroot, split=split, scenarios=n, frames=spec.frames, cavs=spec.cavs, density=density,
+                     seed=seed * 100 + di, image_size=tuple(image_size), cameras=cameras, progress=progress)
+            for scen in sorted(os.listdir(os.path.join(sroot, split))):
+                os.rename(os.path.join(sroot, split, scen), os.path.join(root, split, f"{density}_{scen}"))
+    shutil.rmtree(stage, ignore_errors=True)
+
+
+def convert_weather(src: str, dst: str, condition: str, seed: int, progress: bool, fresh: bool) -> dict:
+    from opencood_radar.weather.convert import convert_dataset
+
+    if fresh and os.path.isdir(dst):
+        shutil.rmtree(dst)
+    s = convert_dataset(src, dst, condition, seed=seed, workers=1, link=True, progress=progress)
+    if s.failed or s.stopped_early:
+        raise RuntimeError(f"weather {condition}: {len(s.failed)} frame(s) failed: {dict(list(s.failed.items())[:3])}")
+    lid = s.lidar
+    return {"frames": s.total, "lidar_kept_pct": 100.0 * lid["kept"] / lid["points_in"] if lid["points_in"] else None}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the pipeline
+# ----------------------------------------------------------------------------------------------------------
+@dataclass
+class Plan:
+    preset: str
+    out: str
+    variants: List[str]
+    weathers: List[str] = field(default_factory=lambda: list(WEATHERS))
+    data_dir: Optional[str] = None
+    adver_dir: Optional[str] = None
+    seed: int = 0
+    device: str = "cpu"
+    epochs: Optional[int] = None
+    sweeps: bool = True
+    figures: bool = True
+    progress: bool = True
+    title: str = ""
+
+
+class Reproduction:
+    def __init__(self, plan: Plan, log=print):
+        if plan.preset not in PRESETS:
+            raise ValueError(f"--preset: unknown {plan.preset!r}; known: {', '.join(PRESETS)}")
+        bad = [v for v in plan.variants if v not in ALL_VARIANTS]
+        if bad:
+            raise ValueError(f"--variants: unknown {bad}; known: {', '.join(ALL_VARIANTS)}")
+        badw = [w for w in plan.weathers if w not in WEATHERS]
+        if badw:
+            raise ValueError(f"--weathers: unknown {badw}; known: {', '.join(WEATHERS)}")
+        self.plan, self.log = plan, log
+        self.preset = PRESETS[plan.preset]
+        if self.preset.sim is None and not plan.data_dir:
+            raise ValueError(f"--preset {plan.preset} runs on the real datasets: give --data_dir (OPV2V-R root)")
+        self.hypes_dir = self.preset.hypes_dir if os.path.isabs(self.preset.hypes_dir) else \
+            os.path.join(REPO, self.preset.hypes_dir)
+        self.steps = Steps(plan.out, log)
+        self.device = train_utils.resolve_device(plan.device)
+        self.hypes = {v: variant_hypes(v, self.hypes_dir) for v in plan.variants}
+        self._models: Dict[str, Any] = {}
+        self.timing: Dict[str, float] = {}
+
+    # ---------------------------------------------------------------- data
+    def data(self) -> Tuple[str, str]:
+        """(OPV2V-R root with train/validate/test, clear Adver-City-R-like source root with test/)."""
+        p, pre = self.plan, self.preset
+        cameras = any(uses_camera(h) for h in self.hypes.values())
+        if p.data_dir:
+            opv2v = p.data_dir
+        else:
+            cfg = {"sim": {k: asdict(v) for k, v in pre.sim.items()}, "seed": p.seed, "image": pre.image_size,
+                   "cameras": cameras}
+            d = self.steps.dir("data_opv2v_r")
+            self.steps.run("data_opv2v_r", cfg, lambda sd, fresh: simulate_root(
+                os.path.join(sd, "opv2v_r"), pre.sim, p.seed, pre.image_size, cameras, p.progress) or {})
+            opv2v = os.path.join(d, "opv2v_r")
+        if p.adver_dir:
+            adver = p.adver_dir
+        elif pre.adver is not None and not p.data_dir:
+            cfg = {"sim": asdict(pre.adver), "seed": p.seed + 1, "image": pre.image_size, "cameras": cameras}
+            d = self.steps.dir("data_adver_src")
+            self.steps.run("data_adver_src", cfg, lambda sd, fresh: simulate_root(
+                os.path.join(sd, "adver_src"), {"test": pre.adver}, p.seed + 1, pre.image_size, cameras,
+                p.progress) or {})
+            adver = os.path.join(d, "adver_src")
+        else:
+            adver = opv2v  # the test split of the given dataset, degraded by the converter
+        return opv2v, adver
+
+    def weather_sets(self, adver_src: str) -> Dict[str, str]:
+        """{condition: split folder of the converted test set}."""
+        out = {}
+        for w in self.plan.weathers:
+            name = f"weather_{w}"
+            dst = os.path.join(self.steps.dir(name), "data")
+            cfg = {"src": os.path.abspath(adver_src), "src_key": self.steps.keys.get("data_adver_src"),
+                   "condition": w, "seed": self.plan.seed}
+            # convert the whole root when it holds only test/ (the converter's state folder then stays out of
+            # the split), else just its test split
+            only_test = [n for n in os.listdir(adver_src) if not n.startswith(".")] == ["test"]
+            src, dd = (adver_src, dst) if only_test else (os.path.join(adver_src, "test"), os.path.join(dst, "test"))
+            self.steps.run(name, cfg, lambda sd, fresh, w=w, src=src, dd=dd: convert_weather(
+                src, dd, w, self.plan.seed, self.plan.progress, fresh))
+            out[w] = os.path.join(dst, "test")
+        return out
+
+    # ---------------------------------------------------------------- train / eval
+    def train(self, variant: str, opv2v: str) -> str:
+        h = train_utils.override_data_dirs(self.hypes[variant], opv2v)
+        epochs = self.plan.epochs or self.preset.epochs
+        name = f"train_{variant}"
+        run_dir = os.path.join(self.steps.dir(name), "run")
+        cfg = {"hypes": train_utils._plain(h), "epochs": epochs, "seed": self.plan.seed, "device": self.device.type,
+               "data_key": self.steps.keys.get("data_opv2v_r")}
+
+        def fn(sd, fresh):
+            os.makedirs(run_dir, exist_ok=True)
+            t0 = time.time()
+            train_utils.train(h, model_dir=run_dir, epochs=epochs, seed=self.plan.seed, device=str(self.device),
+                              progress=self.plan.progress, log=self.log)
+            return {"run_dir": run_dir, "epochs": train_utils.find_last_checkpoint(run_dir),
+                    "train_seconds": time.time() - t0}
+
+        res = self.steps.run(name, cfg, fn)
+        self.timing[name] = res.get("train_seconds", 0.0)
+        return run_dir
+
+    def model(self, variant: str, run_dir: str):
+        if variant not in self._models:
+            from opencood_radar.tools.inference import load_trained
+
+            hypes, model, ep = load_trained(run_dir, self.device)
+            self._models[variant] = (hypes, model)
+        return self._models[variant]
+
+    def evaluate(self, variant: str, run_dir: str, set_name: str, split_dir: str,
+                 wild: Optional[dict] = None, step_name: Optional[str] = None) -> dict:
+        """Cached evaluation; the result holds the eval record, the raw stats live in ``stats.pkl``."""
+        name = step_name or f"eval_{variant}_{set_name}"
+        cfg = {"run": run_dir, "train_key": self.steps.keys.get(f"train_{variant}"),
+               "ckpt": train_utils.find_last_checkpoint(run_dir), "split": os.path.abspath(split_dir),
+               "data_keys": [self.steps.keys.get(k) for k in ("data_opv2v_r", "data_adver_src")] +
+               [self.steps.keys.get(f"weather_{set_name[6:]}") if set_name.startswith("adver_") else None],
+               "wild": wild or {}, "max_frames": self.preset.max_eval_frames}
+
+        def fn(sd, fresh):
+            hypes, model = self.model(variant, run_dir)
+            h = protocol.apply_wild(hypes, wild or {})
+            res = protocol.evaluate_split(model, h, split_dir, self.device, progress=self.plan.progress,
+                                          max_frames=self.preset.max_eval_frames)
+            with atomic_path(os.path.join(sd, "stats.pkl")) as tmp:
+                with open(tmp, "wb") as fh:
+                    pickle.dump(res["result_stats"], fh)
+            rec = protocol.eval_record(res, variant=variant, set=set_name, wild=wild or {})
+            protocol.write_eval_yaml(os.path.join(sd, "eval.yaml"), rec)
+            return rec
+
+        rec = self.steps.run(name, cfg, fn)
+        rec = dict(rec)
+        rec["_stats"] = os.path.join(self.steps.dir(name), "stats.pkl")
+        return rec
+
+    # ---------------------------------------------------------------- everything
+    def run(self) -> Dict[str, Any]:
+        t_start = time.time()
+        p = self.plan
+        tables_dir, fig_dir = os.path.join(p.out, "tables"), os.path.join(p.out, "figures")
+        os.makedirs(tables_dir, exist_ok=True)
+        os.makedirs(fig_dir, exist_ok=True)
+        opv2v, adver_src = self.data()
+        wsets = self.weather_sets(adver_src)
+        runs = {v: self.train(v, opv2v) for v in p.variants}
+        clear = {v: self.evaluate(v, runs[v], "opv2v_test", os.path.join(opv2v, "test")) for v in p.variants}
+        zero = {v: {w: self.evaluate(v, runs[v], f"adver_{w}", wsets[w]) for w in p.weathers} for v in p.variants}
+
+        # ---- tables
+        paper_vars = [v for v in PAPER_VARIANTS if v in p.variants]
+        note = self.preset.note + (" (synthetic stand-in data)" if not p.data_dir else "")
+        t1 = protocol.table1({v: clear[v] for v in paper_vars}, paper_vars, note)
+        t3_res = {v: {w: {t: zero[v][w]["splits"].get(t, {}).get("ap_50") for t in ("S", "D")} for w in p.weathers}
+                  for v in paper_vars}
+        t3 = protocol.table3(t3_res, paper_vars, p.weathers, note)
+        pooled = {v: self.pooled(zero[v]) for v in p.variants}
+        t4 = protocol.table4(pooled, paper_vars, note + "; pooled = every weather set's S and D frames together; "
+                                                      "latency = mean model forward on this machine")
+        t5_res = {v: pooled[v]["ap_50"] for v in p.variants}
+        flags = {v: module_flags(self.hypes[v]) for v in p.variants}
+        t5 = protocol.table5(t5_res, note + "; Vel / A / Temp marks of the rows trained here are read from their "
+                             "configs (velocity MLP, attention section, radar.history_frames > 0)", flags=flags)
+        tables = {"table1": t1, "table3": t3, "table4": t4, "table5": t5}
+        files = []
+        for k, t in tables.items():
+            files += t.write(os.path.join(tables_dir, k))
+        # ---- sweeps + figures
+        sweep = {}
+        if p.sweeps and SWEEP_SET in wsets:
+            sv = [v for v in SWEEP_VARIANTS if v in p.variants] or p.variants[:2]
+            for kind, values in (("pose", self.preset.pose_errors), ("latency", self.preset.latencies_ms)):
+                sweep[kind] = {}
+                for v in sv:
+                    curve = {}
+                    for val, wild in sweep_settings(kind, values).items():
+                        rec = self.evaluate(v, runs[v], f"adver_{SWEEP_SET}", wsets[SWEEP_SET], wild,
+                                            step_name=f"sweep_{v}_{kind}_{val:g}")
+                        curve[val] = rec["ap_50"]
+                    sweep[kind][v] = curve
+            st = self.sweep_table(sweep)
+            files += st.write(os.path.join(tables_dir, "fig6_sweeps"))
+            tables["fig6_sweeps"] = st
+        if p.figures:
+            files += self.figures(fig_dir, opv2v, wsets, runs, sweep, t3_res)
+        all_md = "\n".join(t.markdown() for t in tables.values())
+        atomic_write_text(os.path.join(tables_dir, "all_tables.md"), all_md)
+        wall = time.time() - t_start
+        summary = {"tables": tables, "files": files, "wall_seconds": wall, "steps_ran": list(self.steps.ran),
+                   "steps_cached": list(self.steps.cached), "clear": clear, "zero_shot": zero, "pooled": pooled,
+                   "sweeps": sweep, "markdown": all_md}
+        return summary
+
+    @staticmethod
+    def _flagstr(f):
+        return "".join(n for n, b in zip(("Vel", "A", "Temp"), f) if b) or "none"
+
+    def pooled(self, per_weather: Dict[str, dict]) -> Dict[str, float]:
+        """AP of the combined split pooled over the weather sets (frames concatenated) + mean latency."""
+        stats = []
+        lats = []
+        for w, rec in per_weather.items():
+            with open(rec["_stats"], "rb") as fh:
+                stats.append(pickle.load(fh)["C"])
+            if rec.get("latency_ms") is not None:
+                lats.append(rec["latency_ms"])
+        aps = protocol.final_aps(protocol.merge_result_stats(*stats))
+        aps["latency_ms"] = sum(lats) / len(lats) if lats else None
+        return aps
+
+    def sweep_table(self, sweep: dict) -> protocol.Table:
+        rows = []
+        for kind, unit in (("pose", "deg/m"), ("latency", "ms")):
+            for v, curve in sweep.get(kind, {}).items():
+                for val in sorted(curve):
+                    rows.append([protocol.label(v), kind, f"{val:g} {unit}", protocol.fmt_ap(curve[val])])
+        return protocol.Table(f"Fig. 6 data: AP@0.5 on the {SWEEP_SET} set (combined split)",
+                              ["Model", "sweep", "setting", "AP@0.5"], rows, self.preset.note)
+
+    def figures(self, fig_dir, opv2v, wsets, runs, sweep, t3_res) -> List[str]:
+        from opencood_radar.eval import figures as F
+
+        files = []
+        fog = "fog" if "fog" in wsets else ("fog_rain" if "fog_rain" in wsets else None)
+        if "clear" in wsets and fog:
+            files.append(F.fig_lidar_radar_weather(wsets["clear"], wsets[fog],
+                                                   os.path.join(fig_dir, "fig1_lidar_radar_fog.png")))
+        radar_v = next((v for v in ("where2comm_lra", "bm2cp_rca", "where2comm_lr", "bm2cp_rc") if v in self.hypes), None)
+        rh = self.hypes[radar_v] if radar_v else variant_hypes("where2comm_lra", self.hypes_dir)
+        rh = train_utils.override_data_dirs(rh, opv2v)
+        files.append(F.fig_radar_history(rh, os.path.join(opv2v, "test"), os.path.join(fig_dir, "fig3_radar_history.png"),
+                                         history_frames=max(int(_get(rh, "radar.history_frames", 3) or 3), 1)))
+        if radar_v:
+            hypes, model = self.model(radar_v, runs[radar_v])
+            files.append(F.fig_doppler_attention(model, hypes, wsets.get(fog, os.path.join(opv2v, "test")),
+                                                 os.path.join(fig_dir, "fig5_doppler_attention.png"), self.device))
+        if sweep:
+            files.append(F.fig_robustness(sweep.get("pose", {}), sweep.get("latency", {}),
+                                          os.path.join(fig_dir, "fig6_robustness.png"), protocol.VARIANT_LABELS,
+                                          f"Robustness on the {SWEEP_SET} set ({self.plan.preset} preset)"))
+        bars = {v: {protocol.WEATHER_LABELS[w]: zero_c for w, zero_c in
+                    ((w, (t3_res.get(v, {}).get(w, {}) or {}).get("S")) for w in self.plan.weathers) if zero_c is not None}
+                for v in t3_res}
+        if any(bars.values()):
+            files.append(F.fig_bars(bars, os.path.join(fig_dir, "zero_shot_bars.png"), protocol.VARIANT_LABELS,
+                                    title="Zero-shot AP@0.5, sparse split"))
+        return files
+
+
+# ----------------------------------------------------------------------------------------------------------
+# TruckScenes (Table 6)
+# ----------------------------------------------------------------------------------------------------------
+def run_truckscenes(args, log=print) -> int:
+    """Train the PP family of ``hypes_yaml/truckscenes`` on ``<data_dir>/train`` and evaluate on
+    ``<data_dir>/test_clear`` (clear/overcast) and ``<data_dir>/test_fog`` (foggy); skip with a message
+    when the data or the dataset class named by ``fusion.core_method`` is unavailable."""
+    from opencood_radar.registry import DATASETS, build_dataset
+
+    if not args.data_dir or not os.path.isdir(args.data_dir):
+        log(f"Table 6 skipped: --preset truckscenes needs --data_dir with the prepared MAN TruckScenes data "
+            f"(got {args.data_dir!r})")
+        return 0
+    hdir = os.path.join(REPO, PRESETS["truckscenes"].hypes_dir)
+    steps = Steps(args.out, log)
+    device = train_utils.resolve_device(args.device)
+    results: Dict[str, Dict[str, float]] = {}
+    from opencood_radar.config import load_hypes
+
+    for name, _ in TRUCKSCENES:
+        h = load_hypes(os.path.join(hdir, f"{name}.yaml"))
+        core = h["fusion"]["core_method"]
+        if core not in DATASETS:
+            log(f"Table 6 skipped: dataset class {core!r} (fusion.core_method of {name}.yaml) is not registered; "
+                f"registered: {', '.join(DATASETS.names())}")
+            return 0
+        h = copy.deepcopy(h)
+        h["root_dir"] = os.path.join(args.data_dir, "train")
+        h["validate_dir"] = os.path.join(args.data_dir, "validate")
+        try:
+            build_dataset(h, train=True)
+        except Exception as exc:  # noqa: BLE001 - report and skip, as asked
+            log(f"Table 6 skipped: {core} cannot read {h['root_dir']}: {exc}")
+            return 0
+        run_dir = os.path.join(steps.dir(f"ts_train_{name}"), "run")
+        steps.run(f"ts_train_{name}", {"hypes": train_utils._plain(h), "epochs": args.epochs, "seed": args.seed},
+                  lambda sd, fresh: (os.makedirs(run_dir, exist_ok=True), train_utils.train(
+                      h, model_dir=run_dir, epochs=args.epochs, seed=args.seed, device=str(device),
+                      progress=not args.no_progress, log=log))[-1])
+        from opencood_radar.tools.inference import load_trained
+
+        hy, model, _ = load_trained(run_dir, device)
+        row = {}
+        for key, sub in (("clear", "test_clear"), ("foggy", "test_fog")):
+            sdir = os.path.join(args.data_dir, sub)
+            if not os.path.isdir(sdir):
+                log(f"Table 6: {sdir} missing, {key} left empty")
+                continue
+            res = steps.run(f"ts_eval_{name}_{key}", {"run": run_dir, "split": sdir}, lambda sd, fresh, sdir=sdir: (
+                protocol.eval_record(protocol.evaluate_split(model, hy, sdir, device, progress=not args.no_progress))))
+            row[key] = res["ap_50"]
+            row["latency_ms"] = res["latency_ms"]
+        results[name] = row
+    t6 = protocol.table6(results, TRUCKSCENES)
+    t6.write(os.path.join(args.out, "tables", "table6"))
+    print(t6.markdown())
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------------------
+# CLI
+# ----------------------------------------------------------------------------------------------------------
+def add_arguments(parser) -> None:
+    parser.add_argument("--preset", default="tiny", choices=list(PRESETS), help="tiny | small | demo | paper | truckscenes")
+    parser.add_argument("--data_dir", default=None, help="OPV2V-R root (train/ validate/ test/); default: simulate a stand-in")
+    parser.add_argument("--adver_dir", default=None,
+                        help="clear-weather Adver-City-R root with test/ (default: a simulated set, or --data_dir's test)")
+    parser.add_argument("--out", default="reproduce_out", help="output folder (default: %(default)s)")
+    parser.add_argument("--variants", nargs="+", default=list(ALL_VARIANTS), help=f"subset of {', '.join(ALL_VARIANTS)}")
+    parser.add_argument("--weathers", nargs="+", default=list(WEATHERS), help=f"subset of {', '.join(WEATHERS)}")
+    parser.add_argument("--epochs", type=int, default=None, help="override the preset's epochs")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
+    parser.add_argument("--no_sweeps", action="store_true", help="skip the Fig. 6 robustness sweeps")
+    parser.add_argument("--no_figures", action="store_true")
+    parser.add_argument("--no_progress", action="store_true")
+
+
+def plan_from_args(args) -> Plan:
+    return Plan(preset=args.preset, out=args.out, variants=list(dict.fromkeys(args.variants)),
+                weathers=list(dict.fromkeys(args.weathers)), data_dir=args.data_dir, adver_dir=args.adver_dir,
+                seed=args.seed, device=args.device, epochs=args.epochs, sweeps=not args.no_sweeps,
+                figures=not args.no_figures, progress=not args.no_progress)
+
+
+def run(args) -> int:
+    if args.preset == "truckscenes":
+        return run_truckscenes(args)
+    t0 = time.time()
+    try:
+        rep = Reproduction(plan_from_args(args))
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"opencood-radar reproduce: {exc}", file=sys.stderr)
+        return 2
+    summary = rep.run()
+    print(summary["markdown"])
+    print(f"files: {len(summary['files'])} under {args.out}/tables and {args.out}/figures; steps run "
+          f"{len(summary['steps_ran'])}, cached {len(summary['steps_cached'])}; wall time {time.time() - t0:.1f} s")
+    return 0

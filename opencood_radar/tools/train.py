@@ -1,0 +1,57 @@
+"""``opencood-radar train``: train a model from a hypes YAML (OpenCOOD-style run folder, resume, torchrun).
+
+Examples::
+
+    opencood-radar train --hypes_yaml hypes_yaml/tiny/where2comm_lra.yaml --data_dir data/opv2v_r
+    opencood-radar train --hypes_yaml X.yaml --model_dir opencood_radar_logs/run_2026_...   # resume
+    torchrun --nproc_per_node 2 -m opencood_radar train --hypes_yaml X.yaml --device cpu      # gloo / NCCL
+"""
+from __future__ import annotations
+
+import os
+
+from opencood_radar import train_utils
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--hypes_yaml", "-y", default=None,
+                        help="hypes YAML; optional with --model_dir (then <model_dir>/config.yaml is used)")
+    parser.add_argument("--model_dir", default=None, help="resume: continue the run in this folder from its latest checkpoint")
+    parser.add_argument("--data_dir", default=None, help="dataset root with train/ validate/ test/ (overrides root_dir, validate_dir, test_dir)")
+    parser.add_argument("--logs_dir", default=train_utils.DEFAULT_LOGS_DIR, help="where new run folders go (default: %(default)s)")
+    parser.add_argument("--epochs", type=int, default=None, help="total epochs (overrides train_params.epoches)")
+    parser.add_argument("--seed", type=int, default=None, help="random seed (default: train_params.seed or 0)")
+    parser.add_argument("--amp", action="store_true", help="mixed precision (CUDA only)")
+    parser.add_argument("--device", default=None, help="cpu | cuda | cuda:K (default: cuda when available)")
+    parser.add_argument("--num_workers", type=int, default=0, help="DataLoader workers (default: 0)")
+    parser.add_argument("--no_progress", action="store_true", help="no tqdm bars")
+
+
+def load_hypes_for(hypes_yaml, model_dir):
+    """Hypes from ``--hypes_yaml``, or from ``<model_dir>/config.yaml`` when only a model_dir is given."""
+    from opencood_radar.config import load_hypes
+
+    path = hypes_yaml or (os.path.join(model_dir, "config.yaml") if model_dir else None)
+    if path is None:
+        raise ValueError("give --hypes_yaml (or --model_dir to resume)")
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: hypes YAML not found")
+    return load_hypes(path)
+
+
+def run(args) -> int:
+    import sys
+
+    try:
+        hypes = load_hypes_for(args.hypes_yaml, args.model_dir)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"opencood-radar train: {exc}", file=sys.stderr)
+        return 2
+    hypes = train_utils.override_data_dirs(hypes, args.data_dir)
+    run_dir = train_utils.train(hypes, model_dir=args.model_dir, logs_dir=args.logs_dir, epochs=args.epochs,
+                                seed=args.seed, amp=args.amp, device=args.device, num_workers=args.num_workers,
+                                progress=not args.no_progress)
+    rank, _, _ = train_utils.dist_env()
+    if rank == 0:
+        print(f"run folder: {run_dir}")
+    return 0

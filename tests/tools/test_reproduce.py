@@ -1,0 +1,118 @@
+"""reproduce: step cache, ablation derivation, and (slow) the tiny preset end to end; a real tiny model learns."""
+import json
+import os
+
+import pytest
+
+from opencood_radar.tools import reproduce as R
+
+TINY = os.path.join(R.REPO, "hypes_yaml", "tiny")
+
+
+def test_steps_cache_reruns_only_on_changed_config(tmp_path):
+    calls = []
+    steps = R.Steps(str(tmp_path), log=lambda *_: None)
+    fn = lambda d, fresh: calls.append(fresh) or {"n": len(calls)}  # noqa: E731
+    assert steps.run("a", {"x": 1}, fn) == {"n": 1}
+    assert steps.run("a", {"x": 1}, fn) == {"n": 1} and calls == [True]
+    assert steps.cached == ["a"]
+    assert steps.run("a", {"x": 2}, fn) == {"n": 2} and calls == [True, True]
+    with open(tmp_path / "steps" / "a" / "done.json") as fh:
+        assert json.load(fh)["config"] == {"x": 2}
+
+
+def test_interrupted_step_resumes_same_config(tmp_path):
+    steps = R.Steps(str(tmp_path), log=lambda *_: None)
+
+    def boom(d, fresh):
+        open(os.path.join(d, "partial"), "w").close()
+        raise RuntimeError("interrupted")
+
+    with pytest.raises(RuntimeError):
+        steps.run("t", {"k": 1}, boom)
+    seen = []
+    steps.run("t", {"k": 1}, lambda d, fresh: seen.append((fresh, os.path.exists(os.path.join(d, "partial")))) or 1)
+    assert seen == [(False, True)]  # same config: the partial output is kept for resuming
+    seen.clear()
+    with pytest.raises(RuntimeError):
+        steps.run("u", {"k": 1}, boom)
+    steps.run("u", {"k": 2}, lambda d, fresh: seen.append((fresh, os.path.exists(os.path.join(d, "partial")))) or 1)
+    assert seen == [(True, False)]  # other config: wiped
+
+
+def test_ablation_variants_derive_from_rca():
+    rca = R.variant_hypes("bm2cp_rca", TINY)
+    a = R.variant_hypes("bm2cp_rc_a", TINY)
+    va = R.variant_hypes("bm2cp_rc_vel_a", TINY)
+    assert R.module_flags(rca) == (True, True, True)
+    assert R.module_flags(va) == (True, True, False)
+    assert R.module_flags(a) == (False, True, False)
+    assert a["radar"]["history_frames"] == 0 and a["name"].endswith("__bm2cp_rc_a")
+    assert a["model"]["args"]["pc_params"]["pillar_vfe"]["use_velocity_mlp"] is False
+    assert R.module_flags(R.variant_hypes("where2comm_l", TINY)) == (False, False, False)
+
+
+def test_set_dotted_names_missing_key():
+    with pytest.raises(KeyError, match="model.argz: key not found"):
+        R.set_dotted({"model": {"args": {}}}, "model.argz.x", 1, "f.yaml")
+
+
+def test_bad_variant_is_listed(tmp_path):
+    with pytest.raises(ValueError, match="unknown \\['where2comm_x'\\].*where2comm_lra"):
+        R.Reproduction(R.Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_x"]))
+    with pytest.raises(ValueError, match="needs|give --data_dir"):
+        R.Reproduction(R.Plan(preset="paper", out=str(tmp_path), variants=["where2comm_l"]))
+
+
+@pytest.mark.slow
+def test_reproduce_tiny_writes_every_table_and_figure(tmp_path, capsys):
+    from opencood_radar.tools.cli import main
+
+    argv = ["reproduce", "--preset", "tiny", "--out", str(tmp_path), "--device", "cpu", "--no_progress",
+            "--variants", "where2comm_l", "where2comm_lra", "bm2cp_rc_a", "--weathers", "clear", "fog", "fog_rain"]
+    assert main(argv) == 0
+    for t in ("table1", "table3", "table4", "table5", "fig6_sweeps"):
+        for ext in ("md", "csv"):
+            assert os.path.getsize(tmp_path / "tables" / f"{t}.{ext}") > 0
+    for f in ("fig1_lidar_radar_fog", "fig3_radar_history", "fig5_doppler_attention", "fig6_robustness"):
+        with open(tmp_path / "figures" / f"{f}.png", "rb") as fh:
+            assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
+    t5 = (tmp_path / "tables" / "table5.md").read_text()
+    assert "| RC + A |  | x |  | n/a |" not in t5  # trained here, so a number
+    out = capsys.readouterr().out
+    assert "Table 3" in out
+    # a rerun finds every step cached
+    assert main(argv) == 0
+    assert "steps run 0," in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_tiny_where2comm_learns_on_clear_synthetic_data(tiny_opv2v, tmp_path, capsys):
+    """CLI train (10 epochs on the 4-frame tiny set) then CLI inference on its test split: AP@0.5 > 0."""
+    import yaml
+
+    from opencood_radar.tools.cli import main
+
+    assert main(["train", "--hypes_yaml", os.path.join(TINY, "where2comm_l.yaml"), "--data_dir", str(tiny_opv2v),
+                 "--epochs", "10", "--device", "cpu", "--logs_dir", str(tmp_path), "--no_progress"]) == 0
+    (run,) = [tmp_path / d for d in os.listdir(tmp_path)]
+    assert os.path.isfile(run / "net_epoch10.pth") and os.path.isfile(run / "config.yaml")
+    assert main(["inference", "--model_dir", str(run), "--data_dir", str(tiny_opv2v), "--device", "cpu",
+                 "--no_progress"]) == 0
+    rec = yaml.safe_load((run / "eval.yaml").read_text())
+    assert {"ap_30", "ap_50", "ap_70", "comm_rate", "latency_ms"} <= set(rec)
+    assert rec["ap_50"] > 0.0
+    print(capsys.readouterr().out)
+
+
+def test_truckscenes_skips_with_a_message(tmp_path, capsys):
+    from opencood_radar.tools.cli import main
+
+    assert main(["reproduce", "--preset", "truckscenes", "--out", str(tmp_path / "o"), "--device", "cpu"]) == 0
+    assert "Table 6 skipped: --preset truckscenes needs --data_dir" in capsys.readouterr().out
+    (tmp_path / "ts" / "train").mkdir(parents=True)
+    assert main(["reproduce", "--preset", "truckscenes", "--data_dir", str(tmp_path / "ts"), "--out",
+                 str(tmp_path / "o"), "--device", "cpu"]) == 0
+    out = capsys.readouterr().out
+    assert "Table 6 skipped:" in out and "cannot read" in out
+    assert not (tmp_path / "o" / "tables" / "table6.md").exists()
