@@ -28,7 +28,7 @@ modality:
 radar:
   format: npy_multi
   num_sensors: 6
-  history_frames: 3
+  history_frames: 3   # Temp: Doppler-compensated history aggregation, Eq. (2) (full model, paper Table 5)
   frame_dt: 0.1
   dynamic_eps: &dynamic_eps 0.5
   history_compensation: true
@@ -83,7 +83,7 @@ model:
         use_norm: true
         num_filters: [16]
         velocity_scale: 10.0
-        use_velocity_mlp: true
+        use_velocity_mlp: true   # Vel: velocity MLP of Eq. (5) (full model, paper Table 5)
         velocity_hidden_dim: 8
         velocity_embed_dim: 8
         use_time_lag: false

@@ -28,7 +28,7 @@ modality:
 radar:
   format: npy_multi
   num_sensors: 6
-  history_frames: 3
+  history_frames: 0   # Temp off: history aggregation (Eq. 2) belongs to the full A variant (paper Table 5)
   frame_dt: 0.1
   dynamic_eps: &dynamic_eps 0.5
   history_compensation: true

@@ -83,10 +83,14 @@ def test_comm_rate_falls_as_threshold_rises(name):
 
 @pytest.mark.parametrize("plain, gated", [("where2comm_lr", "where2comm_lra"), ("bm2cp_rc", "bm2cp_rca")])
 def test_gated_variant_at_zero_gain_equals_plain_variant_with_same_weights(plain, gated):
-    """LRA (RCA) = LR (RC) + gates only: loading LR's weights into LRA with every gain 0 gives LR's output;
-    a non-zero gain changes it (so the check can fail)."""
+    """The gates are exactly the identity at gain 0: LR (RC) given the full model's Vel/Temp settings and its
+    weights loaded into LRA (RCA) with every gain 0 gives the same output; a non-zero gain changes it (so the
+    check can fail). (The A variants are the paper's full model: attention + Vel + Temp, Table 5.)"""
     torch.manual_seed(0)
     hp, hg = hypes(plain), hypes(gated)
+    vfe = hp["model"]["args"]["radar_pillar" if "radar_pillar" in hp["model"]["args"] else "pc_params"]["pillar_vfe"]
+    vfe["use_velocity_mlp"] = True
+    hp["radar"]["history_frames"] = hg["radar"]["history_frames"]
     mp, mg = create_model(hp).eval(), create_model(hg).eval()
     missing, unexpected = mg.load_state_dict(mp.state_dict(), strict=False)
     assert not unexpected

@@ -47,7 +47,9 @@ def test_where2comm_family_differs_only_in_variant_keys(geo):
     radar_keys = _under(leaves(lr), "model.args.radar_pillar") | _under(leaves(lr), "model.args.doppler_mask")
     assert radar_keys and differing(l, lr) == {"name", "modality.radar"} | radar_keys
     att = _under(leaves(lra), "model.args.attention")
-    assert att and differing(lr, lra) == {"name"} | att
+    # the A variant is the paper's full model (Table 5): attention + Vel (Eq. 5 MLP) + Temp (history, Eq. 2)
+    full = {"radar.history_frames", "model.args.radar_pillar.pillar_vfe.use_velocity_mlp"}
+    assert att and differing(lr, lra) == {"name"} | att | full
 
 
 @pytest.mark.parametrize("geo", GEOS)
@@ -61,7 +63,8 @@ def test_bm2cp_family_differs_only_in_variant_keys(geo):
     assert differing(lc, rc) == {"name", "modality.lidar", "modality.radar", "camera.depth_source",
                                  "model.args.pillar_modality"} | vfe_diff | dop
     att = _under(leaves(rca), "model.args.attention")
-    assert att and differing(rc, rca) == {"name"} | att
+    full = {"radar.history_frames", "model.args.pc_params.pillar_vfe.use_velocity_mlp"}
+    assert att and differing(rc, rca) == {"name"} | att | full
 
 
 @pytest.mark.parametrize("geo", GEOS)
