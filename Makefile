@@ -2,7 +2,7 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-HOST_VENV ?= .venv-host
+HOST_VENV ?= $(CURDIR)/.venv-host
 
 .PHONY: install demo test test-fast test-host install-host bench clean
 

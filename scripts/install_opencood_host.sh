@@ -12,6 +12,7 @@ set -euo pipefail
 
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="${1:-$REPO/.venv-host}"
+case "$VENV" in /*) ;; *) VENV="$PWD/$VENV" ;; esac   # absolute: later steps cd elsewhere
 PYTHON="${PYTHON:-python3}"
 TORCH_VERSION="2.13.0"
 OPENCOOD_VERSION="0.1.19"
