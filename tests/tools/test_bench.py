@@ -1,0 +1,119 @@
+"""``opencood-radar bench``: smoke runs of ``--quick`` (JSON keys exist, figures are positive numbers) and the
+pure helpers (voxel-set comparison, overhead ratios, targets). No timing is asserted: the figures are printed."""
+import json
+import math
+import numbers
+
+import numpy as np
+import pytest
+import torch
+
+from opencood_radar.tools import bench, cli
+from opencood_radar.weather.bench import BENCH_CONDITIONS
+
+
+def _positive(x) -> bool:
+    return isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x) and x > 0
+
+
+def _run(tmp_path, *extra):
+    out = tmp_path / "bench.json"
+    rc = cli.main(["bench", "--quick", "--json", str(out), *extra])
+    return rc, json.loads(out.read_text())
+
+
+def test_quick_voxeliser_and_weather_json(tmp_path, capsys):
+    rc, res = _run(tmp_path, "--sections", "voxeliser", "weather", "--repeats", "1")
+    assert rc == 0
+    assert res["machine"]["nproc"] >= 1 and res["machine"]["torch"] == torch.__version__
+    vox = res["voxeliser"]
+    assert [r["n_points"] for r in vox["rows"]] == [10_000, 50_000, 120_000]
+    for r in vox["rows"]:
+        assert _positive(r["ours_ms"]) and r["voxels"] > 0
+        if "spconv_ms" in r:  # only where spconv is installed
+            assert _positive(r["ours/spconv"]) and r["coords_equal"] in (True, False)
+    assert _positive(vox["peak_rss_mb"]) and _positive(vox["section_seconds"])
+    w = res["weather"]
+    assert w["n_points"] == 100_000
+    assert [r["condition"] for r in w["rows"]] == list(BENCH_CONDITIONS)
+    assert all(_positive(r["points_per_s"]) and 0 < r["kept_points"] <= 100_000 for r in w["rows"])
+    assert _positive(w["peak_rss_mb"])
+    printed = capsys.readouterr().out
+    assert "## voxeliser" in printed and "## weather" in printed and "## targets (issue 8)" in printed
+
+
+@pytest.mark.slow
+def test_quick_models_data_simulator_json(tmp_path):
+    rc, res = _run(tmp_path, "--sections", "models", "data", "simulator", "--repeats", "1")
+    assert rc == 0, {k: res[k].get("error") for k in ("models", "data", "simulator")}
+    m = res["models"]
+    timed = {r["variant"]: r for r in m["rows"] if "latency_ms" in r}
+    assert "tiny/pp_lr" in timed and "tiny/pp_lr_a_vel_temp" in timed
+    assert all(_positive(r["latency_ms"]) for r in timed.values())
+    assert _positive(m["ratios"]["tiny: PP-LR+A+Vel+Temp/PP-LR"])
+    d = res["data"]
+    for k in ("getitem_samples_per_s", "wait_share", "loader_median_step_ms", "peak_rss_mb"):
+        assert _positive(d[k]) or (k == "wait_share" and 0 <= d[k] < 1), k
+    assert d["mean_cavs"] > 1
+    s = res["simulator"]["rows"][0]
+    assert _positive(s["frames_per_s"]) and _positive(s["cav_frames_per_s"])
+    assert any(t["target"].startswith("data:") for t in res["targets"])
+
+
+def _vox(coords, feats, nums):
+    return {"voxel_coords": np.asarray(coords, np.int32), "voxel_features": np.asarray(feats, np.float32),
+            "voxel_num_points": np.asarray(nums, np.int32)}
+
+
+def test_compare_voxel_sets_finds_each_kind_of_difference():
+    grid = (4, 4, 1)
+    f = np.zeros((2, 2, 1))
+    f[0, :2, 0] = [1, 2]
+    f[1, 0, 0] = 3
+    a = _vox([[0, 0, 0], [0, 1, 2]], f, [2, 1])
+    assert bench.compare_voxel_sets(a, a, grid) == {"coords_equal": True, "points_equal": True, "order_equal": True}
+    # same voxels in another order, points swapped inside a voxel: sets equal, order not
+    f2 = np.zeros((2, 2, 1))
+    f2[0, 0, 0] = 3
+    f2[1, :2, 0] = [2, 1]
+    b = _vox([[0, 1, 2], [0, 0, 0]], f2, [1, 2])
+    assert bench.compare_voxel_sets(a, b, grid) == {"coords_equal": True, "points_equal": True, "order_equal": False}
+    # one point differs
+    f3 = f.copy()
+    f3[1, 0, 0] = 4
+    assert bench.compare_voxel_sets(a, _vox(a["voxel_coords"], f3, [2, 1]), grid)["points_equal"] is False
+    # a voxel moved
+    assert bench.compare_voxel_sets(a, _vox([[0, 0, 0], [0, 2, 1]], f, [2, 1]), grid)["coords_equal"] is False
+
+
+def test_voxeliser_equals_itself_on_a_cloud_and_spconv_when_installed():
+    from opencood_radar.data.voxelize import grid_size_of, voxelize_torch
+
+    pts = torch.from_numpy(bench.make_cloud(3000, "lidar", seed=1))
+    out = voxelize_torch(pts, bench.PAPER_VOXEL, bench.PAPER_RANGE, 4, 500)
+    grid = grid_size_of(bench.PAPER_RANGE, bench.PAPER_VOXEL)
+    ref = {k: v.numpy() for k, v in out.items()}
+    assert all(bench.compare_voxel_sets(out, ref, grid).values())
+    gen = bench._spconv_generator(bench.PAPER_VOXEL, bench.PAPER_RANGE, 4, 4, 500, "cpu")
+    if gen is None:
+        pytest.skip("spconv not installed: the ours-vs-spconv comparison runs in the bench only")
+    f, c, n = gen(pts)
+    sp = {"voxel_features": f.numpy(), "voxel_coords": c.numpy(), "voxel_num_points": n.numpy()}
+    assert bench.compare_voxel_sets(out, sp, grid)["points_equal"]
+
+
+def test_overhead_ratios_and_targets():
+    lat = {"tiny/where2comm_lra": 11.0, "tiny/where2comm_lr": 10.0, "tiny/pp_lr": 4.0,
+           "tiny/pp_lr_a_vel_temp": 6.0, "opv2v_r/bm2cp_rca": 9.0}  # no opv2v_r/bm2cp_rc: no ratio
+    r = bench.overhead_ratios(lat)
+    assert r == pytest.approx({"tiny: LRA/LR": 1.1, "tiny: PP-LR+A+Vel+Temp/PP-LR": 1.5})
+    t = bench.evaluate_targets({"models": {"ratios": r}, "data": {"wait_share": 0.3},
+                                "voxeliser": {"ratio_at_120k": 0.9}})
+    assert [x["target"].split(":")[0] for x in t] == ["voxeliser", "models", "models", "data"]
+    assert [x["met"] for x in t] == [True, True, False, False], t
+
+
+def test_bad_arguments_fail_clearly(capsys):
+    assert cli.main(["bench", "--quick", "--groups", "no_such_group"]) == 2
+    assert "no_such_group" in capsys.readouterr().err
+    assert cli.main(["bench", "--quick", "--repeats", "0"]) == 2
