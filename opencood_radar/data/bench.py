@@ -42,24 +42,28 @@ def _split_dir(root: str, split: str) -> str:
 
 
 def bench_getitem(root: str, n: int = 20, split: str = "train", history_frames: int = 3, max_cav: int = 5,
-                  threads: int = 1, camera: bool = False, post_processor=None) -> Dict[str, float]:
+                  threads: int = 1, camera: bool = False, post_processor=None, cold: bool = False,
+                  proj_first: bool = False) -> Dict[str, float]:
     """Samples/s of ``__getitem__`` (LiDAR + radar with ``history_frames``, paper geometry), ``threads`` torch
-    threads (1 = one core). The first sample (warm-up: anchors, caches) is not timed."""
+    threads (1 = one core). The first sample (warm-up: anchors, imports) is not timed; the frame caches are
+    emptied before timing, and with ``cold=True`` before every sample (every file read and parsed again,
+    the worst case of shuffled access to a large split)."""
     from opencood_radar.data.radar_fusion_dataset import RadarIntermediateFusionDataset
 
     old = torch.get_num_threads()
     torch.set_num_threads(int(threads))
     try:
         ds = RadarIntermediateFusionDataset(paper_hypes(_split_dir(root, split), history_frames, max_cav,
-                                                        camera=camera), train=True, post_processor=post_processor)
+                                                        camera=camera, proj_first=proj_first),
+                                            train=True, post_processor=post_processor)
         ds[0]
         idx = [(i % (len(ds) - 1)) + 1 if len(ds) > 1 else 0 for i in range(n)]
-        ds._yaml_cache.d.clear()
-        ds._eq1_cache.d.clear()
-        ds._slim_cache.clear()
+        ds.clear_caches()
         cavs, lid_pts, rad_pts = [], [], []
         t0 = time.perf_counter()
         for i in idx:
+            if cold:
+                ds.clear_caches()
             e = ds[i]["ego"]
             cavs.append(e["cav_num"])
             rad_pts.append(sum(int(v["voxel_num_points"].sum()) for v in e["processed_radar"]))
@@ -69,12 +73,13 @@ def bench_getitem(root: str, n: int = 20, split: str = "train", history_frames: 
         torch.set_num_threads(old)
     return {"samples_per_s": n / dt, "ms_per_sample": 1000 * dt / n, "mean_cavs": float(np.mean(cavs)),
             "mean_lidar_points": float(np.mean(lid_pts)), "mean_radar_points": float(np.mean(rad_pts)),
-            "history_frames": history_frames, "threads": threads, "n": n}
+            "history_frames": history_frames, "threads": threads, "n": n, "cold": cold, "proj_first": proj_first}
 
 
 def bench_voxeliser(n_points: int = 120000, repeats: int = 5, threads: int = 1, seed: int = 0) -> Dict[str, float]:
-    """ms per call of our torch voxeliser vs spconv's PointToVoxel (if importable) at the paper geometry."""
-    from opencood_radar.data.voxelize import voxelize_spconv, voxelize_torch
+    """ms per call of our voxeliser (``voxelize_numpy``; ``voxelize_torch`` on CPU tensors wraps it) vs spconv's
+    PointToVoxel (if importable) at the paper geometry."""
+    from opencood_radar.data.voxelize import voxelize_numpy, voxelize_spconv, voxelize_torch
 
     rng = np.random.default_rng(seed)
     pts = torch.from_numpy(rng.uniform([-140, -40, -3, 0], [140, 40, 1, 1], (n_points, 4)).astype(np.float32))
@@ -90,6 +95,8 @@ def bench_voxeliser(n_points: int = 120000, repeats: int = 5, threads: int = 1, 
             return 1000 * (time.perf_counter() - t) / repeats
 
         args = ([0.4, 0.4, 4.0], list(PAPER_RANGE), 32, 32000)
+        pts_np = pts.numpy()
+        out["numpy_ms"] = timeit(lambda: voxelize_numpy(pts_np, *args))
         out["torch_ms"] = timeit(lambda: voxelize_torch(pts, *args))
         try:
             import spconv.pytorch.utils  # noqa: F401
@@ -111,7 +118,8 @@ def main(argv: Optional[list] = None) -> None:
     ap.add_argument("--root", help="OPV2V-R root or split folder (default: simulate 5 CAVs into a temp dir)")
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--history", type=int, default=3)
-    ap.add_argument("--frames", type=int, default=6)
+    ap.add_argument("--frames", type=int, default=10)
+    ap.add_argument("--density", default="dense", help="simulated traffic density (issue 3 benchmark: dense)")
     args = ap.parse_args(argv)
     root = args.root
     tmp = None
@@ -120,9 +128,10 @@ def main(argv: Optional[list] = None) -> None:
 
         tmp = tempfile.TemporaryDirectory(prefix="bench_opv2v_")
         root = tmp.name
-        generate(root, split="train", scenarios=1, frames=args.frames, cavs=5, density="sparse", seed=0,
+        generate(root, split="train", scenarios=1, frames=args.frames, cavs=5, density=args.density, seed=0,
                  cameras=False, progress=True)
     print("bench_getitem:", bench_getitem(root, n=args.n, history_frames=args.history))
+    print("bench_getitem (cold):", bench_getitem(root, n=args.n, history_frames=args.history, cold=True))
     print("bench_voxeliser:", bench_voxeliser())
     if tmp is not None:
         tmp.cleanup()

@@ -74,7 +74,12 @@ def drop_nonfinite(arr: np.ndarray, path: str, issues: Optional[DataIssues], kin
     """Drop rows with NaN/Inf, counting them under ``kind``."""
     if arr.shape[0] == 0:
         return arr
-    good = np.isfinite(arr).all(axis=1)
+    fin = np.isfinite(arr)
+    if fin.all():  # common case, one cheap reduction
+        return arr
+    good = fin[:, 0].copy()
+    for j in range(1, fin.shape[1]):  # per column: much faster than fin.all(axis=1) on (N, 4)
+        good &= fin[:, j]
     n_bad = int((~good).sum())
     if n_bad:
         if issues is not None:

@@ -73,24 +73,26 @@ class _LRU:
 def mask_points_by_range(points: np.ndarray, lidar_range) -> np.ndarray:
     """Keep points with ``range_min < xyz < range_max`` (OpenCOOD ``mask_points_by_range``, x/y/z)."""
     r = lidar_range
-    m = ((points[:, 0] > r[0]) & (points[:, 0] < r[3]) & (points[:, 1] > r[1]) & (points[:, 1] < r[4])
-         & (points[:, 2] > r[2]) & (points[:, 2] < r[5]))
-    return points[m]
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    m = (x > r[0]) & (x < r[3]) & (y > r[1]) & (y < r[4]) & (z > r[2]) & (z < r[5])
+    return np.compress(m, points, axis=0)  # == points[m], several times faster
 
 
 def mask_ego_points(points: np.ndarray) -> np.ndarray:
     """Drop LiDAR returns on the CAV's own body, |x| <= 1.95 m and |y| <= 1.1 m (OpenCOOD ``mask_ego_points``)."""
-    m = (points[:, 0] >= -1.95) & (points[:, 0] <= 1.95) & (points[:, 1] >= -1.1) & (points[:, 1] <= 1.1)
-    return points[~m]
+    x, y = points[:, 0], points[:, 1]
+    m = (x >= -1.95) & (x <= 1.95) & (y >= -1.1) & (y <= 1.1)
+    return np.compress(~m, points, axis=0)  # == points[~m]
 
 
 def project_world_objects(vehicles: dict, target_pose, gt_range, order: str = "hwl",
-                          min_corners: int = 8) -> "OrderedDict[int, np.ndarray]":
+                          min_corners: int = 8, skip=None) -> "OrderedDict[int, np.ndarray]":
     """Objects of one frame yaml -> ``{id: (7,) box}`` in the frame at ``target_pose`` (OpenCOOD semantics).
 
     Box pose in the world = ``[location + center, angle]``; the 8 corners (extent = half sizes) are moved
     by ``x1_to_x2(object_pose, target_pose)`` and turned back into a centre box; a box is kept if at least
     ``min_corners`` corners lie inside ``gt_range`` (OpenCOOD ``mask_boxes_outside_range_numpy``).
+    Ids in ``skip`` (a container of ints, e.g. boxes already accepted from another CAV) are not computed.
     """
     out = OrderedDict()
     if not vehicles:
@@ -98,6 +100,8 @@ def project_world_objects(vehicles: dict, target_pose, gt_range, order: str = "h
     r = np.asarray(gt_range, np.float64)
     T_target = np.linalg.inv(x_to_world(target_pose))
     for oid, obj in vehicles.items():
+        if skip is not None and int(oid) in skip:
+            continue
         loc, cen = np.asarray(obj["location"], np.float64), np.asarray(obj["center"], np.float64)
         ang, ext = np.asarray(obj["angle"], np.float64), np.asarray(obj["extent"], np.float64)
         pose = [loc[0] + cen[0], loc[1] + cen[1], loc[2] + cen[2], ang[0], ang[1], ang[2]]
@@ -209,6 +213,16 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
         self._slim_cache: Dict[str, dict] = {}
         self._eq1_cache = _LRU(512)
         self._anchors = None
+
+    def clear_caches(self) -> None:
+        """Forget every cached frame (parsed yamls, poses, Eq. (1) scans, the yaml scalar memo): the next
+        sample reads and parses all its files again (benchmarks of cold access)."""
+        from opencood_radar.data import layout
+
+        self._yaml_cache.d.clear()
+        self._eq1_cache.d.clear()
+        self._slim_cache.clear()
+        layout.clear_yaml_memo()
 
     # ------------------------------------------------------------------ feature sizes
     @property
@@ -434,7 +448,8 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
         objects = OrderedDict()
         for cav, _, _, _ in chosen:
             meta_now = self._yaml(scen, cav, ts_now)
-            for oid, box in project_world_objects(meta_now.get("vehicles") or {}, ego_pose, self.gt_range).items():
+            for oid, box in project_world_objects(meta_now.get("vehicles") or {}, ego_pose, self.gt_range,
+                                                  skip=objects).items():
                 if oid not in objects:
                     objects[oid] = box
         ids = list(objects)[: self.max_num]

@@ -1,4 +1,5 @@
-"""Pure-torch voxeliser with spconv ``PointToVoxel`` outputs, and the registered pre-processor.
+"""Voxeliser with spconv ``PointToVoxel`` outputs (numpy on CPU, torch ops on other devices), and the
+registered pre-processor.
 
 Outputs (like spconv 2.x ``PointToVoxel`` / OpenCOOD ``SpVoxelPreprocessor``):
 ``voxel_features`` (M, P, C) zero-padded, ``voxel_coords`` (M, 3) int ``(z, y, x)``, ``voxel_num_points`` (M,).
@@ -27,18 +28,100 @@ def grid_size_of(lidar_range: Sequence[float], voxel_size: Sequence[float]) -> n
     return np.round((r[3:6] - r[0:3]) / v).astype(np.int64)
 
 
+def _row_view(a: np.ndarray) -> np.ndarray:
+    """(N, C) C-contiguous array -> 1-D view with one opaque element per row (fast row gather / scatter)."""
+    return a.view(np.dtype((np.void, a.shape[1] * a.itemsize))).reshape(a.shape[0])
+
+
+def voxelize_numpy(points: np.ndarray, voxel_size: Sequence[float], lidar_range: Sequence[float],
+                   max_points_per_voxel: int, max_voxels: int) -> Dict[str, np.ndarray]:
+    """Numpy voxeliser, the policy of the module docstring; returns numpy arrays with the dtypes of
+    :func:`voxelize_torch` (features in the points' float dtype, float32 for non-float input).
+
+    Only the M occupied voxels (M <= ``max_voxels``) are allocated. Grouping by voxel uses one sort of the
+    unique composite keys ``voxel_key * N + point_index`` (equivalent to a stable sort by voxel key).
+    """
+    pts = np.asarray(points)
+    if pts.ndim != 2:
+        raise ValueError(f"voxelize: expected points of shape (N, C), got {tuple(pts.shape)}")
+    if pts.dtype not in (np.float32, np.float64):
+        pts = pts.astype(np.float32)
+    pts = np.ascontiguousarray(pts)
+    n, c = pts.shape
+    P = int(max_points_per_voxel)
+    grid = grid_size_of(lidar_range, voxel_size)
+
+    def empty():
+        return {"voxel_features": np.zeros((0, P, c), dtype=pts.dtype),
+                "voxel_coords": np.zeros((0, 3), dtype=np.int32),
+                "voxel_num_points": np.zeros((0,), dtype=np.int32)}
+
+    if n == 0 or max_voxels <= 0:
+        return empty()
+    vmin = np.asarray(lidar_range, np.float32)[:3]
+    vsz = np.asarray(voxel_size, np.float32)
+    # float32 index per axis (same IEEE operations as the torch version); range test on the floored floats
+    # (equivalent to the integer test for finite values; NaN / inf fail both)
+    f = [np.floor((pts[:, a].astype(np.float32, copy=False) - vmin[a]) / vsz[a]) for a in range(3)]
+    valid = ((f[0] >= 0) & (f[0] < grid[0]) & (f[1] >= 0) & (f[1] < grid[1]) & (f[2] >= 0) & (f[2] < grid[2]))
+    nx, ny = int(grid[0]), int(grid[1])
+    if valid.all():
+        idx = None
+        ix, iy, iz = (v.astype(np.int64) for v in f)
+    else:
+        idx = np.flatnonzero(valid)
+        if idx.size == 0:
+            return empty()
+        ix, iy, iz = (np.take(v, idx).astype(np.int64) for v in f)
+    key = (iz * ny + iy) * nx + ix
+    nv = key.shape[0]
+    # unique composite keys: a plain sort == stable sort by voxel key, input order inside each voxel
+    comp = np.sort(key * nv + np.arange(nv, dtype=np.int64))
+    skey = comp // nv
+    perm = comp - skey * nv
+    new_grp = np.empty(nv, dtype=bool)
+    new_grp[0] = True
+    np.not_equal(skey[1:], skey[:-1], out=new_grp[1:])
+    starts = np.flatnonzero(new_grp)  # group start positions (sorted-key order)
+    grp = np.cumsum(new_grp) - 1  # group of each sorted point
+    slot = np.arange(nv) - starts[grp]  # rank of the point inside its voxel (input order)
+    first = perm[starts]  # earliest input position of each voxel (unique values)
+    vox_order = np.argsort(first)  # voxels by first appearance
+    ng = starts.shape[0]
+    rank = np.empty(ng, dtype=np.int64)
+    rank[vox_order] = np.arange(ng)
+    vid = rank[grp]
+    m = int(min(max_voxels, ng))
+    ok = (vid < m) & (slot < P)
+    src = np.compress(ok, perm)
+    if idx is not None:
+        src = np.take(idx, src)
+    # only the M occupied voxels are allocated; rows are scattered through one opaque element per row
+    feats = np.zeros((m * P, c), dtype=pts.dtype)
+    _row_view(feats)[np.compress(ok, vid) * P + np.compress(ok, slot)] = _row_view(pts)[src]
+    n_v = np.diff(np.append(starts, nv))  # points per voxel (group order)
+    num = np.minimum(np.take(n_v, vox_order[:m]), P).astype(np.int32)
+    vkey = np.take(skey, np.take(starts, vox_order[:m]))  # linear key of each kept voxel -> (z, y, x)
+    coords = np.stack([vkey // (nx * ny), (vkey // nx) % ny, vkey % nx], axis=1).astype(np.int32)
+    return {"voxel_features": feats.reshape(m, P, c), "voxel_coords": coords, "voxel_num_points": num}
+
+
 def voxelize_torch(points, voxel_size: Sequence[float], lidar_range: Sequence[float], max_points_per_voxel: int,
                    max_voxels: int) -> Dict[str, torch.Tensor]:
     """Voxelise (N, C) points (first three columns x, y, z in metres) -> spconv-style voxels.
 
     Returns dict ``voxel_features`` float (M, P, C), ``voxel_coords`` int32 (M, 3) ``(z, y, x)``,
     ``voxel_num_points`` int32 (M,), with M <= ``max_voxels``, P = ``max_points_per_voxel``.
+    CPU input runs :func:`voxelize_numpy` (same result, faster); other devices use torch ops.
     """
     pts = torch.as_tensor(points)
     if pts.dtype not in (torch.float32, torch.float64):
         pts = pts.float()
     if pts.dim() != 2:
         raise ValueError(f"voxelize: expected points of shape (N, C), got {tuple(pts.shape)}")
+    if pts.device.type == "cpu":
+        out = voxelize_numpy(pts.detach().numpy(), voxel_size, lidar_range, max_points_per_voxel, max_voxels)
+        return {k: torch.from_numpy(v) for k, v in out.items()}
     n, c = pts.shape
     dev = pts.device
     P = int(max_points_per_voxel)
@@ -156,6 +239,9 @@ class RadarVoxelPreprocessor:
 
     def preprocess(self, points: np.ndarray) -> Dict[str, np.ndarray]:
         pts = np.ascontiguousarray(np.asarray(points, np.float32))
+        if self.backend == "torch":  # numpy end to end (no torch round trip)
+            return voxelize_numpy(pts, self.voxel_size, self.lidar_range, self.max_points_per_voxel,
+                                  self.max_voxels)
         out = self.voxelize(torch.from_numpy(pts))
         return {k: v.numpy() for k, v in out.items()}
 
