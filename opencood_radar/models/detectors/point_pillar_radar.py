@@ -150,19 +150,23 @@ class PointPillarRadar(nn.Module):
         if bool((record_len != 1).any()):
             raise ValueError(f"PointPillarRadar is single-vehicle: record_len must be all ones, got {record_len.tolist()}")
         B = int(record_len.shape[0])
-        bevs = []
+        branches = []  # (pillar features, coords, scatter) per modality, LiDAR first
+        mask = None
         if self.use_lidar:
             f, n, c = self._voxels(batch_ego, "processed_lidar")
-            bevs.append(self.lidar_scatter(self.lidar_vfe(f, n, c), c, B))
-        mask = None
+            branches.append((self.lidar_vfe(f, n, c), c, self.lidar_scatter))
         if self.use_radar:
             f, n, c = self._voxels(batch_ego, "processed_radar")
-            bevs.append(self.radar_scatter(self.radar_vfe(f, n, c), c, B))
+            branches.append((self.radar_vfe(f, n, c), c, self.radar_scatter))
             if self.doppler_mask is not None:
                 mask = self.doppler_mask(f, n, c, B)
+        bevs = []
+        for pillars, coords, scatter in branches:
+            if self.pre_fusion_gate is not None:
+                # Eq. (6) on the combined BEV S, applied per pillar (identical: S is zero off the pillars)
+                pillars = self.pre_fusion_gate.forward_pillars(pillars, coords, mask)
+            bevs.append(scatter(pillars, coords, B))
         S = torch.cat(bevs, dim=1) if len(bevs) > 1 else bevs[0]
-        if self.pre_fusion_gate is not None:
-            S = self.pre_fusion_gate(S, mask)
         F_ = self.backbone(S)
         if self.channel_gate is not None:
             F_ = self.channel_gate(F_)

@@ -76,6 +76,14 @@ class PreFusionGate(nn.Module):
         _check_mask(S, M, "PreFusionGate")
         return pre_fusion_gating(S, M.to(S.dtype), self.gamma)
 
+    def forward_pillars(self, pillar_features: torch.Tensor, coords: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
+        """Eq. (6) applied to the pillars before the BEV scatter: the same result as :meth:`forward` on the
+        scattered map (``S`` is zero outside pillar cells, where ``S * (1 + g M)`` stays zero), at the cost of
+        K pillars instead of C x H x W cells. Reads ``pillar_features`` (K, C), ``coords`` (K, 4)
+        [b, z, y, x] voxel indices, ``M`` (N, 1, ny, nx) at the scatter's resolution. Writes (K, C)."""
+        m = M[coords[:, 0].long(), 0, coords[:, 2].long(), coords[:, 3].long()]
+        return pre_fusion_gating(pillar_features, m[:, None].to(pillar_features.dtype), self.gamma)
+
 
 class ChannelGate(nn.Module):
     """CBAM-style channel gate (§3.4): ``w = sigmoid(MLP(AvgPool(F)) + MLP(MaxPool(F)))`` with a

@@ -151,3 +151,21 @@ def test_channel_gate_weights_shape_and_formula():
     assert torch.allclose(cg(F), F * (1 + 2.0 * w))
     with pytest.raises(ValueError, match="ChannelGate"):
         cg(torch.randn(1, 8, 4, 4))
+
+
+def test_prefusion_gate_per_pillar_equals_gate_on_scattered_map():
+    from opencood_radar.models.bev import PointPillarScatter
+
+    torch.manual_seed(0)
+    grid = (6, 5, 2)  # nx, ny, nz: z slices are stacked into channels
+    scatter = PointPillarScatter(3, grid)
+    coords = torch.tensor([[0, 0, 1, 2], [0, 1, 1, 2], [0, 0, 4, 5], [1, 1, 0, 0], [1, 0, 3, 1]])
+    pillars = torch.randn(len(coords), 3, requires_grad=True)
+    M = torch.rand(2, 1, 5, 6)
+    gate = PreFusionGate(init_gamma=0.7)
+    dense = gate(scatter(pillars, coords, 2), M)
+    sparse = scatter(gate.forward_pillars(pillars, coords, M), coords, 2)
+    assert torch.allclose(dense, sparse, atol=1e-6)
+    assert not torch.allclose(sparse, scatter(pillars, coords, 2))  # the gate did something
+    sparse.sum().backward()
+    assert gate.gamma_raw.grad is not None and float(gate.gamma_raw.grad) != 0.0
