@@ -29,8 +29,16 @@ def grid_size_of(lidar_range: Sequence[float], voxel_size: Sequence[float]) -> n
 
 
 def _row_view(a: np.ndarray) -> np.ndarray:
-    """(N, C) C-contiguous array -> 1-D view with one opaque element per row (fast row gather / scatter)."""
-    return a.view(np.dtype((np.void, a.shape[1] * a.itemsize))).reshape(a.shape[0])
+    """(N, C) C-contiguous array -> 1-D view with one opaque element per row (fast row gather / scatter): a
+    16-byte row (4 x float32) is viewed as one complex128 (numpy copies it faster than a void element; a plain
+    bit copy, no arithmetic), other rows as one void element."""
+    row = a.shape[1] * a.itemsize
+    dt = np.dtype(np.complex128) if row == 16 else np.dtype((np.void, row))
+    return a.view(dt).reshape(a.shape[0])
+
+
+# grids up to this many cells use the dense first-appearance table (int32: 4 bytes per cell)
+_TABLE_MAX_CELLS = 1 << 24
 
 
 def voxelize_numpy(points: np.ndarray, voxel_size: Sequence[float], lidar_range: Sequence[float],
@@ -38,8 +46,10 @@ def voxelize_numpy(points: np.ndarray, voxel_size: Sequence[float], lidar_range:
     """Numpy voxeliser, the policy of the module docstring; returns numpy arrays with the dtypes of
     :func:`voxelize_torch` (features in the points' float dtype, float32 for non-float input).
 
-    Only the M occupied voxels (M <= ``max_voxels``) are allocated. Grouping by voxel uses one sort of the
-    unique composite keys ``voxel_key * N + point_index`` (equivalent to a stable sort by voxel key).
+    Only the M occupied voxels (M <= ``max_voxels``) are allocated. Grids of at most ``_TABLE_MAX_CELLS``
+    cells (the paper grid: 700 x 200 x 2) use a dense grid table and no sort of all points
+    (:func:`_group_by_table`); larger grids sort composite keys (:func:`_group_by_sort`). Both give the same
+    arrays.
     """
     pts = np.asarray(points)
     if pts.ndim != 2:
@@ -56,7 +66,7 @@ def voxelize_numpy(points: np.ndarray, voxel_size: Sequence[float], lidar_range:
                 "voxel_coords": np.zeros((0, 3), dtype=np.int32),
                 "voxel_num_points": np.zeros((0,), dtype=np.int32)}
 
-    if n == 0 or max_voxels <= 0:
+    if n == 0 or max_voxels <= 0 or P <= 0:
         return empty()
     vmin = np.asarray(lidar_range, np.float32)[:3]
     vsz = np.asarray(voxel_size, np.float32)
@@ -64,18 +74,87 @@ def voxelize_numpy(points: np.ndarray, voxel_size: Sequence[float], lidar_range:
     # (equivalent to the integer test for finite values; NaN / inf fail both)
     f = [np.floor((pts[:, a].astype(np.float32, copy=False) - vmin[a]) / vsz[a]) for a in range(3)]
     valid = ((f[0] >= 0) & (f[0] < grid[0]) & (f[1] >= 0) & (f[1] < grid[1]) & (f[2] >= 0) & (f[2] < grid[2]))
-    nx, ny = int(grid[0]), int(grid[1])
-    if valid.all():
-        idx = None
-        ix, iy, iz = (v.astype(np.int64) for v in f)
+    nx, ny, nz = int(grid[0]), int(grid[1]), int(grid[2])
+    cells = nx * ny * nz
+    if cells <= _TABLE_MAX_CELLS and n < 2 ** 31:
+        # keys in float32 are exact (integers < 2**24); points outside the grid get the sentinel key ``cells``
+        with np.errstate(invalid="ignore"):  # inf - inf of dropped points; replaced by the sentinel below
+            kf = (f[2] * np.float32(ny) + f[1]) * np.float32(nx) + f[0]
+        key = np.where(valid, kf, np.float32(cells)).astype(np.int32)
+        if not valid.any():
+            return empty()
+        src, dest, num, vkey = _group_by_table(key, cells, P, int(max_voxels))
     else:
         idx = np.flatnonzero(valid)
         if idx.size == 0:
             return empty()
         ix, iy, iz = (np.take(v, idx).astype(np.int64) for v in f)
-    key = (iz * ny + iy) * nx + ix
+        key = (iz * ny + iy) * nx + ix  # linear voxel key of every valid point, input order
+        src, dest, num, vkey = _group_by_sort(key, P, int(max_voxels))
+        src = np.take(idx, src)
+    m = num.shape[0]
+    # only the M occupied voxels are allocated; rows are scattered (unique targets) through one opaque
+    # element per row
+    feats = np.zeros((m * P, c), dtype=pts.dtype)
+    _row_view(feats)[dest] = _row_view(pts)[src]
+    vkey = vkey.astype(np.int64)
+    coords = np.stack([vkey // (nx * ny), (vkey // nx) % ny, vkey % nx], axis=1).astype(np.int32)
+    return {"voxel_features": feats.reshape(m, P, c), "voxel_coords": coords, "voxel_num_points": num}
+
+
+def _group_by_table(key: np.ndarray, cells: int, P: int, max_voxels: int):
+    """Group points by voxel with a dense grid table (no sort of all points).
+
+    ``key`` (n,) int32 linear voxel keys in input order, in ``[0, cells)``, or ``cells`` (sentinel) for a point
+    outside the grid (dropped). Returns ``src`` (K,) positions in ``key`` of the kept points, ``dest`` (K,) their
+    flat targets ``voxel_id * P + slot`` (unique), ``num`` (M,) int32 points per kept voxel and ``vkey`` (M,)
+    the voxel keys in voxel-id order.
+
+    Steps (all with defined semantics; no fancy assignment with repeated indices): ``np.minimum.at`` writes each
+    voxel's first input position into the table; "is the first point of its voxel" numbers the voxels by first
+    appearance (their positions in input order); the table cells of occupied voxels are overwritten (unique
+    indices) with the voxel id, or M for voxels beyond ``max_voxels`` and for the sentinel; a voxel's first point
+    takes slot 0, every other kept point 1 + its rank among the other kept points of its voxel, from a stable
+    sort of their small voxel ids (a radix sort for M <= 65536).
+    """
+    n = key.shape[0]
+    pos = np.arange(n, dtype=np.int32)
+    table = np.full(cells + 1, n, dtype=np.int32)
+    np.minimum.at(table, key, pos)
+    table[cells] = -1  # the sentinel is nobody's first point
+    is_first = table[key] == pos
+    first_pos = np.flatnonzero(is_first)  # input positions of the first points, i.e. voxel-id order
+    vkey_all = key[first_pos]
+    m = min(max_voxels, first_pos.shape[0])
+    table[vkey_all[:m]] = np.arange(m, dtype=np.int32)
+    table[vkey_all[m:]] = m
+    table[cells] = m
+    vid = table[key]
+    # the first point of voxel v goes to slot 0 of row v; the other kept points (not first, voxel id < M) are
+    # ranked inside their voxel by a stable sort of their voxel ids: slot = 1 + rank
+    rest = np.flatnonzero((vid < m) & ~is_first)
+    vr = vid[rest]
+    if m <= 65536:  # numpy's stable sort is a radix sort for 16-bit integers
+        order = np.argsort(vr.astype(np.uint16), kind="stable")
+    else:
+        order = np.argsort(vr, kind="stable")
+    counts = np.bincount(vr, minlength=m)
+    svid = vr[order]
+    starts = np.cumsum(counts) - counts
+    slot = np.arange(1, svid.shape[0] + 1) - starts[svid]
+    ok = slot < P
+    if not ok.all():
+        svid, slot, order = np.compress(ok, svid), np.compress(ok, slot), np.compress(ok, order)
+    dest = np.concatenate([np.arange(m, dtype=np.int64) * P, svid.astype(np.int64) * P + slot])
+    src = np.concatenate([first_pos[:m], np.take(rest, order)])
+    num = np.minimum(counts + 1, P).astype(np.int32)
+    return src, dest, num, vkey_all[:m]
+
+
+def _group_by_sort(key: np.ndarray, P: int, max_voxels: int):
+    """Same outputs as :func:`_group_by_table` from one sort of the unique composite keys
+    ``voxel_key * n + position`` (equivalent to a stable sort by voxel key); for grids too large for a table."""
     nv = key.shape[0]
-    # unique composite keys: a plain sort == stable sort by voxel key, input order inside each voxel
     comp = np.sort(key * nv + np.arange(nv, dtype=np.int64))
     skey = comp // nv
     perm = comp - skey * nv
@@ -94,16 +173,11 @@ def voxelize_numpy(points: np.ndarray, voxel_size: Sequence[float], lidar_range:
     m = int(min(max_voxels, ng))
     ok = (vid < m) & (slot < P)
     src = np.compress(ok, perm)
-    if idx is not None:
-        src = np.take(idx, src)
-    # only the M occupied voxels are allocated; rows are scattered through one opaque element per row
-    feats = np.zeros((m * P, c), dtype=pts.dtype)
-    _row_view(feats)[np.compress(ok, vid) * P + np.compress(ok, slot)] = _row_view(pts)[src]
+    dest = np.compress(ok, vid) * P + np.compress(ok, slot)
     n_v = np.diff(np.append(starts, nv))  # points per voxel (group order)
     num = np.minimum(np.take(n_v, vox_order[:m]), P).astype(np.int32)
-    vkey = np.take(skey, np.take(starts, vox_order[:m]))  # linear key of each kept voxel -> (z, y, x)
-    coords = np.stack([vkey // (nx * ny), (vkey // nx) % ny, vkey % nx], axis=1).astype(np.int32)
-    return {"voxel_features": feats.reshape(m, P, c), "voxel_coords": coords, "voxel_num_points": num}
+    vkey = np.take(skey, np.take(starts, vox_order[:m]))
+    return src, dest, num, vkey
 
 
 def voxelize_torch(points, voxel_size: Sequence[float], lidar_range: Sequence[float], max_points_per_voxel: int,

@@ -75,3 +75,61 @@ def test_torch_equals_spconv_on_random_clouds(seed, c, maxv, p):
     for k in ("voxel_features", "voxel_coords", "voxel_num_points"):
         assert a[k].shape == b[k].shape, k
         assert torch.equal(a[k].to(b[k].dtype), b[k]), k
+
+
+def _reference_policy(pts, vox, rng, P, maxv):
+    """Plain-Python spconv policy (voxels by first appearance, first-come points), for small clouds."""
+    grid = grid_size_of(rng, vox)
+    vmin, vsz = np.asarray(rng, np.float32)[:3], np.asarray(vox, np.float32)
+    ids, rows, coords = {}, [], []
+    for p in pts:
+        f = np.floor((p[:3].astype(np.float32) - vmin) / vsz)
+        if not np.all((f >= 0) & (f < grid)):
+            continue
+        k = (int(f[2]), int(f[1]), int(f[0]))
+        if k not in ids:
+            if len(ids) >= maxv:
+                continue
+            ids[k] = len(ids)
+            rows.append([])
+            coords.append(k)
+        if len(rows[ids[k]]) < P:
+            rows[ids[k]].append(p)
+    feats = np.zeros((len(rows), P, pts.shape[1]), pts.dtype)
+    for i, r in enumerate(rows):
+        if r:
+            feats[i, :len(r)] = r
+    return feats, np.asarray(coords, np.int32).reshape(-1, 3), np.asarray([len(r) for r in rows], np.int32)
+
+
+@pytest.mark.parametrize("seed,c,maxv,p,dtype", [(0, 4, 50, 3, np.float32), (1, 8, 10_000, 2, np.float64),
+                                                 (2, 4, 7, 40, np.float32), (3, 5, 70_000, 1, np.float32)])
+def test_table_path_equals_sort_path_and_reference(monkeypatch, seed, c, maxv, p, dtype):
+    """The grid-table grouping (small grids) and the composite-key sort (large grids) give identical arrays,
+    with NaN / inf / out-of-range points, truncation at max_voxels and crowded voxels; on a small cloud both
+    equal a plain-Python implementation of the policy."""
+    from opencood_radar.data import voxelize as V
+
+    g = np.random.default_rng(seed)
+    rng = [-20.0, -10.0, -4.0, 20.0, 10.0, 4.0]
+    vox = [0.4, 0.4, 4.0] if maxv != 70_000 else [0.1, 0.1, 0.5]  # 70_000: > 65536 voxels (int32 sort branch)
+    n = 400 if maxv < 100 else (140_000 if maxv == 70_000 else 90_000)
+    pts = g.uniform([-22, -11, -5] + [0] * (c - 3), [22, 11, 5] + [1] * (c - 3), (n, c)).astype(dtype)
+    pts[: n // 4, :3] = g.uniform(-1.0, 1.0, (n // 4, 3))  # crowded voxels near the origin
+    pts[5, 0], pts[6, 1], pts[7, 2] = np.nan, np.inf, -np.inf
+    a = V.voxelize_numpy(pts, vox, rng, p, maxv)
+    monkeypatch.setattr(V, "_TABLE_MAX_CELLS", 0)
+    b = V.voxelize_numpy(pts, vox, rng, p, maxv)
+    for k in ("voxel_features", "voxel_coords", "voxel_num_points"):
+        assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape and np.array_equal(a[k], b[k]), k
+    assert a["voxel_features"].dtype == dtype and len(a["voxel_num_points"]) <= maxv
+    if maxv in (7, 50):  # these clouds occupy more voxels than max_voxels: truncation is exercised
+        assert len(a["voxel_num_points"]) == maxv
+    if maxv == 70_000:  # more than 65536 voxels: the int32 (not 16-bit radix) sort branch
+        assert len(a["voxel_num_points"]) > 65536
+    if p in (2, 3):  # crowded voxels: the per-voxel cap is exercised
+        assert a["voxel_num_points"].max() == p
+    if n <= 400:
+        f, co, nu = _reference_policy(pts, vox, rng, p, maxv)
+        assert np.array_equal(a["voxel_features"], f) and np.array_equal(a["voxel_coords"], co)
+        assert np.array_equal(a["voxel_num_points"], nu)

@@ -4,7 +4,9 @@ Paper §3.5 "Where2comm (LiDAR-radar)": radar pillar features are concatenated w
 Doppler mask is computed in parallel; the pre-fusion gate modulates the combined BEV before the
 backbone and the communication, the channel gate follows the feature compression (shrink header),
 and the mask-guided spatial attention acts before the spatial confidence map is generated (and, with
-the same weights and the ego's mask, on the fused map before the final head).
+the same weights and the ego's mask, on the fused map before the final head). The pre-fusion gate is applied
+per pillar before the scatter (the same map: the scattered BEV is zero off the pillars) and all modalities are
+scattered into one preallocated, zero-padded canvas.
 """
 from __future__ import annotations
 
@@ -12,7 +14,8 @@ import torch
 import torch.nn as nn
 
 from ...registry import MODELS
-from ..fusion.collaborative_pipeline import CollaborativeBEVPipeline, PillarBranch, build_doppler_mask, grid_size_from_range
+from ..fusion.collaborative_pipeline import (CollaborativeBEVPipeline, PillarBranch, build_doppler_mask,
+                                             grid_size_from_range, scatter_pillars_into)
 from ..fusion.communication import regroup
 from ..vfe.args import ModelConfigError, check_keys
 
@@ -62,13 +65,25 @@ class PointPillarWhere2commRadar(nn.Module):
         """
         record_len = batch["record_len"]
         n_cav = int(record_len.sum())
-        bevs = [branch(batch, n_cav) for branch in self.branches.values()]
-        S = torch.cat(bevs, 1) if len(bevs) > 1 else bevs[0]
+        pillars = [branch.pillars(batch) for branch in self.branches.values()]  # (features (M, C), coords)
         M = None
         if self.doppler is not None:
             r = batch["processed_radar"]
             M = self.doppler(r["voxel_features"], r["voxel_num_points"], r["voxel_coords"], n_cav)
-        out = self.pipeline(S, M, record_len, batch["pairwise_t_matrix"])
+        pre = self.pipeline.attention.pre
+        nx, ny, nz = self.grid_size
+        if pre is not None:
+            # Eq. (6) on the combined BEV S, applied per pillar (identical: S is zero off the pillars)
+            pillars = [(pre.forward_pillars(f, c, M), c) for f, c in pillars]
+        # one zero-padded canvas for all modalities (no torch.cat / F.pad copies of the dense map)
+        ph, pw = self.pipeline.padded_hw(ny, nx)
+        f0 = pillars[0][0]
+        S = f0.new_zeros((n_cav, sum(b.out_channels for b in self.branches.values()), ph, pw))
+        off = 0
+        for (f, c), branch in zip(pillars, self.branches.values()):
+            scatter_pillars_into(S, f, c, off, nz)
+            off += branch.out_channels // nz
+        out = self.pipeline(S, M, record_len, batch["pairwise_t_matrix"], grid_hw=(ny, nx), pre_gated=pre is not None)
         if M is not None:
             out["doppler_mask"] = torch.stack([m[0] for m in regroup(M, record_len)], 0)
         return out

@@ -72,11 +72,46 @@ class PillarBranch(nn.Module):
         """Reads ``batch[input_key]``: voxel_features (M, P, 4|8), voxel_num_points (M,), voxel_coords (M, 4)
         [cav_idx, z, y, x]; writes the BEV map (n_cav, C * nz, ny, nx) in each CAV's (or, with
         ``proj_first``, the ego's) LiDAR frame."""
+        feats, coords = self.pillars(batch)
+        return self.scatter(feats, coords, n_cav)
+
+    def pillars(self, batch: dict):
+        """Reads ``batch[input_key]`` (as :meth:`forward`); writes the pillar features (M, C) before the
+        scatter and their ``voxel_coords`` (M, 4) [cav_idx, z, y, x]."""
         if self.input_key not in batch:
             raise KeyError(f"batch: missing {self.input_key!r} (the model's modality needs it; have {sorted(batch)})")
         p = batch[self.input_key]
-        feats = self.vfe(p["voxel_features"], p["voxel_num_points"], p["voxel_coords"])
-        return self.scatter(feats, p["voxel_coords"], n_cav)
+        return self.vfe(p["voxel_features"], p["voxel_num_points"], p["voxel_coords"]), p["voxel_coords"]
+
+
+def scatter_pillars_into(canvas: torch.Tensor, pillar_features: torch.Tensor, coords: torch.Tensor,
+                         channel_offset: int, nz: int) -> torch.Tensor:
+    """Write pillars into channels ``[channel_offset * nz, (channel_offset + C) * nz)`` of a preallocated BEV
+    canvas, in :class:`PointPillarScatter`'s layout (channel ``c * nz + z`` of a modality holds feature ``c`` of
+    z slice ``z``), so that several modalities share one map without a ``torch.cat`` copy.
+
+    Reads ``canvas`` (N, C_total * nz, H, W) with H >= ny, W >= nx (a padded canvas is fine; cells beyond the
+    grid stay as they are), ``pillar_features`` (M, C), ``coords`` (M, 4) int [cav_idx, z, y, x] (unique
+    cells). Writes ``canvas`` in place (autograd-tracked) and returns it.
+    """
+    n, ch, h, w = canvas.shape
+    C = pillar_features.shape[1]
+    if pillar_features.dim() != 2 or coords.shape != (pillar_features.shape[0], 4):
+        raise ValueError(f"scatter_pillars_into: expected pillar_features (M, C) and coords (M, 4), got "
+                         f"{tuple(pillar_features.shape)} and {tuple(coords.shape)}")
+    if ch % nz or (channel_offset + C) * nz > ch:
+        raise ValueError(f"scatter_pillars_into: channels {channel_offset}..{channel_offset + C} x nz={nz} do not "
+                         f"fit a canvas of {ch} channels")
+    c = coords.long()
+    upper = c.new_tensor([n, nz, h, w])
+    if c.numel() and bool(((c < 0) | (c >= upper)).any()):
+        raise ValueError(f"scatter_pillars_into: coords out of the canvas (N={n}, nz={nz}, H={h}, W={w}); "
+                         f"max coords {c.max(dim=0).values.tolist()}")
+    view = canvas.view(n, ch // nz, nz, h, w)
+    idx = (c[:, 0:1], torch.arange(channel_offset, channel_offset + C, device=c.device)[None, :],
+           c[:, 1:2], c[:, 2:3], c[:, 3:4])
+    view.index_put_(idx, pillar_features.to(canvas.dtype))
+    return canvas
 
 
 def build_doppler_mask(cfg: Optional[dict], grid_size) -> Optional[DopplerMask]:
@@ -180,23 +215,35 @@ class CollaborativeBEVPipeline(nn.Module):
             x = self.attention.spatial(x, DopplerMask.resample(M, tuple(x.shape[-2:])))
         return self.head(x)
 
+    def padded_hw(self, ny: int, nx: int):
+        """(H, W) of the zero-padded BEV the backbone reads: (ny, nx) rounded up to the backbone strides."""
+        return ny + (-ny) % self.pad_multiple, nx + (-nx) % self.pad_multiple
+
     def forward(self, S: torch.Tensor, M: Optional[torch.Tensor], record_len: torch.Tensor,
-                pairwise_t_matrix: torch.Tensor) -> dict:
-        """Reads ``S`` (N, C, ny, nx) BEV maps of all CAVs (CAV LiDAR frames), ``M`` (N, 1, ny, nx)
-        Doppler mask in [0, 1] or None, ``record_len`` (B,), ``pairwise_t_matrix`` (B, L, L, 4, 4).
+                pairwise_t_matrix: torch.Tensor, grid_hw: Optional[Sequence[int]] = None,
+                pre_gated: bool = False) -> dict:
+        """Reads ``S`` (N, C, ny, nx) BEV maps of all CAVs (CAV LiDAR frames), or already zero-padded to
+        :meth:`padded_hw` when ``grid_hw = (ny, nx)`` is given; ``M`` (N, 1, ny, nx) (or padded) Doppler mask in
+        [0, 1] or None, ``record_len`` (B,), ``pairwise_t_matrix`` (B, L, L, 4, 4). ``pre_gated``: the caller has
+        applied the pre-fusion gate (Eq. 6) per pillar already (:meth:`PreFusionGate.forward_pillars`), so it is
+        skipped here.
         Writes ``{psm (B, A, H, W), rm (B, 7A, H, W), psm_single (N, A, H, W), rm_single (N, 7A, H, W),
         comm_rate 0-dim}``; H, W = (ny, nx) / output stride.
         """
         a = self.attention
         if a.any and M is None:
             raise ValueError("the attention stages need a Doppler mask (model.args.doppler_mask and radar input)")
-        ny, nx = S.shape[-2:]
+        ny, nx = S.shape[-2:] if grid_hw is None else (int(grid_hw[0]), int(grid_hw[1]))
         out_hw = (int(ny // self.out_stride), int(nx // self.out_stride))
-        py, px = (-ny) % self.pad_multiple, (-nx) % self.pad_multiple
-        if py or px:  # zeros = empty space beyond the range
-            S = F.pad(S, (0, px, 0, py))
-            M = None if M is None else F.pad(M, (0, px, 0, py))
-        if a.pre is not None:
+        ph, pw = self.padded_hw(ny, nx)
+        if tuple(S.shape[-2:]) not in ((ny, nx), (ph, pw)):
+            raise ValueError(f"CollaborativeBEVPipeline: S has spatial shape {tuple(S.shape[-2:])}, expected "
+                             f"{(ny, nx)} or padded {(ph, pw)}")
+        if tuple(S.shape[-2:]) != (ph, pw):  # zeros = empty space beyond the range
+            S = F.pad(S, (0, pw - S.shape[-1], 0, ph - S.shape[-2]))
+        if M is not None and tuple(M.shape[-2:]) != (ph, pw):
+            M = F.pad(M, (0, pw - M.shape[-1], 0, ph - M.shape[-2]))
+        if a.pre is not None and not pre_gated:
             S = a.pre(S, M)
         feats = self._post_backbone(self.backbone(S), M)
         psm_single, rm_single = self._detect(feats, M)
