@@ -2,7 +2,7 @@
 
 Sections (each runs in its own child process so that its peak RSS is its own):
 
-* ``voxeliser``  ours (pure torch, :func:`opencood_radar.data.voxelize.voxelize_torch`) vs spconv
+* ``voxeliser``  ours (:func:`opencood_radar.data.voxelize.voxelize_torch`: numpy grid table on CPU) vs spconv
   ``PointToVoxel`` on the same clouds of 10k/50k/120k/250k points: time ratio, and whether the voxel sets are
   equal (same coordinate set, same per-voxel point sets, and same voxel order);
 * ``models``     forward latency of each hypes_yaml variant (tiny grid, paper grid, TruckScenes grid) on a batch
