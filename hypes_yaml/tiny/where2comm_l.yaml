@@ -125,10 +125,14 @@ optimizer:
     eps: 1.0e-10
     weight_decay: 1.0e-4
 
+# cosine decay over the run's own epoch count (train_params.epoches, or the reproduce preset's --epochs, which
+# overrides it), so every preset (tiny 1 epoch ... demo) ends at lr_min; the former multistep [10, 20] decayed
+# 100x by epoch 20 whatever the run length
 lr_scheduler:
-  core_method: multistep
-  gamma: 0.1
-  step_size: [10, 20]
+  core_method: cosineannealwarm
+  warmup_epoches: 1
+  warmup_lr: 2.0e-4
+  lr_min: 2.0e-5
 
 wild_setting:
   seed: 20

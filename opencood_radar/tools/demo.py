@@ -5,9 +5,15 @@ LiDAR-only (``where2comm_l``) and LiDAR-radar (``where2comm_lra``) models on cle
 fog copies of a held-out set with the LISA-style converter, evaluates both models zero-shot on them (S / D),
 prints the table and writes the figures. Rerunning continues where it stopped. The numbers are whatever
 this run measures on synthetic data with tiny CPU models; they are printed as measured.
+
+The fog set uses the ``demo`` preset's ``fog_visibility`` (a MOR of 30 m) instead of the converter's default
+moderate advection fog (~160 m): the tiny models see only x +-32 m, y +-16 m, where the default fog keeps almost
+every LiDAR return; at 30 m the LISA model drops nearly all returns beyond ~20 m (docs/reproduce.md gives the
+retention by range). The caption of the printed table states it.
 """
 from __future__ import annotations
 
+import sys
 import time
 
 from opencood_radar.eval import protocol
@@ -23,10 +29,14 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
     parser.add_argument("--no_progress", action="store_true")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch CPU threads (default: %(default)s; 0 = torch's default). The tiny models gain "
+                             "little from more, and on a shared machine several threads can run many times slower")
 
 
-def demo_table(summary: dict) -> protocol.Table:
-    """Clear vs fog AP@0.5 (S / D / C) per model, and the fog - clear change of C."""
+def demo_table(summary: dict, fog_visibility=None) -> protocol.Table:
+    """Clear vs fog AP@0.5 (S / D / C) per model, and the fog - clear change of C; ``fog_visibility``
+    (m, or None for the converter's default fog) goes into the caption."""
     rows = []
     for v in DEMO_VARIANTS:
         zs = summary["zero_shot"].get(v, {})
@@ -37,18 +47,32 @@ def demo_table(summary: dict) -> protocol.Table:
         if all(w in zs for w in DEMO_WEATHERS):
             d = zs["fog"]["splits"]["C"]["ap_50"] - zs["clear"]["splits"]["C"]["ap_50"]
             rows.append([protocol.label(v), "Fog - Clear", "", "", f"{100.0 * d:+.2f}"])
-    return protocol.Table("Demo: zero-shot AP@0.5 (%) on the Adver-City-R-like clear and fog sets",
+    fog = ("default moderate advection fog (~160 m visibility)" if fog_visibility is None else
+           f"fog of {fog_visibility:g} m visibility (MOR), denser than the converter's default (~160 m) so that the "
+           f"fog reaches into the tiny models' x +-32 m range (LiDAR retention by range: docs/reproduce.md)")
+    return protocol.Table(f"Demo: zero-shot AP@0.5 (%) on the Adver-City-R-like clear and fog sets "
+                          f"(fog: {fog_visibility:g} m visibility)" if fog_visibility is not None else
+                          "Demo: zero-shot AP@0.5 (%) on the Adver-City-R-like clear and fog sets",
                           ["Model", "Weather", "S", "D", "C"], rows,
-                          "tiny CPU models trained on synthetic clear-weather data; measured, not tuned")
+                          f"tiny CPU models trained on synthetic clear-weather data; {fog}; radar untouched by the "
+                          f"weather (paper §4.1); measured, not tuned")
 
 
 def run(args) -> int:
     t0 = time.time()
+    if args.threads < 0:
+        print(f"opencood-radar demo: --threads: expected 0 (torch default) or a positive count, got {args.threads}",
+              file=sys.stderr)
+        return 2
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
     plan = reproduce.Plan(preset="demo", out=args.out, variants=list(DEMO_VARIANTS), weathers=list(DEMO_WEATHERS),
                           seed=args.seed, device=args.device, epochs=args.epochs, sweeps=False, figures=True,
                           progress=not args.no_progress)
     summary = reproduce.Reproduction(plan).run()
-    t = demo_table(summary)
+    t = demo_table(summary, reproduce.PRESETS[plan.preset].fog_visibility)
     t.write(f"{args.out}/tables/demo")
     print(summary["tables"]["table1"].markdown())
     print(t.markdown())

@@ -73,6 +73,9 @@ class Preset:
     image_size: Tuple[int, int] = (96, 64)
     max_eval_frames: Optional[int] = None
     note: str = ""
+    # fog MOR (m) of the fog / fog_rain sets; None = the converter's default (moderate advection fog,
+    # ~160 m). A small-range preset needs a denser fog for the fog to reach into its detection range.
+    fog_visibility: Optional[float] = None
 
 
 PRESETS: Dict[str, Preset] = {
@@ -86,11 +89,17 @@ PRESETS: Dict[str, Preset] = {
                     {"train": SimSpec(2, 2, 5, 2), "validate": SimSpec(1, 0, 2, 2), "test": SimSpec(1, 1, 4, 2)},
                     SimSpec(1, 1, 4, 2), 3, (0.0, 0.3, 0.6), (0.0, 300.0, 600.0),
                     note="small preset: tiny CPU models, 3 epochs on 20 synthetic frames"),
-    # the demo's two models (where2comm_l / where2comm_lra), more data per model
+    # the demo's two models (where2comm_l / where2comm_lra), more data per model. Epochs and frames were chosen
+    # on a separately simulated validate set (never the test sets): on 48 frames the validate AP@0.5 of the
+    # LiDAR-only model stopped rising after ~30 epochs while the models still overfit, so the demo trains on
+    # 80 frames for 36 epochs (about 1,440 iterations; ~6 CPU-min of training for both models, one thread).
+    # fog_visibility: the fog set's MOR (m); at the tiny x +-32 m range the default fog (~160 m) keeps ~98 %
+    # of the LiDAR returns, a 30 m fog (chosen from the LISA retention curve, docs/reproduce.md) drops nearly
+    # all returns beyond ~20 m.
     "demo": Preset("hypes_yaml/tiny",
-                   {"train": SimSpec(3, 3, 8, 2), "validate": SimSpec(1, 0, 2, 2), "test": SimSpec(2, 2, 5, 2)},
-                   SimSpec(2, 2, 5, 2), 6, (0.0, 0.6), (0.0, 600.0),
-                   note="demo preset: tiny CPU models, 6 epochs on 48 synthetic frames"),
+                   {"train": SimSpec(5, 5, 8, 2), "validate": SimSpec(1, 1, 2, 2), "test": SimSpec(2, 2, 5, 2)},
+                   SimSpec(2, 2, 5, 2), 36, (0.0, 0.6), (0.0, 600.0),
+                   note="demo preset: tiny CPU models, 36 epochs on 80 synthetic frames", fog_visibility=30.0),
     # the paper's settings (real OPV2V-R / Adver-City-R, a GPU); not run on a CPU
     "paper": Preset("hypes_yaml/opv2v_r", None, None, None, (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6),
                     (0.0, 100.0, 200.0, 300.0, 400.0, 500.0, 600.0), note="paper preset"),
@@ -236,16 +245,21 @@ def simulate_root(root: str, specs: Dict[str, SimSpec], seed: int, image_size, c
     shutil.rmtree(stage, ignore_errors=True)
 
 
-def convert_weather(src: str, dst: str, condition: str, seed: int, progress: bool, fresh: bool) -> dict:
+def convert_weather(src: str, dst: str, condition: str, seed: int, progress: bool, fresh: bool,
+                    visibility: Optional[float] = None) -> dict:
+    """Convert ``src`` to ``condition``; ``visibility`` (fog MOR, m) is passed to the converter for the fog
+    conditions (None: its default fog model)."""
     from opencood_radar.weather.convert import convert_dataset
 
     if fresh and os.path.isdir(dst):
         shutil.rmtree(dst)
-    s = convert_dataset(src, dst, condition, seed=seed, workers=1, link=True, progress=progress)
+    s = convert_dataset(src, dst, condition, seed=seed, workers=1, link=True, progress=progress,
+                        visibility=visibility)
     if s.failed or s.stopped_early:
         raise RuntimeError(f"weather {condition}: {len(s.failed)} frame(s) failed: {dict(list(s.failed.items())[:3])}")
     lid = s.lidar
-    return {"frames": s.total, "lidar_kept_pct": 100.0 * lid["kept"] / lid["points_in"] if lid["points_in"] else None}
+    return {"frames": s.total, "lidar_kept_pct": 100.0 * lid["kept"] / lid["points_in"] if lid["points_in"] else None,
+            "visibility_m": visibility}
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -317,20 +331,45 @@ class Reproduction:
             adver = opv2v  # the test split of the given dataset, degraded by the converter
         return opv2v, adver
 
+    def fog_visibility(self, condition: str) -> Optional[float]:
+        """The preset's fog MOR (m) for the conditions with fog, else None (converter default)."""
+        return self.preset.fog_visibility if condition in ("fog", "fog_rain") else None
+
+    def weather_note(self) -> str:
+        """Caption text naming a non-default fog of this preset ('' when the converter's default is used)."""
+        v = self.preset.fog_visibility
+        if v is None or not any(w in ("fog", "fog_rain") for w in self.plan.weathers):
+            return ""
+        return (f"fog: visibility (MOR) {v:g} m, denser than the default moderate advection fog (~160 m) so that "
+                f"it reaches into this preset's {self.range_text()} detection range")
+
+    def range_text(self) -> str:
+        rng = None
+        for h in self.hypes.values():
+            rng = _get(h, "postprocess.gt_range") or _get(h, "postprocess.anchor_args.cav_lidar_range")
+            if rng:
+                break
+        if not rng:
+            return "small"
+        return f"x +-{max(abs(rng[0]), abs(rng[3])):g} m, y +-{max(abs(rng[1]), abs(rng[4])):g} m"
+
     def weather_sets(self, adver_src: str) -> Dict[str, str]:
         """{condition: split folder of the converted test set}."""
         out = {}
         for w in self.plan.weathers:
             name = f"weather_{w}"
             dst = os.path.join(self.steps.dir(name), "data")
+            vis = self.fog_visibility(w)
             cfg = {"src": os.path.abspath(adver_src), "src_key": self.steps.keys.get("data_adver_src"),
                    "condition": w, "seed": self.plan.seed}
+            if vis is not None:
+                cfg["visibility"] = vis
             # convert the whole root when it holds only test/ (the converter's state folder then stays out of
             # the split), else just its test split
             only_test = [n for n in os.listdir(adver_src) if not n.startswith(".")] == ["test"]
             src, dd = (adver_src, dst) if only_test else (os.path.join(adver_src, "test"), os.path.join(dst, "test"))
-            self.steps.run(name, cfg, lambda sd, fresh, w=w, src=src, dd=dd: convert_weather(
-                src, dd, w, self.plan.seed, self.plan.progress, fresh))
+            self.steps.run(name, cfg, lambda sd, fresh, w=w, src=src, dd=dd, vis=vis: convert_weather(
+                src, dd, w, self.plan.seed, self.plan.progress, fresh, vis))
             out[w] = os.path.join(dst, "test")
         return out
 
@@ -405,8 +444,9 @@ class Reproduction:
 
         # ---- tables
         paper_vars = [v for v in PAPER_VARIANTS if v in p.variants]
-        note = self.preset.note + (" (synthetic stand-in data)" if not p.data_dir else "")
-        t1 = protocol.table1({v: clear[v] for v in paper_vars}, paper_vars, note)
+        note1 = self.preset.note + (" (synthetic stand-in data)" if not p.data_dir else "")
+        note = note1 + ("; " + self.weather_note() if self.weather_note() else "")
+        t1 = protocol.table1({v: clear[v] for v in paper_vars}, paper_vars, note1)
         t3_res = {v: {w: {t: zero[v][w]["splits"].get(t, {}).get("ap_50") for t in ("S", "D")} for w in p.weathers}
                   for v in paper_vars}
         t3 = protocol.table3(t3_res, paper_vars, p.weathers, note)

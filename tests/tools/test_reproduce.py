@@ -116,3 +116,73 @@ def test_truckscenes_skips_with_a_message(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "Table 6 skipped:" in out and "cannot read" in out
     assert not (tmp_path / "o" / "tables" / "table6.md").exists()
+
+
+def test_demo_fog_visibility_reaches_the_converter_and_the_captions(tmp_path, monkeypatch):
+    """The demo preset's fog MOR goes to the converter for fog / fog_rain only, into the step's cache key,
+    and into the captions; presets without it keep the converter's default fog."""
+    from opencood_radar.weather import convert
+
+    vis = R.PRESETS["demo"].fog_visibility
+    assert vis is not None and 10.0 <= vis <= 60.0
+    rep = R.Reproduction(R.Plan(preset="demo", out=str(tmp_path), variants=["where2comm_l"],
+                                weathers=["clear", "fog"]))
+    assert rep.fog_visibility("fog") == vis and rep.fog_visibility("fog_rain") == vis
+    assert rep.fog_visibility("clear") is None and rep.fog_visibility("heavy_rain") is None
+    assert f"{vis:g} m" in rep.weather_note() and "x +-32 m" in rep.weather_note()
+    assert R.Reproduction(R.Plan(preset="tiny", out=str(tmp_path / "t"), variants=["where2comm_l"],
+                                 weathers=["fog"])).weather_note() == ""
+    seen = {}
+
+    class S:
+        failed, stopped_early, total, lidar = {}, False, 1, {"kept": 1, "points_in": 2}
+
+    def fake(src, dst, condition, **kw):
+        seen[condition] = kw.get("visibility")
+        return S()
+
+    monkeypatch.setattr(convert, "convert_dataset", fake)
+    assert R.convert_weather("a", str(tmp_path / "b"), "fog", 0, False, True, vis)["visibility_m"] == vis
+    R.convert_weather("a", str(tmp_path / "c"), "clear", 0, False, True)
+    assert seen == {"fog": vis, "clear": None}
+
+
+def test_demo_table_caption_names_the_fog(tmp_path):
+    from opencood_radar.tools import demo
+
+    split = {t: {"ap_50": 0.5} for t in ("S", "D", "C")}
+    summary = {"zero_shot": {v: {w: {"splits": split} for w in demo.DEMO_WEATHERS} for v in demo.DEMO_VARIANTS}}
+    md = demo.demo_table(summary, 30.0).markdown()
+    assert "30 m visibility" in md and "+0.00" in md
+    assert "~160 m" in demo.demo_table(summary, None).markdown()
+
+
+def test_demo_rejects_negative_threads(capsys):
+    from opencood_radar.tools.cli import main
+
+    assert main(["demo", "--threads", "-1", "--out", "unused"]) == 2
+    assert "--threads" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_tiny_where2comm_overfits_one_scenario(tiny_opv2v, tmp_path):
+    """Learning check of the whole LiDAR path (targets, loss, decoding, NMS, range filters): 300 epochs (600
+    iterations) on the 4 train frames, evaluated on the same frames, reach a high AP@0.5 (600 iterations gave
+    98.8 % on an 8-frame scenario).
+    A broken target encoding, anchor convention or post-processing filter keeps it near 0."""
+    import torch
+
+    from opencood_radar import train_utils
+    from opencood_radar.eval import protocol
+    from opencood_radar.tools.inference import load_trained
+
+    h = R.variant_hypes("where2comm_l", TINY)
+    h = train_utils.override_data_dirs(h, str(tiny_opv2v))
+    del h["lr_scheduler"]  # constant learning rate: an overfit check, not the recipe
+    h["train_params"].update(eval_freq=1000, save_freq=1000)
+    run = tmp_path / "run"
+    run.mkdir()
+    train_utils.train(h, model_dir=str(run), epochs=300, seed=0, device="cpu", progress=False, log=lambda m: None)
+    _, model, _ = load_trained(str(run), torch.device("cpu"))
+    res = protocol.evaluate_split(model, h, str(tiny_opv2v / "train"), "cpu", progress=False)
+    assert res["splits"]["C"]["ap_50"] > 0.6, res["splits"]
