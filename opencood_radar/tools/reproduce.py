@@ -85,10 +85,12 @@ PRESETS: Dict[str, Preset] = {
                    SimSpec(1, 1, 2, 2), 1, (0.0, 0.6), (0.0, 300.0),
                    note="tiny preset: 1 epoch on 6 frames; a plumbing check, not a result"),
     # what runs on a 2-core CPU in about 15-30 min
+    # every variant of the paper at the tiny geometry: 24 epochs on 48 frames (the demo's learning recipe,
+    # scaled to fit ~30 CPU-min for all eight variants); fog at 30 m visibility for the same reason as the demo
     "small": Preset("hypes_yaml/tiny",
-                    {"train": SimSpec(2, 2, 5, 2), "validate": SimSpec(1, 0, 2, 2), "test": SimSpec(1, 1, 4, 2)},
-                    SimSpec(1, 1, 4, 2), 3, (0.0, 0.3, 0.6), (0.0, 300.0, 600.0),
-                    note="small preset: tiny CPU models, 3 epochs on 20 synthetic frames"),
+                    {"train": SimSpec(3, 3, 8, 2), "validate": SimSpec(1, 1, 2, 2), "test": SimSpec(2, 2, 5, 2)},
+                    SimSpec(2, 2, 5, 2), 24, (0.0, 0.3, 0.6), (0.0, 300.0, 600.0),
+                    note="small preset: tiny CPU models, 24 epochs on 48 synthetic frames", fog_visibility=30.0),
     # the demo's two models (where2comm_l / where2comm_lra), more data per model. Epochs and frames were chosen
     # on a separately simulated validate set (never the test sets): on 48 frames the validate AP@0.5 of the
     # LiDAR-only model stopped rising after ~30 epochs while the models still overfit, so the demo trains on
