@@ -8,6 +8,8 @@ import os
 import pytest
 import torch
 
+from host_compat import host_compatible_scheduler
+
 pytestmark = pytest.mark.host
 
 RADAR_CORE_METHODS = {"point_pillar_where2comm_radar": "PointPillarWhere2commRadar",
@@ -70,6 +72,7 @@ def test_one_optimisation_step_through_opencood_training_utils(host, tiny_yaml, 
     torch.manual_seed(0)
     hypes = opencood_hypes(tiny_yaml(name), root=tiny_opv2v)
     hypes["loss"]["core_method"] = "radar_point_pillar_loss"
+    host_compatible_scheduler(hypes)
     ds = build_dataset(hypes, visualize=False, train=True)
     loader = DataLoader(ds, batch_size=2, num_workers=0, collate_fn=ds.collate_batch_train, shuffle=False,
                         drop_last=True)

@@ -9,6 +9,8 @@ import sys
 import pytest
 import yaml
 
+from host_compat import host_compatible_scheduler
+
 pytestmark = pytest.mark.host
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -45,6 +47,7 @@ def test_host_train_then_host_inference_end_to_end(host, tiny_yaml, tiny_opv2v, 
     raw.pop("test_dir", None)
     raw["train_params"].update(epoches=1, eval_freq=1, save_freq=1)
     raw["loss"]["core_method"] = "radar_point_pillar_loss"
+    host_compatible_scheduler(raw)
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     # with --model_dir OpenCOOD reads <model_dir>/config.yaml and writes its checkpoints there
