@@ -26,7 +26,7 @@ install-host:
 	bash scripts/install_opencood_host.sh $(HOST_VENV)
 
 test-host: install-host
-	$(HOST_VENV)/bin/python -m pytest -q -m host tests/host
+	$(HOST_VENV)/bin/python -m pytest -q -m host tests/test_host
 
 bench: install
 	$(BIN)/opencood-radar bench

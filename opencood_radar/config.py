@@ -23,8 +23,7 @@ import yaml
 from .registry import YAML_PARSERS
 
 
-class ConfigError(ValueError):
-    """A hypes YAML is missing a key or has a value of the wrong type/shape."""
+from .errors import ConfigError  # noqa: F401  (re-exported: old import path)
 
 
 # --------------------------------------------------------------------------------------------

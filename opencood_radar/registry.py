@@ -12,11 +12,7 @@ import importlib
 from typing import Any, Callable, Dict, Iterable, Optional
 
 
-class RegistryError(KeyError):
-    """Unknown name in a registry; the message lists the registered names."""
-
-    def __str__(self) -> str:  # KeyError quotes its message; keep it readable
-        return str(self.args[0]) if self.args else ""
+from opencood_radar.errors import RegistryError  # noqa: F401  (re-exported: old import path)
 
 
 def normalise_core_method(name: str) -> str:

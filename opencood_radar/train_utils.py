@@ -36,8 +36,7 @@ CHECKPOINT_RE = re.compile(r"^net_epoch(\d+)\.pth$")
 DEFAULT_LOGS_DIR = "opencood_radar_logs"
 
 
-class TrainConfigError(ValueError):
-    """A hypes key the trainer reads is missing or malformed (message: ``file: key.path: expected ..., got ...``)."""
+from opencood_radar.errors import TrainConfigError  # noqa: F401  (re-exported)
 
 
 def _src(hypes: dict) -> str:

@@ -116,4 +116,4 @@ EOF
 T1=$(date +%s)
 SIZE="$(du -sh "$VENV" | cut -f1)"
 step "done in $((T1 - T0)) s; venv $VENV is $SIZE"
-step "run the host tests with: $VENV/bin/python -m pytest $REPO/tests/host -q"
+step "run the host tests with: $VENV/bin/python -m pytest $REPO/tests/test_host -q"

@@ -27,12 +27,7 @@ import numpy as np
 from opencood_radar.registry import RADAR_READERS
 
 
-class CorruptFileError(ValueError):
-    """A data file exists but cannot be parsed; the message names the path."""
-
-
-class MissingRadar(FileNotFoundError):
-    """No radar file for this CAV at this timestamp."""
+from opencood_radar.errors import CorruptFileError, MissingRadar  # noqa: F401  (re-exported)
 
 
 @dataclass

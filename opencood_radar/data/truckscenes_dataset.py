@@ -77,8 +77,7 @@ _OPS = {"<": np.less, "<=": np.less_equal, ">": np.greater, ">=": np.greater_equ
 _DB_CACHE: Dict[Tuple[str, str], object] = {}
 
 
-class TruckScenesError(ValueError):
-    """Bad TruckScenes configuration or data; the message names the key / file."""
+from opencood_radar.errors import TruckScenesError  # noqa: F401  (re-exported: old import path)
 
 
 # ---------------------------------------------------------------------------------------------- devkit

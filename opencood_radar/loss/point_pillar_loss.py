@@ -5,7 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..models.vfe.args import ModelConfigError, check_keys
+from opencood_radar.errors import ModelConfigError
+from ..models.vfe.args import check_keys
 from ..registry import LOSSES
 
 POINT_PILLAR_LOSS_KEYS = ("cls_weight", "reg", "alpha", "gamma", "smooth_l1_beta")

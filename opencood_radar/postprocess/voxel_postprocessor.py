@@ -38,8 +38,7 @@ _TARGET_KEYS = {"pos_threshold", "neg_threshold", "score_threshold", "iou_mode"}
 IOU_MODES = ("rotated", "standup")
 
 
-class PostprocessConfigError(ValueError):
-    """Bad ``postprocess`` section; the message names the key and what was expected."""
+from opencood_radar.errors import PostprocessConfigError  # noqa: F401  (re-exported)
 
 
 def _check_keys(section: dict, allowed: set, where: str) -> None:

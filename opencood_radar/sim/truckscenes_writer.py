@@ -67,8 +67,7 @@ RADAR_KEEP = 0.6  # fraction of radar ray hits kept (sparsity)
 T0_US = 1_695_000_000_000_000
 
 
-class TruckScenesWriterError(ValueError):
-    """Bad arguments or a refused output folder."""
+from opencood_radar.errors import TruckScenesWriterError  # noqa: F401  (re-exported: old import path)
 
 
 # ------------------------------------------------------------------------------------------------ geometry

@@ -31,8 +31,7 @@ GENERATOR_VERSION = "opencood_radar.sim 1"
 POSE_NOISE = (0.05, 0.2)  # predicted_ego_pos noise: xy sigma (m), yaw sigma (deg)
 
 
-class SimulationError(ValueError):
-    """Bad generator arguments or a refused output folder."""
+from opencood_radar.errors import SimulationError  # noqa: F401  (re-exported: old import path)
 
 
 # ------------------------------------------------------------------------------------------------ helpers

@@ -43,8 +43,7 @@ _TS_RE = re.compile(r"^(\d+)(\.|_)")
 _CAM_RE = re.compile(r"^(\d+)_camera(\d+)\.png$")
 
 
-class ConvertError(ValueError):
-    """Bad converter arguments (the message says which and why)."""
+from opencood_radar.errors import ConvertError  # noqa: F401  (re-exported: old import path)
 
 
 @dataclass

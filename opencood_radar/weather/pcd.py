@@ -8,8 +8,7 @@ import numpy as np
 from opencood_radar.utils.atomic import atomic_write_bytes
 
 
-class CorruptFrameError(ValueError):
-    """A source file that cannot be read; the message names the file."""
+from opencood_radar.errors import CorruptFrameError  # noqa: F401  (re-exported: old import path)
 
 
 def decode_rgb_intensity(rgb: np.ndarray) -> np.ndarray:

@@ -8,7 +8,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..vfe.args import ModelConfigError, as_float_list, as_int_list, check_keys
+from opencood_radar.errors import ModelConfigError
+from ..vfe.args import as_float_list, as_int_list, check_keys
 
 BASE_BEV_BACKBONE_KEYS = ("layer_nums", "layer_strides", "num_filters", "upsample_strides", "num_upsample_filter")
 

@@ -6,7 +6,8 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from ..vfe.args import ModelConfigError, as_int_list, check_keys
+from opencood_radar.errors import ModelConfigError
+from ..vfe.args import as_int_list, check_keys
 
 
 class DoubleConv(nn.Module):

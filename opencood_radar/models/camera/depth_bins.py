@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import torch
 
-from ..vfe.args import ModelConfigError
+from opencood_radar.errors import ModelConfigError
 
 DEPTH_MODES = ("UD", "LID")
 

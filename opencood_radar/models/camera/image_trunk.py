@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from ..vfe.args import ModelConfigError
+from opencood_radar.errors import ModelConfigError
 
 
 class SmallImageTrunk(nn.Module):

@@ -6,7 +6,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..vfe.args import ModelConfigError, as_float_list, check_keys
+from opencood_radar.errors import ModelConfigError
+from ..vfe.args import as_float_list, check_keys
 from .depth_bins import depth_bin_edges, depth_to_bin
 from .image_trunk import build_image_trunk
 

@@ -16,7 +16,8 @@ from ..camera import LiftSplat
 from ..fusion import ModalityGateFusion
 from ..fusion.collaborative_pipeline import CollaborativeBEVPipeline, PillarBranch, build_doppler_mask, grid_size_from_range
 from ..fusion.communication import regroup
-from ..vfe.args import ModelConfigError, as_float_list, check_keys
+from opencood_radar.errors import ModelConfigError
+from ..vfe.args import as_float_list, check_keys
 
 BM2CP_KEYS = [
     "voxel_size", "lidar_range", "anchor_number", "max_cav", "pillar_modality", "pc_params", "img_params",

@@ -25,7 +25,8 @@ from ..bev import BaseBEVBackbone, PointPillarScatter
 from ..doppler import ChannelGate, DopplerMask, MaskSpatialAttention, PreFusionGate
 from ..heads import AnchorHead
 from ..vfe import PillarVFE, RadarPillarVFE
-from ..vfe.args import ModelConfigError, as_float_list, as_int_list, check_keys
+from opencood_radar.errors import ModelConfigError
+from ..vfe.args import as_float_list, as_int_list, check_keys
 from ..vfe.radar_pillar_vfe import RADAR_FEATURES
 
 LIDAR_NUM_POINT_FEATURES = 4  # [x, y, z, intensity] (docs/design.md)

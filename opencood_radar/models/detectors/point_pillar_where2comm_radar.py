@@ -17,7 +17,8 @@ from ...registry import MODELS
 from ..fusion.collaborative_pipeline import (CollaborativeBEVPipeline, PillarBranch, build_doppler_mask,
                                              grid_size_from_range, scatter_pillars_into)
 from ..fusion.communication import regroup
-from ..vfe.args import ModelConfigError, check_keys
+from opencood_radar.errors import ModelConfigError
+from ..vfe.args import check_keys
 
 WHERE2COMM_KEYS = [
     "voxel_size", "lidar_range", "anchor_number", "max_cav", "lidar_pillar", "radar_pillar", "doppler_mask",

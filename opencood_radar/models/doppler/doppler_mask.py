@@ -7,7 +7,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..vfe.args import ModelConfigError, as_int_list, check_keys
+from opencood_radar.errors import ModelConfigError
+from ..vfe.args import as_int_list, check_keys
 from ..vfe.pfn_layer import point_mask
 
 DOPPLER_MASK_KEYS = ("mode", "tau", "eps", "reduce", "dilation", "v_r_index")

@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..vfe.args import ModelConfigError
+from opencood_radar.errors import ModelConfigError
 
 
 def nonneg_gain(raw: torch.Tensor) -> torch.Tensor:

@@ -6,7 +6,8 @@ import math
 import torch
 import torch.nn as nn
 
-from ..vfe.args import ModelConfigError, check_keys
+from opencood_radar.errors import ModelConfigError
+from ..vfe.args import check_keys
 
 
 def scaled_dot_product_agent_attention(x: torch.Tensor) -> torch.Tensor:

@@ -18,7 +18,8 @@ from ..bev import BaseBEVBackbone, DownsampleConv, PointPillarScatter
 from ..doppler import ChannelGate, DopplerMask, MaskSpatialAttention, PreFusionGate
 from ..heads import AnchorHead
 from ..vfe import PillarVFE, RadarPillarVFE
-from ..vfe.args import ModelConfigError, as_float_list, as_int_list, check_keys
+from opencood_radar.errors import ModelConfigError
+from ..vfe.args import as_float_list, as_int_list, check_keys
 from .communication import regroup
 from .where2comm_fusion import Where2commFusion
 

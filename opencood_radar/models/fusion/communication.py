@@ -8,7 +8,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..vfe.args import ModelConfigError, check_keys
+from opencood_radar.errors import ModelConfigError
+from ..vfe.args import check_keys
 
 
 def gaussian_kernel(k_size: int, sigma: float) -> torch.Tensor:

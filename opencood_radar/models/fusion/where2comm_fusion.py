@@ -7,7 +7,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..vfe.args import ModelConfigError, as_float_list, check_keys
+from opencood_radar.errors import ModelConfigError
+from ..vfe.args import as_float_list, check_keys
 from .agent_fusion import build_agg_operator
 from .communication import Communication, regroup
 from .warping import is_identity, normalize_pairwise_tfm, warp_affine

@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..vfe.args import ModelConfigError
+from opencood_radar.errors import ModelConfigError
 
 
 class AnchorHead(nn.Module):

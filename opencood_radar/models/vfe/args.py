@@ -7,8 +7,7 @@ from __future__ import annotations
 from typing import Any, Iterable, Mapping, Optional
 
 
-class ModelConfigError(ValueError):
-    """A model/loss config section has a missing, unknown or ill-typed key (message names it)."""
+from opencood_radar.errors import ModelConfigError  # noqa: F401  (re-exported: old import path)
 
 
 def check_keys(

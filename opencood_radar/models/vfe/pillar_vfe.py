@@ -6,7 +6,8 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from .args import ModelConfigError, as_float_list, as_int_list, check_keys
+from opencood_radar.errors import ModelConfigError
+from .args import as_float_list, as_int_list, check_keys
 from .pfn_layer import build_pfn, pillar_offsets, point_mask, run_pfn
 
 PILLAR_VFE_KEYS = ("use_norm", "with_distance", "use_absolute_xyz", "num_filters")

@@ -6,7 +6,8 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from .args import ModelConfigError, as_float_list, as_int_list, check_keys
+from opencood_radar.errors import ModelConfigError
+from .args import as_float_list, as_int_list, check_keys
 from .pfn_layer import apply_on_points, build_pfn, pillar_offsets, point_mask, run_pfn
 
 try:  # the data package owns the canonical column order

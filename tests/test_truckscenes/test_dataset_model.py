@@ -4,9 +4,12 @@ from __future__ import annotations
 import sys
 
 import pytest
+
+DEVKIT_REASON = ("needs the optional package truckscenes-devkit (module truckscenes.truckscenes): "
+                 "pip install 'opencood-radar[truckscenes]'")
 import torch
 
-pytest.importorskip("truckscenes")
+pytest.importorskip("truckscenes.truckscenes", reason=DEVKIT_REASON)
 
 import opencood_radar.data.truckscenes_dataset as tsd  # noqa: E402
 from opencood_radar.data.doppler import RADAR_FEATURE_DIM  # noqa: E402

@@ -63,7 +63,7 @@ def test_spconv_backend_missing_gives_clear_error():
 
 @pytest.mark.parametrize("seed,c,maxv,p", [(0, 4, 20000, 5), (1, 8, 300, 3), (2, 4, 50000, 32)])
 def test_torch_equals_spconv_on_random_clouds(seed, c, maxv, p):
-    pytest.importorskip("spconv")
+    pytest.importorskip("spconv.pytorch", reason="needs the optional package spconv: pip install 'opencood-radar[spconv]'")
     from opencood_radar.data.voxelize import voxelize_spconv
 
     rng = np.random.default_rng(seed)

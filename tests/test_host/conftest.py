@@ -18,7 +18,7 @@ def _opencood_missing():
         importlib.import_module("opencood.data_utils.datasets")
     except ImportError as exc:  # ModuleNotFoundError included
         return (f"the real OpenCOOD is not importable here ({type(exc).__name__}: {exc}); run these tests in the "
-                f"host venv: bash scripts/install_opencood_host.sh VENV && VENV/bin/python -m pytest tests/host")
+                f"host venv: bash scripts/install_opencood_host.sh VENV && VENV/bin/python -m pytest tests/test_host")
     return None
 
 

@@ -6,7 +6,10 @@ import os
 
 import pytest
 
-pytest.importorskip("truckscenes")
+DEVKIT_REASON = ("needs the optional package truckscenes-devkit (module truckscenes.truckscenes): "
+                 "pip install 'opencood-radar[truckscenes]'")
+
+pytest.importorskip("truckscenes.truckscenes", reason=DEVKIT_REASON)
 
 from opencood_radar.data.truckscenes_dataset import (SPLIT_FILE, TruckScenesConfig, TruckScenesError,  # noqa: E402
                                                      parse_split_name, prepare_split_folders, scene_tags,

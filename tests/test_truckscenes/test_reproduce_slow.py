@@ -8,9 +8,12 @@ import argparse
 import os
 
 import pytest
+
+DEVKIT_REASON = ("needs the optional package truckscenes-devkit (module truckscenes.truckscenes): "
+                 "pip install 'opencood-radar[truckscenes]'")
 import yaml
 
-pytest.importorskip("truckscenes")
+pytest.importorskip("truckscenes.truckscenes", reason=DEVKIT_REASON)
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-"""RadarIntermediateFusionDataset on a hand-written frame folder (tests/data/synth.py)."""
+"""RadarIntermediateFusionDataset on a hand-written frame folder (tests/test_data/synth.py)."""
 import itertools
 import os
 

@@ -6,7 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("truckscenes")
+DEVKIT_REASON = ("needs the optional package truckscenes-devkit (module truckscenes.truckscenes): "
+                 "pip install 'opencood-radar[truckscenes]'")
+
+pytest.importorskip("truckscenes.truckscenes", reason=DEVKIT_REASON)
 
 from opencood_radar.registry import build_dataset  # noqa: E402
 from opencood_radar.sim.truckscenes_writer import make_scene_spec  # noqa: E402

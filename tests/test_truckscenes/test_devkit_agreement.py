@@ -5,7 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("truckscenes")
+DEVKIT_REASON = ("needs the optional package truckscenes-devkit (module truckscenes.truckscenes): "
+                 "pip install 'opencood-radar[truckscenes]'")
+
+pytest.importorskip("truckscenes.truckscenes", reason=DEVKIT_REASON)
+pytest.importorskip("pyquaternion", reason=DEVKIT_REASON)
 
 from functools import reduce  # noqa: E402
 

@@ -1,0 +1,87 @@
+"""The package's error types, in one place, imported by every part.
+
+Every error the package raises on bad input derives from :class:`OpencoodRadarError` and from the
+built-in type a caller would naturally catch (``ValueError`` for bad values, ``KeyError`` for unknown
+registry names, ``FileNotFoundError`` for missing files), so both ``except OpencoodRadarError`` and
+``except ValueError`` keep working. Messages name the file and/or key and say what was expected.
+
+The old import paths (``opencood_radar.config.ConfigError``, ``opencood_radar.models.vfe.args.ModelConfigError``,
+``opencood_radar.data.io.CorruptFileError`` ...) re-export these same classes.
+"""
+from __future__ import annotations
+
+__all__ = [
+    "OpencoodRadarError",
+    "ConfigError", "ModelConfigError", "TrainConfigError", "PostprocessConfigError",
+    "RegistryError",
+    "DataError", "CorruptFileError", "CorruptFrameError", "MissingRadar", "TruckScenesError",
+    "SimulationError", "TruckScenesWriterError", "ConvertError", "CheckpointError",
+]
+
+
+class OpencoodRadarError(Exception):
+    """Base class of every error this package raises on bad input or state."""
+
+
+# ---------------------------------------------------------------- configuration (hypes YAML)
+class ConfigError(OpencoodRadarError, ValueError):
+    """A hypes YAML is missing a key or has a value of the wrong type/shape (message: file, key path, expected)."""
+
+
+class ModelConfigError(ConfigError):
+    """A model/loss config section has a missing, unknown or ill-typed key (message names it)."""
+
+
+class TrainConfigError(ConfigError):
+    """A hypes key the trainer reads is missing or malformed (message: ``file: key.path: expected ..., got ...``)."""
+
+
+class PostprocessConfigError(ConfigError):
+    """Bad ``postprocess`` section; the message names the key and what was expected."""
+
+
+# ---------------------------------------------------------------- registries
+class RegistryError(OpencoodRadarError, KeyError):
+    """Unknown name in a registry; the message lists the registered names."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it readable
+        return str(self.args[0]) if self.args else ""
+
+
+# ---------------------------------------------------------------- data
+class DataError(OpencoodRadarError, ValueError):
+    """A dataset file or folder is unusable; the message names the path and what was expected."""
+
+
+class CorruptFileError(DataError):
+    """A data file exists but cannot be parsed; the message names the path."""
+
+
+class CorruptFrameError(DataError):
+    """A frame's LiDAR file (weather converter input) cannot be parsed; the message names the path."""
+
+
+class MissingRadar(OpencoodRadarError, FileNotFoundError):
+    """No radar file for this CAV at this timestamp."""
+
+
+class TruckScenesError(DataError):
+    """MAN TruckScenes data or devkit problem (message names the table / token / file)."""
+
+
+class ConvertError(DataError):
+    """The weather converter refuses its source / destination (message says why)."""
+
+
+# ---------------------------------------------------------------- writers
+class SimulationError(OpencoodRadarError, ValueError):
+    """The simulator was asked for something it cannot write (message names the argument or path)."""
+
+
+class TruckScenesWriterError(SimulationError):
+    """The tiny TruckScenes-format writer was given bad arguments."""
+
+
+# ---------------------------------------------------------------- training state
+class CheckpointError(OpencoodRadarError, ValueError):
+    """A checkpoint or train-state file is unreadable, unsafe or does not fit (message names the file)."""
