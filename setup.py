@@ -32,4 +32,6 @@ setup(
     },
     entry_points={"console_scripts": ["opencood-radar=opencood_radar.tools.cli:main"]},
     include_package_data=True,
+    # the hypes YAMLs ship inside the package (opencood_radar/hypes_yaml), found via importlib.resources
+    package_data={"opencood_radar": ["hypes_yaml/*/*.yaml", "hypes_yaml/*.md"]},
 )

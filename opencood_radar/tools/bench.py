@@ -285,7 +285,8 @@ def _simulate(out: str, cavs: int, frames: int, cameras: bool, seed: int = 0, de
 
 
 def _hypes_root() -> str:
-    return os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "hypes_yaml")
+    from opencood_radar.hypes import hypes_root
+    return hypes_root()
 
 
 def variant_files(groups: Optional[Sequence[str]] = None) -> Dict[str, str]:

@@ -49,6 +49,8 @@ SWEEP_SET = "fog_rain"  # the paper's "combined fog and heavy rain" set
 SWEEP_VARIANTS = ("bm2cp_rca", "where2comm_lra")
 TRUCKSCENES = (("pp_l", "PP-L (LiDAR-only)"), ("pp_lr", "PP-LR (LiDAR-radar)"), ("pp_lr_a", "PP-LR + A"),
                ("pp_lr_a_vel", "PP-LR + A + Vel"), ("pp_lr_a_vel_temp", "PP-LR + A + Vel + Temp"))
+from opencood_radar.hypes import resolve_hypes_path  # noqa: E402
+
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
@@ -299,7 +301,7 @@ class Reproduction:
         if self.preset.sim is None and not plan.data_dir:
             raise ValueError(f"--preset {plan.preset} runs on the real datasets: give --data_dir (OPV2V-R root)")
         self.hypes_dir = self.preset.hypes_dir if os.path.isabs(self.preset.hypes_dir) else \
-            os.path.join(REPO, self.preset.hypes_dir)
+            resolve_hypes_path(self.preset.hypes_dir)
         self.steps = Steps(plan.out, log)
         self.device = train_utils.resolve_device(plan.device)
         self.hypes = {v: variant_hypes(v, self.hypes_dir) for v in plan.variants}
@@ -558,7 +560,7 @@ def run_truckscenes(args, log=print) -> int:
         log(f"Table 6 skipped: --preset truckscenes needs --data_dir with the prepared MAN TruckScenes data "
             f"(got {args.data_dir!r})")
         return 0
-    hdir = os.path.join(REPO, PRESETS["truckscenes"].hypes_dir)
+    hdir = resolve_hypes_path(PRESETS["truckscenes"].hypes_dir)
     steps = Steps(args.out, log)
     device = train_utils.resolve_device(args.device)
     results: Dict[str, Dict[str, float]] = {}

@@ -32,6 +32,9 @@ def load_hypes_for(hypes_yaml, model_dir):
     from opencood_radar.config import load_hypes
 
     path = hypes_yaml or (os.path.join(model_dir, "config.yaml") if model_dir else None)
+    if hypes_yaml:
+        from opencood_radar.hypes import resolve_hypes_path
+        path = resolve_hypes_path(hypes_yaml)
     if path is None:
         raise ValueError("give --hypes_yaml (or --model_dir to resume)")
     if not os.path.isfile(path):

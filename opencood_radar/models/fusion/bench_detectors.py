@@ -16,7 +16,9 @@ from typing import Dict, List
 import torch
 
 VARIANTS = ["where2comm_l", "where2comm_lr", "where2comm_lra", "bm2cp_lc", "bm2cp_rc", "bm2cp_rca"]
-HYPES_ROOT = os.path.join(os.path.dirname(__file__), "..", "..", "..", "hypes_yaml")
+from opencood_radar.hypes import hypes_root
+
+HYPES_ROOT = hypes_root()
 
 
 def time_forward(model: torch.nn.Module, batch: dict, reps: int, device: str):
