@@ -213,6 +213,8 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
         self._slim_cache: Dict[str, dict] = {}
         self._eq1_cache = _LRU(512)
         self._anchors = None
+        self.augment_seed = int((params.get("train_params") or {}).get("seed", 0))
+        self.epoch = 0
 
     def clear_caches(self) -> None:
         """Forget every cached frame (parsed yamls, poses, Eq. (1) scans, the yaml scalar memo): the next
@@ -417,6 +419,39 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
         d[0, v[order], u[order]] = z[order]
         return d
 
+
+    # ------------------------------------------------------------------ augmentation hook
+    def set_epoch(self, epoch: int) -> None:
+        """Epoch number mixed into :meth:`_augment_rng` (call it at the start of every epoch so that
+        augmentations differ between epochs yet stay reproducible on resume)."""
+        self.epoch = int(epoch)
+
+    def _augment_rng(self, idx: int) -> np.random.Generator:
+        """The generator handed to :meth:`_augment`: ``default_rng([train_params.seed, epoch, idx])``,
+        independent of the order in which samples are read and of the global RNGs."""
+        return np.random.default_rng([self.augment_seed, self.epoch, int(idx)])
+
+    def _augment(self, sample: dict, rng: np.random.Generator) -> None:
+        """Augmentation hook, called once per sample in :meth:`__getitem__` after every chosen CAV's data is
+        loaded and the GT is projected, before projection (``proj_first``), range filtering, voxelisation
+        and label generation. This base version does nothing; augmentations edit ``sample`` in place.
+
+        ``sample`` holds:
+            ``sample_idx`` (int), ``scenario`` (str), ``timestamp`` (str, current frame);
+            ``ego_pose`` (6,) float64 ``[x, y, z, roll, yaw, pitch]`` (world, m / deg);
+            ``object_bbx_center`` (max_num, 7) float32 GT boxes ``x, y, z, h, w, l, yaw`` in the ego LiDAR
+            frame, ``object_bbx_mask`` (max_num,) float32, ``object_ids`` (list of int);
+            ``cavs``: one dict per chosen CAV, ego first, with ``cav_id`` (str), ``rank`` (int), ``is_ego``
+            (bool), ``timestamp`` (str, the CAV's frame, earlier when delayed), ``lidar_pose`` (6,) float64
+            (possibly noised), ``lidar`` ((N, 4) float32 ``x, y, z, intensity`` in the CAV's LiDAR frame,
+            ego-body points removed, or None when LiDAR is not read), ``radar`` ((M, F) float32
+            :data:`~opencood_radar.data.doppler.RADAR_FEATURES` in the CAV's LiDAR frame, or None) and
+            ``camera`` (the dict of ``imgs``, ``intrins``, ``extrinsics``, ``depth_map``, or None).
+        ``rng`` is :meth:`_augment_rng` of this sample. Boxes, poses and points edited here are what the
+        rest of the pipeline uses (pairwise transforms are computed from the edited ``lidar_pose``).
+        """
+        return None
+
     # ------------------------------------------------------------------ one sample
     def __getitem__(self, idx: int) -> dict:
         si, ti = self.samples[idx]
@@ -459,23 +494,41 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
             bbx[: len(ids)] = np.stack([objects[i] for i in ids])
             mask[: len(ids)] = 1.0
 
-        lidar_list, radar_list, cam_list, poses, origin_lidar = [], [], [], [], []
+        # --- per-CAV raw data, each in its own LiDAR frame (delayed CAVs: their delayed frame)
+        need_lidar = self.use_lidar or self.visualize or (self.use_camera and self.depth_source == "lidar")
+        need_radar = self.use_radar or (self.use_camera and self.depth_source == "radar")
+        cav_entries = []
         for cav, rank, td, pose in chosen:
             ts_d = scen.timestamps[td]
-            T_to_ego = x1_to_x2(pose, ego_pose)
-            poses.append(pose)
             lidar = None
-            need_lidar = self.use_lidar or self.visualize or (self.use_camera and self.depth_source == "lidar")
             if need_lidar:
                 lidar = mask_ego_points(read_lidar_pcd(os.path.join(scen.cav_dir(cav), f"{ts_d}.pcd"), self.issues))
             radar = None
-            if self.use_radar or (self.use_camera and self.depth_source == "radar"):
+            if need_radar:
                 radar = self.radar_features(scen, cav, td)
                 if radar is None:
                     radar = np.zeros((0, doppler.RADAR_FEATURE_DIM), np.float32)
+            camera = None
             if self.use_camera:
                 dpts = lidar if self.depth_source == "lidar" else radar
-                cam_list.append(self._camera(scen, cav, ts_d, self._yaml(scen, cav, ts_d), dpts))
+                camera = self._camera(scen, cav, ts_d, self._yaml(scen, cav, ts_d), dpts)
+            cav_entries.append({"cav_id": cav, "rank": rank, "is_ego": cav == ego_cav, "timestamp": ts_d,
+                                "lidar_pose": pose, "lidar": lidar, "radar": radar, "camera": camera})
+        sample = {"sample_idx": idx, "scenario": scen.name, "timestamp": ts_now, "ego_pose": ego_pose,
+                  "cavs": cav_entries, "object_bbx_center": bbx, "object_bbx_mask": mask, "object_ids": ids}
+        self._augment(sample, self._augment_rng(idx))
+        ego_pose = np.asarray(sample["ego_pose"], np.float64)
+        bbx, mask, ids = sample["object_bbx_center"], sample["object_bbx_mask"], sample["object_ids"]
+
+        # --- projection, range filter, voxelisation
+        lidar_list, radar_list, cam_list, poses, origin_lidar = [], [], [], [], []
+        for entry in sample["cavs"]:
+            pose = entry["lidar_pose"]
+            T_to_ego = x1_to_x2(pose, ego_pose)
+            poses.append(pose)
+            lidar, radar = entry["lidar"], entry["radar"]
+            if self.use_camera:
+                cam_list.append(entry["camera"])
             if lidar is not None:
                 lid = lidar
                 if self.proj_first:
@@ -494,7 +547,7 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
                 rad = mask_points_by_range(rad, self.lidar_range)
                 radar_list.append(self.radar_pre_processor.preprocess(rad))
 
-        n = len(chosen)
+        n = len(sample["cavs"])
         pairwise = np.tile(np.eye(4, dtype=np.float32), (self.max_cav, self.max_cav, 1, 1))
         if not self.proj_first:
             for i in range(n):
@@ -505,7 +558,7 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
         label = self.post_processor.generate_label(gt_box_center=bbx, anchors=anchors, mask=mask)
         ego = {"object_bbx_center": bbx, "object_bbx_mask": mask, "object_ids": ids, "cav_num": n,
                "anchor_box": anchors, "label_dict": label, "pairwise_t_matrix": pairwise,
-               "lidar_pose": np.stack(poses).astype(np.float32), "cav_ids": [c for c, _, _, _ in chosen],
+               "lidar_pose": np.stack(poses).astype(np.float32), "cav_ids": [e["cav_id"] for e in sample["cavs"]],
                "sample_idx": idx, "scenario": scen.name, "timestamp": ts_now}
         if self.use_lidar:
             ego["processed_lidar"] = lidar_list
