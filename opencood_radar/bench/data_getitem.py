@@ -1,6 +1,6 @@
 """Throughput benchmarks of the data pipeline (printed figures; no timed unit tests).
 
-``python -m opencood_radar.data.bench [--root DIR]``: without ``--root`` a small OPV2V-R set (5 CAVs) is
+``python -m opencood_radar.bench.data_getitem [--root DIR]``: without ``--root`` a small OPV2V-R set (5 CAVs) is
 simulated into a temporary folder with :func:`opencood_radar.sim.generate`.
 """
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Forward-latency and parameter-count benchmark of the six cooperative detectors.
 
-``python -m opencood_radar.models.fusion.bench_detectors [--geometry tiny opv2v_r] [--cavs 2] [--reps 3]``
+``python -m opencood_radar.bench.detectors [--geometry tiny opv2v_r] [--cavs 2] [--reps 3]``
 prints, per variant and geometry, the median forward latency (eval mode, no grad, synthetic batch of
 ``--cavs`` CAVs, see :mod:`.synthetic_batch`) and the parameter count, then the ratios LRA/LR and RCA/RC
 measured in the same run. Figures are for reporting; nothing asserts on them.
@@ -53,9 +53,9 @@ def _to(x, device):
 def run(geometries: List[str], cavs: int, reps: int, device: str, n_pillars: Dict[str, int], root: str = HYPES_ROOT) -> dict:
     from tqdm import tqdm
 
-    from ...config import load_hypes
-    from ...registry import create_model
-    from .synthetic_batch import make_batch
+    from opencood_radar.config import load_hypes
+    from opencood_radar.registry import create_model
+    from opencood_radar.bench.synthetic_batch import make_batch
 
     res = {}
     jobs = [(g, v) for g in geometries for v in VARIANTS]

@@ -1,6 +1,6 @@
 """Micro-benchmarks of the post-processor at the paper's geometry (prints figures; not a test).
 
-``python -m opencood_radar.postprocess.bench``: ``generate_label`` on the 100 x 350 x 2 anchor grid
+``python -m opencood_radar.bench.postprocess``: ``generate_label`` on the 100 x 350 x 2 anchor grid
 with 40 GT boxes, ``rotated_nms`` on clustered proposals, ``post_process`` with 2000 boxes over the
 score threshold. Times are the minimum of ``repeats`` runs, in milliseconds.
 """

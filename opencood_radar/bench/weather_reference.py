@@ -1,6 +1,6 @@
 """Speed of the weather models: points per second per condition on one core.
 
-``python -m opencood_radar.weather.bench [N]`` prints the figures. Also holds a point-by-point reference
+``python -m opencood_radar.bench.weather_reference [N]`` prints the figures. Also holds a point-by-point reference
 of the rain Monte Carlo in the style of LISA's own implementation (a Python loop over beams, drops drawn
 over the whole beam cone), used to show the speed-up and, in the tests, that the vectorised truncated-cone
 version gives the same statistics.
@@ -14,8 +14,8 @@ import time
 
 import numpy as np
 
-from . import physics as ph
-from .lidar import KEPT, LOST, MOVED, LidarParams
+from opencood_radar.weather import physics as ph
+from opencood_radar.weather.lidar import KEPT, LOST, MOVED, LidarParams
 
 BENCH_CONDITIONS = ("clear", "soft_rain", "heavy_rain", "fog", "fog_rain")
 
@@ -71,7 +71,7 @@ def bench_weather(n_points: int = 100000, repeats: int = 3, reference_points: in
     (element-wise work and sorts only). Returns dict(condition -> points/s, ..., 'reference_heavy_rain',
     'speedup_heavy_rain', 'n_points').
     """
-    from . import augment_lidar
+    from opencood_radar.weather import augment_lidar
     pts = _cloud(n_points, seed)
     augment_lidar(pts[:100], "fog_rain")   # warm the Mie table / caches
     out = {"n_points": n_points}

@@ -1,5 +1,5 @@
 """The fast paths of the data pipeline give exactly the results of the plain definitions (correctness only;
-speed is measured by ``python -m opencood_radar.data.bench``, never asserted)."""
+speed is measured by ``python -m opencood_radar.bench.data_getitem``, never asserted)."""
 from __future__ import annotations
 
 import glob

@@ -6,7 +6,7 @@ import time
 import pytest
 import torch
 
-from opencood_radar.models.fusion.synthetic_batch import make_batch  # noqa: E402
+from opencood_radar.bench.synthetic_batch import make_batch  # noqa: E402
 
 from opencood_radar.config import load_hypes  # noqa: E402
 from opencood_radar.models.vfe.args import ModelConfigError  # noqa: E402

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from opencood_radar.tools import bench, cli
-from opencood_radar.weather.bench import BENCH_CONDITIONS
+from opencood_radar.bench.weather_reference import BENCH_CONDITIONS
 
 
 def _positive(x) -> bool:
@@ -39,7 +39,7 @@ def test_quick_voxeliser_and_weather_json(tmp_path, capsys):
     assert all(_positive(r["points_per_s"]) and 0 < r["kept_points"] <= 100_000 for r in w["rows"])
     assert _positive(w["peak_rss_mb"])
     printed = capsys.readouterr().out
-    assert "## voxeliser" in printed and "## weather" in printed and "## targets (issue 8)" in printed
+    assert "## voxeliser" in printed and "## weather" in printed and "## targets" in printed
 
 
 @pytest.mark.slow

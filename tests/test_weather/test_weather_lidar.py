@@ -158,7 +158,7 @@ def test_last_return_mode_moves_only_undetected_targets(scan):
 @pytest.mark.parametrize("sampling", ["thinned", "cone"])
 def test_truncated_cone_matches_full_cone_point_by_point_reference(sampling):
     """The vectorised Monte Carlo (drops only up to r_crit) has the statistics of LISA-style full-cone sampling."""
-    from opencood_radar.weather.bench import rain_point_by_point
+    from opencood_radar.bench.weather_reference import rain_point_by_point
     rng = np.random.default_rng(8)
     n = 3000
     d = rng.normal(size=(n, 3))

@@ -1,6 +1,6 @@
 import os
 
-from opencood_radar.weather.bench import BENCH_CONDITIONS, bench_weather, format_bench
+from opencood_radar.bench.weather_reference import BENCH_CONDITIONS, bench_weather, format_bench
 from opencood_radar.weather.report import make_report
 
 

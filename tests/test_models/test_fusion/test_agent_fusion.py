@@ -7,7 +7,7 @@ import torch
 from opencood_radar.models.bev import BaseBEVBackbone
 from opencood_radar.models.fusion import AttentionFusion, MaxFusion, Where2commFusion, build_agg_operator
 from opencood_radar.models.vfe.args import ModelConfigError
-from opencood_radar.models.fusion.synthetic_batch import pose_matrix
+from opencood_radar.bench.synthetic_batch import pose_matrix
 
 
 def test_attention_hand_computed_at_one_cell():

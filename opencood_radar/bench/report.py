@@ -1,0 +1,131 @@
+"""Printing, machine description and the targets table of ``opencood-radar bench``."""
+from __future__ import annotations
+
+import os
+import platform
+import sys
+from typing import Dict, List
+from .common import TARGET_DOPPLER_OVERHEAD, TARGET_LOADER_WAIT, TARGET_VOXELISER_RATIO
+
+
+# --------------------------------------------------------------------------------------------
+# printing, machine, targets
+# --------------------------------------------------------------------------------------------
+def _fmt(v) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "NO"
+    if isinstance(v, float):
+        return f"{v:.3g}" if abs(v) < 1000 else f"{v:,.0f}"
+    if isinstance(v, int) and abs(v) >= 10000:
+        return f"{v:,}"
+    return str(v)
+
+
+def format_table(title: str, rows: List[Dict]) -> str:
+    """A Markdown table of ``rows`` (union of their keys, in first-seen order) under ``## title``."""
+    if not rows:
+        return ""
+    keys: List[str] = []
+    for r in rows:
+        for k in r:
+            if k not in keys:
+                keys.append(k)
+    widths = {k: max(len(k), *(len(_fmt(r.get(k, ""))) for r in rows)) for k in keys}
+    lines = [f"\n## {title}", "| " + " | ".join(k.ljust(widths[k]) for k in keys) + " |",
+             "|" + "|".join("-" * (widths[k] + 2) for k in keys) + "|"]
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(r.get(k, "")).ljust(widths[k]) for k in keys) + " |")
+    return "\n".join(lines)
+
+
+def print_table(title: str, rows: List[Dict]) -> None:
+    text = format_table(title, rows)
+    if text:
+        print(text, flush=True)
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def describe_machine(device: str, threads: int) -> Dict:
+    import torch
+
+    info = {"cpu": _cpu_model(), "nproc": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+            else os.cpu_count(), "loadavg_1m": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+            "python": platform.python_version(), "torch": torch.__version__, "torch_threads": threads,
+            "platform": platform.platform()}
+    try:
+        import spconv
+
+        info["spconv"] = getattr(spconv, "__version__", "?")
+    except Exception:
+        info["spconv"] = "not installed"
+    if device == "cuda" and torch.cuda.is_available():
+        info["gpu"] = torch.cuda.get_device_name(0)
+    return info
+
+
+def evaluate_targets(results: Dict) -> List[Dict]:
+    """Issue 8's targets with the measured figure and whether each is met (only for the sections that ran)."""
+    out = []
+    vox = results.get("voxeliser") or {}
+    if "ratio_at_120k" in vox:
+        r = vox["ratio_at_120k"]
+        row = {"target": "voxeliser: ours/spconv time at 120k points <= 1.0", "measured": r,
+               "met": r <= TARGET_VOXELISER_RATIO}
+        if "cpu_ratio_at_120k" in vox:
+            row["cpu time ratio"] = vox["cpu_ratio_at_120k"]
+        out.append(row)
+    elif "voxeliser" in results and "error" not in vox:
+        out.append({"target": "voxeliser: ours/spconv time at 120k points <= 1.0", "measured": "no spconv",
+                    "met": "not measured"})
+    models = results.get("models") or {}
+    for k, v in (models.get("ratios") or {}).items():
+        row = {"target": f"models: {k} <= {TARGET_DOPPLER_OVERHEAD}", "measured": v,
+               "met": v <= TARGET_DOPPLER_OVERHEAD}
+        for col, src in (("cpu time ratio", "ratios_cpu"), ("same input", "ratios_same_input")):
+            v2 = (models.get(src) or {}).get(k)
+            if v2 is not None:
+                row[col] = v2
+        out.append(row)
+    data = results.get("data") or {}
+    if "wait_share" in data:
+        out.append({"target": f"data: loader wait share of a step <= {TARGET_LOADER_WAIT}",
+                    "measured": data["wait_share"], "met": data["wait_share"] <= TARGET_LOADER_WAIT})
+    return out
+
+
+_SKIP_SCALARS = ("rows", "traceback")
+
+
+def report_section(name: str, res: Dict) -> None:
+    if "error" in res:
+        print(f"\n## {name}: FAILED: {res['error']}", flush=True)
+        if res.get("traceback"):
+            print(res["traceback"], file=sys.stderr)
+        return
+    if "rows" in res:
+        ok = [{k: v for k, v in r.items() if k not in ("error", "batch")} for r in res["rows"] if "error" not in r]
+        print_table(name, ok)
+        notes = [{"variant": r.get("variant", "?"), "note": r["batch"]} for r in res["rows"] if r.get("batch")]
+        print_table(f"{name}: notes", notes)
+        errors = [{"row": r.get("variant", r.get("cloud", "?")), "error": r["error"]} for r in res["rows"] if "error" in r]
+        print_table(f"{name}: FAILED rows", errors)
+    scalars = {k: v for k, v in res.items() if k not in _SKIP_SCALARS and not isinstance(v, (list, dict))}
+    print_table(f"{name} (summary)" if "rows" in res else name,
+                [{"figure": k, "value": v} for k, v in scalars.items()])
+    if isinstance(res.get("ratios"), dict) and res["ratios"]:
+        cols = (("wall: paired median", "ratios"), ("wall: of medians", "ratios_of_medians"),
+                ("wall: of minima", "ratios_of_min"), ("cpu: paired median", "ratios_cpu"),
+                ("same input wall: paired", "ratios_same_input"), ("same input cpu: paired", "ratios_same_input_cpu"))
+        print_table(f"{name}: Doppler overhead ratios (same run, interleaved repeats)",
+                    [{"ratio": k, **{c: (res.get(src) or {}).get(k, "") for c, src in cols}} for k in res["ratios"]])
+
