@@ -19,8 +19,10 @@ try:  # torch is a core dependency, but keep numpy-only use cheap
 except Exception:  # pragma: no cover
     torch = None
 
-#: Radar point feature layout produced by :func:`radar_point_features` (design.md, batch dict).
-RADAR_FEATURES = ("x", "y", "z", "v_rel", "v_r", "v_rx", "v_ry", "dt")
+#: Radar point feature layout produced by :func:`radar_point_features` (design.md, batch dict). The order
+#: lives in :mod:`opencood_radar.data.schema`; code reads indices through ``schema.radar_columns()``.
+from opencood_radar.data.schema import RADAR_FEATURES, radar_columns, scan_columns  # noqa: E402,F401
+
 RADAR_FEATURE_DIM = len(RADAR_FEATURES)
 
 
@@ -111,20 +113,24 @@ def velocity_components(v_r, u):
 def radar_point_features(xyz, v_rel, v_r, v_rxy, dt):
     """Eq. (3) ``v = (v_rel, v_r, v_rx, v_ry)`` and Eq. (4) ``f = (x, y, z, v)``, plus the time-lag channel ``dt``.
 
-    Returns (N, 8) in the order :data:`RADAR_FEATURES`. The normalisation of ``v`` mentioned after Eq. (3)
-    is done in the model's VFE, not here (raw m/s / s are kept in the data).
+    Returns (N, len(RADAR_FEATURES)) with each quantity at its column of :data:`RADAR_FEATURES`
+    (``schema.radar_columns()``). The normalisation of ``v`` mentioned after Eq. (3) is done in the model's
+    VFE, not here (raw m/s / s are kept in the data).
     """
+    cols = radar_columns()
     if _is_torch(xyz):
         n = xyz.shape[0]
         dtc = torch.as_tensor(dt, dtype=xyz.dtype, device=xyz.device).expand(n) if not _is_torch(dt) or dt.dim() == 0 \
             else dt.to(xyz.dtype)
-        return torch.cat([xyz[:, :3], v_rel.reshape(n, 1).to(xyz.dtype), v_r.reshape(n, 1).to(xyz.dtype),
-                          v_rxy.reshape(n, 2).to(xyz.dtype), dtc.reshape(n, 1)], dim=1)
+        v_rxy = v_rxy.reshape(n, 2)
+        return cols.assemble_torch(xyz, x=xyz[:, 0], y=xyz[:, 1], z=xyz[:, 2], v_rel=v_rel.reshape(n), v_r=v_r.reshape(n),
+                                   v_rx=v_rxy[:, 0], v_ry=v_rxy[:, 1], dt=dtc.reshape(n))
     xyz = np.asarray(xyz)
     n = xyz.shape[0]
-    dtc = np.broadcast_to(np.asarray(dt, dtype=np.float64), (n,))
-    return np.concatenate([xyz[:, :3], np.asarray(v_rel).reshape(n, 1), np.asarray(v_r).reshape(n, 1),
-                           np.asarray(v_rxy).reshape(n, 2), dtc.reshape(n, 1)], axis=1).astype(np.float32)
+    v_rxy = np.asarray(v_rxy).reshape(n, 2)
+    return cols.assemble(n, np.float32, x=xyz[:, 0], y=xyz[:, 1], z=xyz[:, 2], v_rel=np.asarray(v_rel).reshape(n),
+                         v_r=np.asarray(v_r).reshape(n), v_rx=v_rxy[:, 0], v_ry=v_rxy[:, 1],
+                         dt=np.asarray(dt, dtype=np.float64))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -252,11 +258,12 @@ def radar_frame_features(points: np.ndarray, origins: np.ndarray, v_ego: np.ndar
 
     Args: points (N, 4) [x, y, z, v_rel]; origins (N, 3); v_ego (3,) in the scan's LiDAR frame.
     """
-    points = np.asarray(points, np.float64).reshape(-1, 4)
+    sc = scan_columns()
+    points = np.asarray(points, np.float64).reshape(-1, sc.dim)
     n = points.shape[0]
     if n == 0:
         return np.zeros((0, RADAR_FEATURE_DIM), np.float32)
-    xyz, v_rel = points[:, :3], points[:, 3]
+    xyz, v_rel = points[:, sc.xyz], points[:, sc["v_rel"]]
     origins = np.asarray(origins, np.float64).reshape(n, 3)
     u = line_of_sight(xyz, origins)
     v_r = compensate_doppler(xyz, v_rel, np.asarray(v_ego, np.float64), origins)
@@ -287,9 +294,11 @@ def rotate_radar_features(feats: np.ndarray, T: np.ndarray) -> np.ndarray:
     f = np.array(feats, dtype=np.float32, copy=True)
     if f.shape[0] == 0:
         return f
+    c = radar_columns()
     T = np.asarray(T, np.float64)
-    f[:, :3] = (f[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
-    v = np.stack([f[:, 5], f[:, 6], np.zeros(f.shape[0], np.float32)], axis=1).astype(np.float64)
+    ixyz, ivx, ivy = c.xyz, c["v_rx"], c["v_ry"]
+    f[:, ixyz] = (f[:, ixyz].astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+    v = np.stack([f[:, ivx], f[:, ivy], np.zeros(f.shape[0], np.float32)], axis=1).astype(np.float64)
     v = v @ T[:3, :3].T
-    f[:, 5], f[:, 6] = v[:, 0], v[:, 1]
+    f[:, ivx], f[:, ivy] = v[:, 0], v[:, 1]
     return f
