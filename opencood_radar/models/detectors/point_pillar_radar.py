@@ -27,7 +27,7 @@ from ..heads import AnchorHead
 from ..vfe import PillarVFE, RadarPillarVFE
 from opencood_radar.errors import ModelConfigError
 from ..vfe.args import as_float_list, as_int_list, check_keys
-from ..vfe.radar_pillar_vfe import RADAR_FEATURES
+from opencood_radar.data.schema import radar_feature_dim
 
 LIDAR_NUM_POINT_FEATURES = 4  # [x, y, z, intensity] (docs/design.md)
 
@@ -99,7 +99,7 @@ class PointPillarRadar(nn.Module):
         if self.use_radar:
             if a.get("radar_pillar_vfe") is None:
                 raise ModelConfigError("model.args.radar_pillar_vfe: required when modality.radar is true")
-            self.radar_vfe = RadarPillarVFE.from_config(a["radar_pillar_vfe"], len(RADAR_FEATURES), self.voxel_size, self.lidar_range)
+            self.radar_vfe = RadarPillarVFE.from_config(a["radar_pillar_vfe"], radar_feature_dim(), self.voxel_size, self.lidar_range)
             self.radar_scatter = PointPillarScatter(self.radar_vfe.out_channels, grid)
             bev_channels += self.radar_scatter.out_channels
         elif a.get("radar_pillar_vfe") is not None:

@@ -1,12 +1,13 @@
 """Doppler mask generation (paper §3.3): per-point motion saliency -> per-voxel -> BEV -> dilation."""
 from __future__ import annotations
 
-from typing import Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from opencood_radar.data.schema import radar_columns
 from opencood_radar.errors import ModelConfigError
 from ..vfe.args import as_int_list, check_keys
 from ..vfe.pfn_layer import point_mask
@@ -33,7 +34,8 @@ class DopplerMask(nn.Module):
     """Dense BEV Doppler mask ``M~`` (§3.3), no learnable parameters; ``out_channels = 1``.
 
     ``dilation`` is the max-pool kernel size of the morphological dilation (odd; 0 or 1 = none).
-    ``v_r_index`` is the column of v_r in the radar features (``RADAR_FEATURES``: 4).
+    ``v_r_index`` is the column of v_r in the radar features; left out (None, the default) it is taken
+    from the radar feature schema (``opencood_radar.data.schema.radar_columns()["v_r"]``).
     Note: with ``mode='soft'`` a static point scores ``sigma(-tau * eps)`` > 0 (0.018 for the
     defaults tau = 8 s/m, eps = 0.5 m/s; a 1 m/s mover scores 0.98); ``hard`` gives exact zeros.
     Empty cells are 0 in both modes. (The paper gives no values for tau and eps: ours.)
@@ -47,7 +49,7 @@ class DopplerMask(nn.Module):
         eps: float = 0.5,
         reduce: str = "max",
         dilation: int = 0,
-        v_r_index: int = 4,
+        v_r_index: Optional[int] = None,
     ):
         super().__init__()
         nx, ny, nz = as_int_list(grid_size, "doppler_mask.grid_size", 3)
@@ -66,7 +68,7 @@ class DopplerMask(nn.Module):
         self.mode, self.reduce = mode, reduce
         self.tau, self.eps = float(tau), float(eps)
         self.dilation = dilation
-        self.v_r_index = int(v_r_index)
+        self.v_r_index = radar_columns()["v_r"] if v_r_index is None else int(v_r_index)
         self.out_channels = 1
 
     @classmethod
@@ -98,7 +100,7 @@ class DopplerMask(nn.Module):
         voxel_coords: torch.Tensor,
         batch_size: int,
     ) -> torch.Tensor:
-        """Reads ``radar_voxel_features`` (M, P, 8) (``RADAR_FEATURES``, v_r m/s at ``v_r_index``),
+        """Reads ``radar_voxel_features`` (M, P, C) (``RADAR_FEATURES``, v_r m/s at ``v_r_index``),
         ``voxel_num_points`` (M,), ``voxel_coords`` (M, 4) int ``[cav_idx, z, y, x]``, ``batch_size``.
         Writes the mask (batch_size, 1, ny, nx) in [0, 1] (max over z slices, then dilation).
         """

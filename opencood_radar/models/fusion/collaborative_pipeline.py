@@ -18,13 +18,13 @@ from ..bev import BaseBEVBackbone, DownsampleConv, PointPillarScatter
 from ..doppler import ChannelGate, DopplerMask, MaskSpatialAttention, PreFusionGate
 from ..heads import AnchorHead
 from ..vfe import PillarVFE, RadarPillarVFE
+from opencood_radar.data.schema import radar_feature_dim
 from opencood_radar.errors import ModelConfigError
 from ..vfe.args import as_float_list, as_int_list, check_keys
 from .communication import regroup
 from .where2comm_fusion import Where2commFusion
 
 LIDAR_POINT_FEATURES = 4  # x, y, z, intensity
-RADAR_POINT_FEATURES = 8  # RADAR_FEATURES of data/doppler.py
 ATTENTION_KEYS = ["pre_fusion_gate", "channel_gate", "spatial_attention"]
 
 
@@ -58,7 +58,7 @@ class PillarBranch(nn.Module):
             self.vfe = PillarVFE.from_config(c["pillar_vfe"], LIDAR_POINT_FEATURES, voxel_size, lidar_range)
             self.input_key = "processed_lidar"
         elif kind == "radar":
-            self.vfe = RadarPillarVFE.from_config(c["pillar_vfe"], RADAR_POINT_FEATURES, voxel_size, lidar_range)
+            self.vfe = RadarPillarVFE.from_config(c["pillar_vfe"], radar_feature_dim(), voxel_size, lidar_range)
             self.input_key = "processed_radar"
         else:
             raise ModelConfigError(f"{where}: kind must be 'lidar' or 'radar', got {kind!r}")

@@ -1,7 +1,7 @@
 """Velocity-conditioned radar PillarVFE (paper §3.2, Eq. (3)-(5))."""
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Optional, Sequence
 
 import torch
 from torch import nn
@@ -10,13 +10,8 @@ from opencood_radar.errors import ModelConfigError
 from .args import as_float_list, as_int_list, check_keys
 from .pfn_layer import apply_on_points, build_pfn, pillar_offsets, point_mask, run_pfn
 
-try:  # the data package owns the canonical column order
-    from opencood_radar.data.doppler import RADAR_FEATURES  # type: ignore
-except ImportError:  # pragma: no cover - fallback until data/doppler.py exists
-    RADAR_FEATURES = ("x", "y", "z", "v_rel", "v_r", "v_rx", "v_ry", "dt")
-
-#: velocity columns forming v of Eq. (3), in this order
-VELOCITY_FEATURES = ("v_rel", "v_r", "v_rx", "v_ry")
+# the data package owns the column order; indices come from its schema (read when a module is built)
+from opencood_radar.data.schema import RADAR_FEATURES, VELOCITY_FEATURES, RadarColumns, radar_columns  # noqa: F401
 
 RADAR_PILLAR_VFE_KEYS = (
     "use_norm",
@@ -29,11 +24,12 @@ RADAR_PILLAR_VFE_KEYS = (
 )
 
 
-def _col(name: str) -> int:
+def _col(name: str, columns: Optional[RadarColumns] = None) -> int:
+    cols = radar_columns() if columns is None else columns
     try:
-        return RADAR_FEATURES.index(name)
-    except ValueError:
-        raise ModelConfigError(f"RADAR_FEATURES {RADAR_FEATURES} has no column {name!r}") from None
+        return cols[name]
+    except KeyError:
+        raise ModelConfigError(f"RADAR_FEATURES {cols.names} has no column {name!r}") from None
 
 
 def normalise_velocity(v: torch.Tensor, velocity_scale: float) -> torch.Tensor:
@@ -46,20 +42,21 @@ def normalise_velocity(v: torch.Tensor, velocity_scale: float) -> torch.Tensor:
 
 
 def assemble_radar_features(
-    voxel_features: torch.Tensor, velocity_scale: float
+    voxel_features: torch.Tensor, velocity_scale: float, columns: Optional[RadarColumns] = None
 ) -> tuple:
     """Model side of Eq. (3)-(4): reads the radar feature ``f = (x, y, z, v)`` (Eq. 4), built by
     ``opencood_radar.data.doppler.radar_point_features`` with raw m/s, and returns its parts with the
     velocity vector ``v = (v_rel, v_r, v_rx, v_ry)`` (Eq. 3) normalised as §3.2 prescribes.
 
-    Reads ``voxel_features`` (M, P, 8) with columns ``RADAR_FEATURES``: x, y, z metres (voxelised
+    Reads ``voxel_features`` (M, P, C) with columns ``RADAR_FEATURES`` (``columns``, default the current
+    schema): x, y, z metres (voxelised
     frame), v_rel m/s (raw Doppler, receding > 0), v_r m/s (ego-compensated, Eq. 1), (v_rx, v_ry)
     m/s = v_r (u_x, u_y), dt s.
     Writes ``(xyz (M, P, 3), v (M, P, 4) normalised, dt (M, P, 1))``; ``f`` is ``cat(xyz, v)``.
     """
-    xyz = voxel_features[..., [_col("x"), _col("y"), _col("z")]]
-    v = voxel_features[..., [_col(n) for n in VELOCITY_FEATURES]]
-    dt = voxel_features[..., [_col("dt")]]
+    xyz = voxel_features[..., [_col(n, columns) for n in ("x", "y", "z")]]
+    v = voxel_features[..., [_col(n, columns) for n in VELOCITY_FEATURES]]
+    dt = voxel_features[..., [_col("dt", columns)]]
     return xyz, normalise_velocity(v, velocity_scale), dt
 
 
@@ -110,10 +107,11 @@ class RadarPillarVFE(nn.Module):
         use_time_lag: bool = False,
     ):
         super().__init__()
-        if int(num_point_features) != len(RADAR_FEATURES):
+        self.columns = radar_columns()
+        if int(num_point_features) != self.columns.dim:
             raise ModelConfigError(
-                f"RadarPillarVFE: num_point_features must be {len(RADAR_FEATURES)} (RADAR_FEATURES="
-                f"{RADAR_FEATURES}), got {num_point_features}"
+                f"RadarPillarVFE: num_point_features must be {self.columns.dim} (RADAR_FEATURES="
+                f"{self.columns.names}), got {num_point_features}"
             )
         if not float(velocity_scale) > 0:
             raise ModelConfigError(f"RadarPillarVFE: velocity_scale must be > 0 (m/s), got {velocity_scale}")
@@ -143,17 +141,17 @@ class RadarPillarVFE(nn.Module):
     def forward(
         self, voxel_features: torch.Tensor, voxel_num_points: torch.Tensor, voxel_coords: torch.Tensor
     ) -> torch.Tensor:
-        """Reads ``voxel_features`` (M, P, 8) columns ``RADAR_FEATURES`` (x, y, z m; v_rel, v_r,
+        """Reads ``voxel_features`` (M, P, C) columns ``RADAR_FEATURES`` (x, y, z m; v_rel, v_r,
         v_rx, v_ry m/s; dt s); ``voxel_num_points`` (M,); ``voxel_coords`` (M, 4) ``[cav_idx, z, y, x]``.
         Writes (M, out_channels) pillar features; padded points have no influence.
         """
         if voxel_features.dim() != 3 or voxel_features.shape[-1] != self.num_point_features:
             raise ValueError(
                 f"RadarPillarVFE: voxel_features expected (M, P, {self.num_point_features}) with columns "
-                f"{RADAR_FEATURES}, got {tuple(voxel_features.shape)}"
+                f"{self.columns.names}, got {tuple(voxel_features.shape)}"
             )
         mask = point_mask(voxel_num_points, voxel_features.shape[1])
-        xyz, v, dt = assemble_radar_features(voxel_features, self.velocity_scale)
+        xyz, v, dt = assemble_radar_features(voxel_features, self.velocity_scale, self.columns)
         v_hat = self.velocity_mlp(v, mask) if self.velocity_mlp is not None else v
         f_cluster, f_center = pillar_offsets(xyz, mask, voxel_coords, self.voxel_size, self.point_cloud_range)
         feats = [xyz, v_hat, f_cluster, f_center]
