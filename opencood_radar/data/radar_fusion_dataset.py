@@ -219,12 +219,12 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
     def clear_caches(self) -> None:
         """Forget every cached frame (parsed yamls, poses, Eq. (1) scans, the yaml scalar memo): the next
         sample reads and parses all its files again (benchmarks of cold access)."""
-        from opencood_radar.data import layout
+        from opencood_radar.data import frame_yaml
 
         self._yaml_cache.d.clear()
         self._eq1_cache.d.clear()
         self._slim_cache.clear()
-        layout.clear_yaml_memo()
+        frame_yaml.clear_yaml_memo()
 
     # ------------------------------------------------------------------ feature sizes
     @property

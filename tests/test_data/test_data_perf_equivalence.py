@@ -12,7 +12,7 @@ import pytest
 import torch
 import yaml
 
-from opencood_radar.data import layout
+from opencood_radar.data import frame_yaml as layout  # the frame-yaml parser (moved out of layout.py)
 from opencood_radar.data.io import drop_nonfinite
 from opencood_radar.data.radar_fusion_dataset import (mask_ego_points, mask_points_by_range,
                                                       project_world_objects)
