@@ -195,16 +195,102 @@ def _post_process(dataset, batch, out):
     return res[0], res[1], dataset.post_processor.generate_gt_bbx(batch)
 
 
+# ----------------------------------------------------------------------------------------------------------
+# scenario ids and range bands (bookkeeping for the bootstrap and the AP by range)
+# ----------------------------------------------------------------------------------------------------------
+DEFAULT_RANGE_EDGES = (0.0, 30.0, 50.0, 100.0)  # m: bands 0-30, 30-50, 50-100
+
+
+def range_bands(edges: Optional[Sequence[float]] = None) -> List[tuple]:
+    """``[(lo, hi), ...]`` from increasing edges (default 0, 30, 50, 100 m); a band holds boxes whose BEV
+    centre lies at ``lo <= r < hi`` metres from the ego LiDAR origin."""
+    e = [float(v) for v in (DEFAULT_RANGE_EDGES if edges is None else edges)]
+    if len(e) < 2 or any(b <= a for a, b in zip(e, e[1:])) or e[0] < 0:
+        raise ValueError(f"range bins: expected at least two increasing non-negative edges (m), got {list(e)}")
+    return list(zip(e[:-1], e[1:]))
+
+
+def band_label(band: Sequence[float]) -> str:
+    return f"{band[0]:g}-{band[1]:g}"
+
+
+def _centre_range(corners) -> np.ndarray:
+    c = corners.detach().cpu().numpy() if torch.is_tensor(corners) else np.asarray(corners)
+    c = c.reshape(-1, 8, 3)
+    return np.hypot(c[:, :, 0].mean(1), c[:, :, 1].mean(1))
+
+
+def _select_band(boxes, scores, band):
+    """The boxes (and their scores) whose BEV centre range lies in ``band``; None stays None."""
+    if boxes is None:
+        return None, None
+    r = _centre_range(boxes)
+    keep = (r >= band[0]) & (r < band[1])
+    b = boxes[torch.from_numpy(keep).to(boxes.device)] if torch.is_tensor(boxes) else np.asarray(boxes)[keep]
+    if scores is None:
+        return b, None
+    s = scores[torch.from_numpy(keep).to(scores.device)] if torch.is_tensor(scores) else np.asarray(scores)[keep]
+    return b, s
+
+
+def frame_scenario(dataset, idx: int) -> Optional[str]:
+    """The scenario id of frame ``idx`` of ``dataset`` (None when the dataset does not tell).
+
+    Asked in turn: a ``scenario_of(idx)`` method; our datasets' ``samples[idx] = (scenario index, t)`` with
+    ``scenarios[i].name``; OpenCOOD's cumulative ``len_record`` with ``scenario_folders``; MAN TruckScenes'
+    ``sample_tokens`` (the sample's ``scene_token``)."""
+    fn = getattr(dataset, "scenario_of", None)
+    if callable(fn):
+        return str(fn(idx))
+    samples, scen = getattr(dataset, "samples", None), getattr(dataset, "scenarios", None)
+    if samples is not None and scen is not None:
+        try:
+            si = samples[idx][0]
+            return str(getattr(scen[si], "name", si))
+        except (IndexError, TypeError, KeyError):
+            pass
+    rec = getattr(dataset, "len_record", None)
+    if rec is not None:
+        import bisect
+
+        si = bisect.bisect_right(list(rec), idx)
+        folders = getattr(dataset, "scenario_folders", None)
+        return os.path.basename(str(folders[si])) if folders is not None and si < len(folders) else f"scenario{si}"
+    toks, ts = getattr(dataset, "sample_tokens", None), getattr(dataset, "ts", None)
+    if toks is not None and ts is not None:
+        try:
+            return str(ts.get("sample", toks[idx])["scene_token"])
+        except Exception:  # noqa: BLE001 - any devkit failure: fall back to frames
+            return None
+    return None
+
+
+def _extend(dst: dict, src: dict) -> None:
+    """Append the per-frame records of ``src`` to ``dst`` (same OpenCOOD layout)."""
+    for t, r in src.items():
+        d = dst[t]
+        d["tp"] += r["tp"]
+        d["fp"] += r["fp"]
+        d["score"] += r["score"]
+        d["gt"] += r["gt"]
+
+
 @torch.no_grad()
 def run_inference(model: torch.nn.Module, hypes: dict, split_dir: str, device="cpu", progress: bool = True,
                   max_frames: Optional[int] = None, desc: str = "inference", timer: Optional[ForwardTimer] = None,
-                  amp: bool = False) -> Dict[str, Any]:
+                  amp: bool = False, range_edges: Optional[Sequence[float]] = None) -> Dict[str, Any]:
     """Run ``model`` over ``split_dir`` frame by frame (batch size 1, ``collate_batch_test``).
 
     Per frame: ``output = {'ego': model(batch['ego'])}``, ``dataset.post_process(batch, output)`` ->
     pred corners (K, 8, 3), scores (K,) and GT corners (see :func:`_post_process`),
-    and ``calculate_tp_fp`` at IoU 0.3 / 0.5 / 0.7. Returns ``{result_stat, comm_rates, frames}``;
-    forward times go into ``timer``.
+    and ``calculate_tp_fp`` at IoU 0.3 / 0.5 / 0.7. Returns ``{result_stat, comm_rates, frames,
+    scenario_stats, range_stats, resample_unit}``; forward times go into ``timer``.
+
+    ``scenario_stats[scenario] = result_stat`` of that scenario's frames (the same records as ``result_stat``,
+    split by scenario; the unit of the bootstrap). When the dataset does not name scenarios each frame is its
+    own unit (``resample_unit: frame``). ``range_stats[band][scenario]``: the same with detections and GT
+    both restricted to the band of BEV centre range (``range_edges``, default 0/30/50/100 m) and matched
+    within it.
     """
     from tqdm import tqdm
 
@@ -212,9 +298,13 @@ def run_inference(model: torch.nn.Module, hypes: dict, split_dir: str, device="c
 
     ap = _ap()
     device = torch.device(device)
+    bands = range_bands(range_edges)
     dataset = build_eval_dataset(hypes, split_dir)
     loader = make_loader(dataset, 1, train=False, collate="test")
     stat = ap.new_result_stat()
+    scen_stats: Dict[str, dict] = {}
+    range_stats: Dict[str, Dict[str, dict]] = {band_label(b): {} for b in bands}
+    unit = "scenario"
     comm: List[float] = []
     timer = timer if timer is not None else ForwardTimer()
     model.eval()
@@ -222,25 +312,49 @@ def run_inference(model: torch.nn.Module, hypes: dict, split_dir: str, device="c
     for i, batch in enumerate(tqdm(loader, total=n, desc=desc, disable=not progress, leave=False)):
         if i >= n:
             break
+        sid = frame_scenario(dataset, i)
+        if sid is None:
+            unit, sid = "frame", f"frame{i:06d}"
         batch = to_device(batch, device)
         with timer.measure(device):
             with torch.autocast(device_type="cuda", dtype=torch.float16, enabled=bool(amp)):
                 out = model(batch["ego"])
         pred_box, pred_score, gt_box = _post_process(dataset, batch, out)
+        fs = ap.new_result_stat()
         for thr in IOU_THRESHOLDS:
-            ap.calculate_tp_fp(pred_box, pred_score, gt_box, stat, thr)
+            ap.calculate_tp_fp(pred_box, pred_score, gt_box, fs, thr)
+        _extend(stat, fs)
+        _extend(scen_stats.setdefault(sid, ap.new_result_stat()), fs)
+        for b in bands:
+            pb, ps = _select_band(pred_box, pred_score, b)
+            gb, _ = _select_band(gt_box, None, b)
+            bs = ap.new_result_stat()
+            for thr in IOU_THRESHOLDS:
+                ap.calculate_tp_fp(pb, ps, gb, bs, thr)
+            _extend(range_stats[band_label(b)].setdefault(sid, ap.new_result_stat()), bs)
         cr = out.get("comm_rate") if isinstance(out, dict) else None
         if cr is not None:
             comm.append(float(cr.detach().float().mean().item()) if torch.is_tensor(cr) else float(cr))
-    return {"result_stat": stat, "comm_rates": comm, "frames": n}
+    return {"result_stat": stat, "comm_rates": comm, "frames": n, "scenario_stats": scen_stats,
+            "range_stats": range_stats, "resample_unit": unit}
+
+
+def _union(*dicts: dict) -> dict:
+    out: dict = {}
+    for d in dicts:
+        out.update(d)
+    return out
 
 
 def evaluate_split(model: torch.nn.Module, hypes: dict, split_dir: str, device="cpu", progress: bool = True,
-                   global_sort: bool = False, max_frames: Optional[int] = None, amp: bool = False) -> Dict[str, Any]:
+                   global_sort: bool = False, max_frames: Optional[int] = None, amp: bool = False,
+                   range_edges: Optional[Sequence[float]] = None) -> Dict[str, Any]:
     """Evaluate one split folder: S, D and C when both densities exist, else C (and S or D if uniform).
 
     Returns ``{"splits": {tag: {ap_30, ap_50, ap_70, frames}}, "comm_rate", "latency_ms", "frames",
-    "result_stats": {tag: result_stat}}`` (the raw stats let callers pool several sets).
+    "result_stats": {tag: result_stat}, "scenario_stats": {tag: {scenario: result_stat}},
+    "range_stats": {tag: {band: {scenario: result_stat}}}, "forward_ms": [...], "resample_unit",
+    "global_sort"}`` (the raw stats let callers pool several sets and bootstrap; see :func:`eval_record`).
     """
     timer = ForwardTimer()
     with tempfile.TemporaryDirectory(prefix="ocr_views_") as tmp:
@@ -249,16 +363,21 @@ def evaluate_split(model: torch.nn.Module, hypes: dict, split_dir: str, device="
         if views:
             for tag in ("S", "D"):
                 runs[tag] = run_inference(model, hypes, views[tag], device, progress, max_frames,
-                                          desc=f"inference {tag}", timer=timer, amp=amp)
+                                          desc=f"inference {tag}", timer=timer, amp=amp, range_edges=range_edges)
         else:
-            runs["C"] = run_inference(model, hypes, split_dir, device, progress, max_frames, timer=timer, amp=amp)
+            runs["C"] = run_inference(model, hypes, split_dir, device, progress, max_frames, timer=timer, amp=amp,
+                                      range_edges=range_edges)
     stats = {tag: r["result_stat"] for tag, r in runs.items()}
+    scen = {tag: r["scenario_stats"] for tag, r in runs.items()}
+    rng = {tag: r["range_stats"] for tag, r in runs.items()}
     if views:
         stats["C"] = merge_result_stats(stats["S"], stats["D"])
+        scen["C"] = _union(scen["S"], scen["D"])
+        rng["C"] = {b: _union(rng["S"][b], rng["D"][b]) for b in rng["S"]}
     else:
         tag = single_density(split_dir)
         if tag:
-            stats[tag] = stats["C"]
+            stats[tag], scen[tag], rng[tag] = stats["C"], scen["C"], rng["C"]
     frames = {tag: r["frames"] for tag, r in runs.items()}
     if views:
         frames["C"] = frames["S"] + frames["D"]
@@ -275,20 +394,72 @@ def evaluate_split(model: torch.nn.Module, hypes: dict, split_dir: str, device="
         "latency_ms": timer.mean_ms,
         "frames": int(frames["C"]),
         "result_stats": stats,
+        "scenario_stats": scen,
+        "range_stats": rng,
+        "forward_ms": list(timer.times_ms),
+        "resample_unit": "frame" if any(r["resample_unit"] == "frame" for r in runs.values()) else "scenario",
+        "global_sort": bool(global_sort),
     }
 
 
-def eval_record(result: Dict[str, Any], **meta) -> Dict[str, Any]:
-    """The ``eval.yaml`` content: top-level ``ap_30/ap_50/ap_70`` of the combined split (OpenCOOD's keys),
-    ``comm_rate`` (mean over frames), ``latency_ms`` (mean model forward), per-split APs and ``meta``."""
+def _r6(v) -> Optional[float]:
+    return None if v is None or not np.isfinite(v) else round(float(v), 6)
+
+
+def ap_with_interval(scen_stats: Dict[str, dict], n: int, seed: int, level: float = 0.95,
+                     global_sort: bool = False, keys: Sequence[str] = AP_KEYS) -> Dict[str, Any]:
+    """``{ap_XX: value, ap_XX_ci: [lo, hi], gt: count}`` of one split's scenario stats (bootstrap over
+    scenarios; the value is OpenCOOD's AP of the scenarios in dataset order, None without GT)."""
+    from opencood_radar.eval.bootstrap import bootstrap_ap
+
+    out: Dict[str, Any] = {}
+    for k in keys:
+        thr = IOU_THRESHOLDS[AP_KEYS.index(k)]
+        b = bootstrap_ap(scen_stats, thr, n=n, seed=seed, level=level, global_sort=global_sort)
+        out[k] = _r6(b["value"])
+        out[f"{k}_ci"] = [_r6(b["lo"]), _r6(b["hi"])]
+    out["gt"] = int(sum(st[IOU_THRESHOLDS[0]]["gt"] for st in scen_stats.values()))
+    return out
+
+
+def eval_record(result: Dict[str, Any], bootstrap: int = 1000, bootstrap_seed: int = 0, level: float = 0.95,
+                **meta) -> Dict[str, Any]:
+    """The ``eval.yaml`` content: top-level ``ap_30/ap_50/ap_70`` of the combined split (OpenCOOD's keys)
+    with ``ap_XX_ci: [lo, hi]`` (``level`` bootstrap interval over scenarios, ``bootstrap`` replicates,
+    seeded; 0 = none), ``comm_rate`` (mean over frames), ``latency_ms`` (mean model forward), per-split APs
+    with their intervals, ``ranges`` (per split and range band: AP, interval, GT count), ``bootstrap``
+    (the settings and the resampling unit) and ``meta``."""
     c = result["splits"]["C"]
     rec: Dict[str, Any] = {k: round(float(c[k]), 6) for k in AP_KEYS}
+    scen = result.get("scenario_stats") or {}
+    gs = bool(result.get("global_sort", False))
+    cis: Dict[str, Dict[str, Any]] = {}
+    if bootstrap and scen:
+        for tag, st in scen.items():
+            cis[tag] = ap_with_interval(st, bootstrap, bootstrap_seed, level, gs)
+        for k in AP_KEYS:
+            rec[f"{k}_ci"] = cis["C"][f"{k}_ci"]
     rec["comm_rate"] = round(float(result["comm_rate"]), 6)
     lat = float(result["latency_ms"])
     rec["latency_ms"] = None if np.isnan(lat) else round(lat, 3)
     rec["frames"] = int(result["frames"])
-    rec["splits"] = {t: {k: (round(float(v), 6) if k in AP_KEYS else int(v)) for k, v in s.items()}
-                     for t, s in result["splits"].items()}
+    splits = {}
+    for t, s in result["splits"].items():
+        d = {k: (round(float(v), 6) if k in AP_KEYS else int(v)) for k, v in s.items()}
+        if t in cis:
+            for k in AP_KEYS:
+                d[f"{k}_ci"] = cis[t][f"{k}_ci"]
+            d["scenarios"] = len(scen[t])
+        splits[t] = d
+    rec["splits"] = splits
+    rng = result.get("range_stats") or {}
+    if rng:
+        rec["ranges"] = {t: {b: ap_with_interval(st, bootstrap if bootstrap else 0, bootstrap_seed, level, gs)
+                             for b, st in bands.items()} for t, bands in rng.items()}
+    if scen:
+        rec["bootstrap"] = {"replicates": int(bootstrap), "seed": int(bootstrap_seed), "level": float(level),
+                            "unit": result.get("resample_unit", "scenario"),
+                            "method": "percentile, scenarios drawn with replacement"}
     rec.update(meta)
     return rec
 
