@@ -509,6 +509,39 @@ def fmt_ap(v) -> str:
     return f"{100.0 * float(v):.2f}"
 
 
+def fmt_ap_ci(v, ci=None) -> str:
+    """``61.63 [52.10, 70.02]`` (percentages) from a fraction and its ``[lo, hi]`` interval; without an
+    interval just the value."""
+    if v is None or (isinstance(v, float) and np.isnan(v)):
+        return "n/a"
+    if not ci or ci[0] is None or ci[1] is None or any(np.isnan(float(c)) for c in ci):
+        return fmt_ap(v)
+    return f"{fmt_ap(v)} [{fmt_ap(ci[0])}, {fmt_ap(ci[1])}]"
+
+
+def fmt_cell(v) -> str:
+    """A table cell: a float (fraction) as ``fmt_ap``; an interval dict ``{value, lo, hi}`` (as
+    :func:`opencood_radar.eval.bootstrap.bootstrap_ap` returns) as ``AP [lo, hi]``, with ``+- std`` of the
+    per-seed APs when several seeds were pooled (``AP +- std [lo, hi]``)."""
+    if isinstance(v, dict):
+        val = v.get("value")
+        if val is None or not np.isfinite(val):
+            return "n/a"
+        txt = fmt_ap_ci(val, (v.get("lo"), v.get("hi")))
+        if v.get("std") is not None and int(v.get("n_seeds", 1) or 1) > 1:
+            head, _, tail = txt.partition(" [")
+            txt = f"{head} +- {100.0 * float(v['std']):.2f}" + (f" [{tail}" if tail else "")
+        return txt
+    return fmt_ap(v)
+
+
+def cell_value(v) -> Optional[float]:
+    """The point value of a cell (float or interval dict)."""
+    if isinstance(v, dict):
+        v = v.get("value")
+    return None if v is None or not np.isfinite(float(v)) else float(v)
+
+
 def fmt_ms(v) -> str:
     if v is None or (isinstance(v, float) and np.isnan(v)):
         return "n/a"
@@ -549,7 +582,7 @@ class Table:
 
 def table1(results: Dict[str, Dict[str, float]], variants: Sequence[str], note: str = "") -> Table:
     """Table 1: clear test set, ``results[variant] = {ap_30, ap_50, ap_70}`` (combined split)."""
-    rows = [[label(v)] + [fmt_ap(results.get(v, {}).get(k)) for k in AP_KEYS] for v in variants]
+    rows = [[label(v)] + [fmt_cell(results.get(v, {}).get(k)) for k in AP_KEYS] for v in variants]
     return Table("Table 1: clear weather (OPV2V-R test split, combined)", ["Model Variant", "AP@0.3", "AP@0.5", "AP@0.7"],
                  rows, note)
 
@@ -562,7 +595,7 @@ def table3(results: Dict[str, Dict[str, Dict[str, float]]], variants: Sequence[s
         row = [WEATHER_LABELS.get(w, w)]
         for v in variants:
             cell = results.get(v, {}).get(w, {})
-            row.append(f"{fmt_ap(cell.get('S'))} / {fmt_ap(cell.get('D'))}")
+            row.append(f"{fmt_cell(cell.get('S'))} / {fmt_cell(cell.get('D'))}")
         rows.append(row)
     return Table("Table 3: zero-shot AP@0.5 on the Adver-City-R-like sets (S / D)",
                  ["Weather"] + [f"{label(v)} S/D" for v in variants], rows, note)
@@ -570,8 +603,8 @@ def table3(results: Dict[str, Dict[str, Dict[str, float]]], variants: Sequence[s
 
 def table4(results: Dict[str, Dict[str, float]], variants: Sequence[str], note: str = "") -> Table:
     """Table 4 (our variants): combined split AP@0.5 / AP@0.7 and mean model latency (ms)."""
-    rows = [[label(v), VARIANT_MODALITY.get(v, "?"), fmt_ap(results.get(v, {}).get("ap_50")),
-             fmt_ap(results.get(v, {}).get("ap_70")), fmt_ms(results.get(v, {}).get("latency_ms"))] for v in variants]
+    rows = [[label(v), VARIANT_MODALITY.get(v, "?"), fmt_cell(results.get(v, {}).get("ap_50")),
+             fmt_cell(results.get(v, {}).get("ap_70")), fmt_ms(results.get(v, {}).get("latency_ms"))] for v in variants]
     return Table("Table 4: Adver-City-R-like, combined split (all weathers pooled)",
                  ["Method", "Modality", "AP@0.5", "AP@0.7", "Latency (ms)"], rows, note)
 
@@ -586,14 +619,14 @@ def table5(results: Dict[str, float], note: str = "", flags: Optional[Dict[str, 
     rows = []
     for name, v, vel, a, temp in ABLATION_ROWS:
         vel, a, temp = flags.get(v, (vel, a, temp))
-        rows.append([name, ck(vel), ck(a), ck(temp), fmt_ap(results.get(v))])
+        rows.append([name, ck(vel), ck(a), ck(temp), fmt_cell(results.get(v))])
     return Table("Table 5: ablation (AP@0.5, combined split, all weathers pooled)",
                  ["Variant", "Vel", "A", "Temp", "AP@0.5"], rows, note)
 
 
 def table6(results: Dict[str, Dict[str, float]], variants: Sequence[Sequence[str]], note: str = "") -> Table:
     """Table 6: TruckScenes PP family, ``results[name] = {clear, foggy, latency_ms}``; ``variants`` = (name, label)."""
-    rows = [[lab, fmt_ap(results.get(n, {}).get("clear")), fmt_ap(results.get(n, {}).get("foggy")),
+    rows = [[lab, fmt_cell(results.get(n, {}).get("clear")), fmt_cell(results.get(n, {}).get("foggy")),
              fmt_ms(results.get(n, {}).get("latency_ms"))] for n, lab in variants]
     return Table("Table 6: MAN TruckScenes (single vehicle, car, AP@0.5)",
                  ["Model Variant", "Clear/Overcast", "Foggy", "Latency (ms)"], rows, note)

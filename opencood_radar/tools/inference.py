@@ -1,7 +1,9 @@
 """``opencood-radar inference``: evaluate a trained run folder, write ``eval.yaml``.
 
 ``eval.yaml`` holds OpenCOOD's ``ap_30, ap_50, ap_70`` (combined split), the mean ``comm_rate``, the mean
-model-only forward latency ``latency_ms`` and, per split present (S sparse, D dense, C combined), the three APs.
+model-only forward latency ``latency_ms`` and, per split present (S sparse, D dense, C combined), the three APs;
+each AP with its 95 % bootstrap interval over scenarios (``ap_XX_ci``, ``--bootstrap N``) and, under ``ranges``,
+per band of range (``--range_bins``).
 """
 from __future__ import annotations
 
@@ -25,6 +27,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--output", default=None, help="eval YAML path (default: <model_dir>/eval.yaml)")
     parser.add_argument("--max_frames", type=int, default=None, help="evaluate only the first N frames (per split)")
     parser.add_argument("--no_progress", action="store_true")
+    # --- uncertainty and AP by range (opencood_radar.eval.bootstrap / protocol.eval_record)
+    parser.add_argument("--bootstrap", type=int, default=1000, metavar="N",
+                        help="bootstrap replicates of the 95%% AP interval, resampling scenarios (0 = none; "
+                             "default: %(default)s)")
+    parser.add_argument("--bootstrap_seed", type=int, default=0, help="seed of the bootstrap (default: %(default)s)")
+    parser.add_argument("--range_bins", type=float, nargs="+", default=None, metavar="M",
+                        help="edges (m) of the AP-by-range bands (default: 0 30 50 100)")
 
 
 def split_folder(hypes: dict, split: str, data_dir=None) -> str:
@@ -59,13 +68,17 @@ def run(args) -> int:
     hypes = protocol.apply_wild(hypes, wild)
     split_dir = args.split_dir or split_folder(hypes, args.split, args.data_dir)
     res = protocol.evaluate_split(model, hypes, split_dir, device, progress=not args.no_progress,
-                                  global_sort=args.global_sort, max_frames=args.max_frames)
-    rec = protocol.eval_record(res, split=args.split, split_dir=os.path.abspath(split_dir), epoch=ep, wild=wild,
+                                  global_sort=args.global_sort, max_frames=args.max_frames,
+                                  range_edges=getattr(args, "range_bins", None))
+    rec = protocol.eval_record(res, bootstrap=getattr(args, "bootstrap", 1000),
+                               bootstrap_seed=getattr(args, "bootstrap_seed", 0), split=args.split,
+                               split_dir=os.path.abspath(split_dir), epoch=ep, wild=wild,
                                global_sort=bool(args.global_sort))
     out = args.output or os.path.join(args.model_dir, "eval.yaml")
     protocol.write_eval_yaml(out, rec)
     for tag, s in rec["splits"].items():
-        print(f"{tag}: AP@0.3 {protocol.fmt_ap(s['ap_30'])}  AP@0.5 {protocol.fmt_ap(s['ap_50'])}  "
-              f"AP@0.7 {protocol.fmt_ap(s['ap_70'])}  ({s['frames']} frames)")
+        print(f"{tag}: AP@0.3 {protocol.fmt_ap_ci(s['ap_30'], s.get('ap_30_ci'))}  "
+              f"AP@0.5 {protocol.fmt_ap_ci(s['ap_50'], s.get('ap_50_ci'))}  "
+              f"AP@0.7 {protocol.fmt_ap_ci(s['ap_70'], s.get('ap_70_ci'))}  ({s['frames']} frames)")
     print(f"comm_rate {rec['comm_rate']:.4f}  latency {protocol.fmt_ms(rec['latency_ms'])} ms  -> {out}")
     return 0

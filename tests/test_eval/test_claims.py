@@ -1,0 +1,82 @@
+"""Claims table: verdict logic on hand-made intervals and on hand-made per-scenario stats."""
+import numpy as np
+import pytest
+
+from opencood_radar.eval import claims as C
+from test_bootstrap import scen_set  # same folder (pytest puts it on sys.path)
+
+
+@pytest.mark.parametrize("lo,hi,direction,margin,expected", [
+    (0.05, 0.20, ">", 0.0, "holds"),
+    (-0.30, -0.10, ">", 0.0, "fails"),
+    (-0.05, 0.10, ">", 0.0, "inconclusive"),
+    (-0.40, -0.20, "<", 0.0, "holds"),
+    (0.10, 0.30, "<", 0.0, "fails"),
+    (-0.10, 0.05, "<", 0.0, "inconclusive"),
+    (-0.08, -0.02, ">", -0.10, "holds"),  # radar-camera loses less than 10 %
+    (-0.30, -0.15, ">", -0.10, "fails"),
+    (0.10, 0.30, "<", 0.25, "inconclusive"),
+    (float("nan"), float("nan"), ">", 0.0, "inconclusive"),
+    (None, None, "<", 0.0, "inconclusive"),
+])
+def test_verdict(lo, hi, direction, margin, expected):
+    assert C.verdict(lo, hi, direction, margin) == expected
+
+
+def test_verdict_rejects_bad_input():
+    with pytest.raises(ValueError, match="direction"):
+        C.verdict(0.0, 1.0, ">=", 0.0)
+    with pytest.raises(ValueError, match="lo"):
+        C.verdict(1.0, 0.0, ">", 0.0)
+
+
+def _stats(table):
+    """stats(variant, set) from {(variant, set): scenario stats}."""
+    return lambda v, s: [table[(v, s)]] if (v, s) in table else None
+
+
+def test_compute_claims_clear_holds_fails_and_overlap():
+    good = scen_set(24, seed=1, quality=0.9)
+    bad = scen_set(24, seed=1, quality=0.25)
+    noisy_a = scen_set(24, seed=2)
+    # better than noisy_a in one scenario only: a third of the replicates miss it, so the interval reaches 0
+    noisy_b = dict(noisy_a, scene_005=scen_set(6, seed=2, quality=1.0)["scene_005"])
+    table = {
+        ("where2comm_l", "clear"): good, ("where2comm_l", "fog"): bad,            # LiDAR falls: holds
+        ("bm2cp_rc", "clear"): good, ("bm2cp_rc", "fog"): bad,                    # RC does not hold: fails
+        ("where2comm_lr", "clear"): bad, ("where2comm_lra", "clear"): good,      # LRA >= LR: holds
+        ("where2comm_lr", "fog"): good, ("where2comm_lra", "fog"): bad,          # fails
+        ("bm2cp_rc", "clear"): noisy_a, ("bm2cp_rca", "clear"): noisy_b,
+    }
+    table[("bm2cp_rc", "fog")] = bad
+    table[("bm2cp_rca", "fog")] = bad
+    res = {r.key + "|" + r.measured: r for r in C.compute_claims(_stats(table), ["clear", "fog"], n=300)}
+    by = lambda key, what: next(r for k, r in res.items() if k.startswith(key) and what in k)  # noqa: E731
+    assert by("lidar_fog", "where2comm_l").verdict == "holds"
+    assert by("rc_fog", "bm2cp_rc:").verdict == "fails"
+    assert by("where2comm_lra_vs_where2comm_lr@clear", "clear").verdict == "holds"
+    assert by("where2comm_lra_vs_where2comm_lr@fog", "fog").verdict == "fails"
+    assert by("bm2cp_rca_vs_bm2cp_rc@fog", "fog").verdict == "inconclusive"  # identical arms: [0, 0]
+    one = by("bm2cp_rca_vs_bm2cp_rc@clear", "clear")
+    assert one.value > 0 and one.lo <= 0 < one.hi and one.verdict == "inconclusive"  # interval contains 0
+    assert by("ladder_bm2cp_rc", "pooled").verdict == "not run"
+    md = C.claims_table(list(res.values())).markdown()
+    assert "| LiDAR-only AP falls in fog |" in md and "holds" in md and "fails" in md
+
+
+def test_sweep_and_latency_claims():
+    base = scen_set(20, seed=4, quality=0.8)
+    same = scen_set(20, seed=4, quality=0.8)
+    collapsed = scen_set(20, seed=4, quality=0.05)
+    sweeps = {"pose": {"where2comm_lra": {0.0: [base], 0.6: [same]}},
+              "latency": {"where2comm_lra": {0.0: [base], 600.0: [collapsed]}}}
+    rng = np.random.default_rng(0)
+    fwd = {"where2comm_lr": list(10 + rng.normal(0, 0.2, 40)), "where2comm_lra": list(10.5 + rng.normal(0, 0.2, 40)),
+           "bm2cp_rc": list(10 + rng.normal(0, 0.2, 40)), "bm2cp_rca": list(20 + rng.normal(0, 0.2, 40))}
+    res = {r.key: r for r in C.compute_claims(lambda v, s: None, [], sweeps=sweeps, forward_ms=fwd.get, n=300)}
+    assert res["pose_where2comm_lra"].verdict == "holds"  # unchanged AP
+    assert res["latency_where2comm_lra"].verdict == "fails"
+    assert res["doppler_cost_where2comm_lra"].verdict == "holds"  # ~5 % overhead
+    assert res["doppler_cost_bm2cp_rca"].verdict == "fails"  # ~100 %
+    cells = res["doppler_cost_bm2cp_rca"].cells()
+    assert cells[-1] == "fails" and cells[2].endswith(" %") and cells[4] == "< +25 %"
