@@ -10,14 +10,15 @@ import time
 from typing import Callable, Dict, List, Optional, Sequence
 
 
-SECTIONS = ("voxeliser", "models", "data", "weather", "simulator")
+SECTIONS = ("voxeliser", "models", "data", "weather", "simulator", "host")
 
 
 # the speed targets (ratios measured in one run)
-TARGET_VOXELISER_RATIO = 1.0   # ours / spconv at 120k points, at most
+TARGET_VOXELISER_RATIO = 1.0   # ours / spconv time at every cloud size up to 250k points, at most
 
 
-TARGET_DOPPLER_OVERHEAD = 1.10  # latency ratio with / without the Doppler modules, at most
+TARGET_DOPPLER_OVERHEAD = 1.05  # latency ratio with / without the Doppler modules, at most, at every grid
+TARGET_GETITEM_COLD = 10.0     # dataset __getitem__ samples/s with every file re-read, at least
 
 
 TARGET_LOADER_WAIT = 0.25      # share of a training step blocked waiting for data, at most

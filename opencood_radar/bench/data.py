@@ -77,6 +77,10 @@ def section_data(quick: bool, device: str, repeats: int, threads: int = 1, **_) 
                     "getitem_runs": len(runs), "getitem_n_per_run": n, "mean_cavs": runs[-1]["mean_cavs"],
                     "mean_lidar_points": runs[-1]["mean_lidar_points"],
                     "mean_radar_points": runs[-1]["mean_radar_points"], "history_frames": 3})
+        # cold: every frame file read and parsed again for every sample (frame caches emptied before each)
+        cold = [data_bench.bench_getitem(split, n=n, history_frames=3, max_cav=5, threads=threads, cold=True)
+                for _ in range(1 if quick else 3)]
+        res["getitem_cold_samples_per_s"] = statistics.median(r["samples_per_s"] for r in cold)
         hypes = _load_variant(os.path.join(_hypes_root(), "tiny", "where2comm_lra.yaml"), split)
         lw = loader_wait(hypes, num_workers=2, steps=4 if quick else 12, device=device)
         res.update({f"loader_{k}" if not k.startswith("wait") else k: v for k, v in lw.items()})

@@ -5,7 +5,7 @@ import os
 import platform
 import sys
 from typing import Dict, List
-from .common import TARGET_DOPPLER_OVERHEAD, TARGET_LOADER_WAIT, TARGET_VOXELISER_RATIO
+from .common import TARGET_DOPPLER_OVERHEAD, TARGET_GETITEM_COLD, TARGET_LOADER_WAIT, TARGET_VOXELISER_RATIO
 
 
 # --------------------------------------------------------------------------------------------
@@ -74,19 +74,20 @@ def describe_machine(device: str, threads: int) -> Dict:
 
 
 def evaluate_targets(results: Dict) -> List[Dict]:
-    """Issue 8's targets with the measured figure and whether each is met (only for the sections that ran)."""
+    """The speed targets with the measured figure and whether each is met (only for the sections that ran)."""
     out = []
     vox = results.get("voxeliser") or {}
-    if "ratio_at_120k" in vox:
-        r = vox["ratio_at_120k"]
-        row = {"target": "voxeliser: ours/spconv time at 120k points <= 1.0", "measured": r,
-               "met": r <= TARGET_VOXELISER_RATIO}
-        if "cpu_ratio_at_120k" in vox:
-            row["cpu time ratio"] = vox["cpu_ratio_at_120k"]
+    if "max_ratio" in vox:
+        r = vox["max_ratio"]
+        row = {"target": f"voxeliser: ours/spconv time <= {TARGET_VOXELISER_RATIO} at every size (worst: "
+                         f"{vox.get('max_ratio_at', '?')})", "measured": r,
+               "met": r <= TARGET_VOXELISER_RATIO and bool(vox.get("all_voxel_sets_equal", True))}
+        if "max_cpu_ratio" in vox:
+            row["cpu time ratio"] = vox["max_cpu_ratio"]
         out.append(row)
     elif "voxeliser" in results and "error" not in vox:
-        out.append({"target": "voxeliser: ours/spconv time at 120k points <= 1.0", "measured": "no spconv",
-                    "met": "not measured"})
+        out.append({"target": f"voxeliser: ours/spconv time <= {TARGET_VOXELISER_RATIO} at every size",
+                    "measured": "no spconv", "met": "not measured"})
     models = results.get("models") or {}
     for k, v in (models.get("ratios") or {}).items():
         row = {"target": f"models: {k} <= {TARGET_DOPPLER_OVERHEAD}", "measured": v,
@@ -97,6 +98,10 @@ def evaluate_targets(results: Dict) -> List[Dict]:
                 row[col] = v2
         out.append(row)
     data = results.get("data") or {}
+    if "getitem_cold_samples_per_s" in data:
+        v = data["getitem_cold_samples_per_s"]
+        out.append({"target": f"data: __getitem__ cold >= {TARGET_GETITEM_COLD} samples/s (paper geometry, 5 CAVs)",
+                    "measured": v, "met": v >= TARGET_GETITEM_COLD})
     if "wait_share" in data:
         out.append({"target": f"data: loader wait share of a step <= {TARGET_LOADER_WAIT}",
                     "measured": data["wait_share"], "met": data["wait_share"] <= TARGET_LOADER_WAIT})

@@ -12,6 +12,7 @@ from .models import section_models
 from .data import section_data
 from .weather import section_weather
 from .simulator import section_simulator
+from .host import section_host
 
 
 RUNNERS = {
@@ -20,6 +21,7 @@ RUNNERS = {
     "data": section_data,
     "weather": section_weather,
     "simulator": section_simulator,
+    "host": section_host,
 }
 
 

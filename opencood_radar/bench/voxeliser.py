@@ -135,5 +135,13 @@ def section_voxeliser(quick: bool, device: str, repeats: int, **_) -> Dict:
         res["ratio_at_120k"] = at[0]["ours/spconv"]
         if "ours/spconv cpu" in at[0]:
             res["cpu_ratio_at_120k"] = at[0]["ours/spconv cpu"]
+    every = [r for r in rows if "ours/spconv" in r]
+    if every:
+        worst = max(every, key=lambda r: r["ours/spconv"])
+        res["max_ratio"] = worst["ours/spconv"]
+        res["max_ratio_at"] = f"{worst['cloud']} {worst['n_points']}"
+        if "ours/spconv cpu" in worst:
+            res["max_cpu_ratio"] = max(r.get("ours/spconv cpu", 0.0) for r in every)
+        res["all_voxel_sets_equal"] = all(bool(r.get("coords_equal")) and bool(r.get("points_equal")) for r in every)
     return res
 

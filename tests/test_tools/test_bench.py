@@ -107,10 +107,15 @@ def test_overhead_ratios_and_targets():
            "tiny/pp_lr_a_vel_temp": 6.0, "opv2v_r/bm2cp_rca": 9.0}  # no opv2v_r/bm2cp_rc: no ratio
     r = bench.overhead_ratios(lat)
     assert r == pytest.approx({"tiny: LRA/LR": 1.1, "tiny: PP-LR+A+Vel+Temp/PP-LR": 1.5})
-    t = bench.evaluate_targets({"models": {"ratios": r}, "data": {"wait_share": 0.3},
-                                "voxeliser": {"ratio_at_120k": 0.9}})
-    assert [x["target"].split(":")[0] for x in t] == ["voxeliser", "models", "models", "data"]
-    assert [x["met"] for x in t] == [True, True, False, False], t
+    t = bench.evaluate_targets({"models": {"ratios": r}, "data": {"wait_share": 0.3, "getitem_cold_samples_per_s": 12.0},
+                                "voxeliser": {"max_ratio": 0.9, "max_ratio_at": "lidar 250000",
+                                              "all_voxel_sets_equal": True}})
+    assert [x["target"].split(":")[0] for x in t] == ["voxeliser", "models", "models", "data", "data"]
+    # LRA/LR 1.1 is over the 1.05 target; cold getitem 12/s meets 10/s; wait share 0.3 misses 0.25
+    assert [x["met"] for x in t] == [True, False, False, True, False], t
+    # unequal voxel sets fail the voxeliser target whatever the time
+    t = bench.evaluate_targets({"voxeliser": {"max_ratio": 0.5, "all_voxel_sets_equal": False}})
+    assert t[0]["met"] is False
 
 
 def test_bad_arguments_fail_clearly(capsys):
