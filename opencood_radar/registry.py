@@ -105,6 +105,9 @@ PREPROCESSORS = Registry("preprocessor", ["opencood_radar.data"])
 POSTPROCESSORS = Registry("postprocessor", ["opencood_radar.postprocess"])
 RADAR_READERS = Registry("radar reader", ["opencood_radar.data"])
 YAML_PARSERS = Registry("yaml parser", ["opencood_radar.config"])
+#: agent fusers of the cooperative models (``model.args.fusion_args.fuser.core_method``); contract in
+#: docs/extending.md, checked by :func:`opencood_radar.testing.check_fuser`
+FUSERS = Registry("fuser", ["opencood_radar.models.fusion.fusers"])
 
 
 def _section(hypes: dict, key: str) -> dict:

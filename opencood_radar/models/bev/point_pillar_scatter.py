@@ -7,6 +7,7 @@ import torch
 from torch import nn
 
 from opencood_radar.errors import ModelConfigError
+from ..fusion.debug import debug_checks
 from ..vfe.args import as_int_list, check_keys
 
 
@@ -47,7 +48,7 @@ class PointPillarScatter(nn.Module):
         c = coords.long()
         b, z, y, x = c[:, 0], c[:, 1], c[:, 2], c[:, 3]
         upper = c.new_tensor([int(batch_size), self.nz, self.ny, self.nx])
-        if c.numel() and bool(((c < 0) | (c >= upper)).any()):
+        if debug_checks() and c.numel() and bool(((c < 0) | (c >= upper)).any()):
             raise ValueError(
                 f"PointPillarScatter: coords out of the grid (batch_size={batch_size}, nz={self.nz}, "
                 f"ny={self.ny}, nx={self.nx}); max coords {c.max(dim=0).values.tolist()}"

@@ -16,7 +16,7 @@ import torch.nn as nn
 from ...registry import MODELS
 from ..fusion.collaborative_pipeline import (CollaborativeBEVPipeline, PillarBranch, build_doppler_mask,
                                              grid_size_from_range, scatter_pillars_into)
-from ..fusion.communication import regroup
+from ..fusion.fusers import as_lengths, ego_rows
 from opencood_radar.errors import ModelConfigError
 from ..vfe.args import check_keys
 
@@ -55,17 +55,30 @@ class PointPillarWhere2commRadar(nn.Module):
         self.pipeline = CollaborativeBEVPipeline(
             bev_channels, a["base_bev_backbone"], a.get("shrink_header"), a["fusion_args"], a.get("attention"),
             "shrink", int(a["anchor_number"]), self.voxel_size, self.lidar_range)
+        self.pipeline.fusion.message_modality = "+".join(branches.keys())
+        self.pipeline.fusion.modality_names = tuple(branches.keys())
+
+    @property
+    def comm_threshold(self):
+        """Where2comm's confidence threshold; set it at run time to sweep the bandwidth (no rebuild)."""
+        return self.pipeline.comm_threshold
+
+    @comm_threshold.setter
+    def comm_threshold(self, value: float) -> None:
+        self.pipeline.comm_threshold = value
 
     def forward(self, batch: dict) -> dict:
         """Reads ``processed_lidar`` / ``processed_radar`` (per the variant; voxel coords [cav_idx, z, y, x]
         over the N = sum(record_len) CAVs), ``record_len`` (B,), ``pairwise_t_matrix`` (B, L, L, 4, 4)
         i -> j metric (identity with proj_first).
         Writes ``psm`` (B, A, H, W) logits, ``rm`` (B, 7A, H, W), ``psm_single``/``rm_single`` (N, ...)
-        single-agent outputs, ``comm_rate`` 0-dim in [0, 1], and with radar ``doppler_mask`` (B, 1, ny, nx)
-        (the ego's mask, BEV grid) -- all in the ego LiDAR frame.
+        single-agent outputs, ``comm_rate`` 0-dim in [0, 1], ``comm_volume`` (bytes per message / frame,
+        log2 bytes, Mbit/s at 10 Hz: docs/models.md), with radar ``doppler_mask`` (B, 1, ny, nx) (the ego's
+        mask, BEV grid) and with attention ``fused_doppler_mask`` (B, 1, H, W) -- all in the ego LiDAR frame.
+        ``batch["agent_modality"]`` (N, K) bool, if present, is handed to the fuser.
         """
-        record_len = batch["record_len"]
-        n_cav = int(record_len.sum())
+        record_len = as_lengths(batch["record_len"])  # a list from the collate: no device read
+        n_cav = sum(record_len)
         pillars = [branch.pillars(batch) for branch in self.branches.values()]  # (features (M, C), coords)
         M = None
         if self.doppler is not None:
@@ -84,7 +97,8 @@ class PointPillarWhere2commRadar(nn.Module):
         for (f, c), branch in zip(pillars, self.branches.values()):
             scatter_pillars_into(S, f, c, off, nz)
             off += branch.out_channels // nz
-        out = self.pipeline(S, M, record_len, batch["pairwise_t_matrix"], grid_hw=(ny, nx), pre_gated=pre is not None)
+        out = self.pipeline(S, M, record_len, batch["pairwise_t_matrix"], grid_hw=(ny, nx), pre_gated=pre is not None,
+                            modality=batch.get("agent_modality"))
         if M is not None:
-            out["doppler_mask"] = torch.stack([m[0] for m in regroup(M, record_len)], 0)
+            out["doppler_mask"] = ego_rows(M, record_len)
         return out

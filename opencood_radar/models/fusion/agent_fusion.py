@@ -1,31 +1,30 @@
-"""Per-location aggregation of the agents' (ego-aligned) BEV features (Where2comm's fuse modules)."""
-from __future__ import annotations
+"""Per-location aggregation of the agents' (ego-aligned) BEV features: the old operator API.
 
-import math
+The fusers themselves live in :mod:`.fusers` and are registered in :data:`opencood_radar.registry.FUSERS`
+(``fusion_args.fuser: {core_method: NAME}``). This module keeps the older single-sample helpers and the
+``agg_operator: {mode: ATTEN|MAX}`` schema, which maps onto the registered ``where2comm`` / ``fcooper`` fusers.
+"""
+from __future__ import annotations
 
 import torch
 import torch.nn as nn
 
-from opencood_radar.errors import ModelConfigError
-from ..vfe.args import check_keys
+from .fusers import LEGACY_AGG_MODES, Fuser, build_fuser, fuser_spec_from_config, masked_agent_attention
 
 
 def scaled_dot_product_agent_attention(x: torch.Tensor) -> torch.Tensor:
-    """Where2comm's per-location self-attention over agents, softmax(Q K^T / sqrt(C)) V with Q = K = V = x.
+    """Where2comm's per-location self-attention over agents, softmax((Q / sqrt(C)) K^T) V with Q = K = V = x
+    (scores in fp32, see :func:`.fusers.ego_attention_scores`).
 
     Reads ``x`` (L, C, H, W): L agents' features on the ego grid (ego first). Returns (C, H, W): the ego
     query's output at every cell.
     """
-    L, C, H, W = x.shape
-    q = x.reshape(L, C, H * W).permute(2, 0, 1)  # (HW, L, C)
-    score = torch.bmm(q, q.transpose(1, 2)) / math.sqrt(C)  # (HW, L, L)
-    attn = torch.softmax(score, dim=-1)
-    out = torch.bmm(attn, q)  # (HW, L, C)
-    return out[:, 0, :].permute(1, 0).reshape(C, H, W)
+    valid = torch.ones((1, x.shape[0], 1) + tuple(x.shape[-2:]), dtype=torch.bool, device=x.device)
+    return masked_agent_attention(x.unsqueeze(0), valid)[0]
 
 
 class AttentionFusion(nn.Module):
-    """``ATTEN`` operator: :func:`scaled_dot_product_agent_attention` (no learnable parameters)."""
+    """``ATTEN`` on one sample: :func:`scaled_dot_product_agent_attention` (no learnable parameters)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Reads x (L, C, H, W) ego-aligned agent features, ego first; writes (C, H, W) fused ego features."""
@@ -33,20 +32,17 @@ class AttentionFusion(nn.Module):
 
 
 class MaxFusion(nn.Module):
-    """``MAX`` operator: element-wise maximum over agents."""
+    """``MAX`` on one sample: element-wise maximum over agents."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Reads x (L, C, H, W) ego-aligned agent features; writes (C, H, W) = max over L."""
         return x.max(dim=0)[0]
 
 
-AGG_OPERATORS = {"ATTEN": AttentionFusion, "MAX": MaxFusion}
+def build_agg_operator(cfg: dict, where: str = "fusion_args.agg_operator", in_channels: int = 0) -> Fuser:
+    """Old schema ``{mode: ATTEN|MAX, feature_dim}`` -> the registered fuser (``where2comm`` / ``fcooper``)."""
+    name, args = fuser_spec_from_config({"agg_operator": cfg}, where.rsplit(".", 1)[0] if "." in where else where)
+    return build_fuser(name, args, in_channels or int((cfg or {}).get("feature_dim") or 1))
 
 
-def build_agg_operator(cfg: dict, where: str = "fusion_args.agg_operator") -> nn.Module:
-    """``{mode: ATTEN|MAX, feature_dim: int (optional, checked by the caller)}`` -> module."""
-    c = check_keys(cfg, where, ["mode", "feature_dim"], ["mode"])
-    mode = c["mode"]
-    if mode not in AGG_OPERATORS:
-        raise ModelConfigError(f"{where}.mode: unknown operator {mode!r}; known: {', '.join(AGG_OPERATORS)}")
-    return AGG_OPERATORS[mode]()
+__all__ = ["AttentionFusion", "MaxFusion", "build_agg_operator", "scaled_dot_product_agent_attention", "LEGACY_AGG_MODES"]

@@ -20,12 +20,16 @@ from ..heads import AnchorHead
 from ..vfe import PillarVFE, RadarPillarVFE
 from opencood_radar.data.schema import radar_feature_dim
 from opencood_radar.errors import ModelConfigError
-from ..vfe.args import as_float_list, as_int_list, check_keys
+from ..vfe.args import as_float_list, as_int_list, check_keys, rename_deprecated_keys
 from .communication import regroup
+from .debug import debug_checks
+from .fusers import as_lengths
 from .where2comm_fusion import Where2commFusion
 
 LIDAR_POINT_FEATURES = 4  # x, y, z, intensity
 ATTENTION_KEYS = ["pre_fusion_gate", "channel_gate", "spatial_attention"]
+#: old attention key names (PointPillarRadar's former schema) -> the one vocabulary
+ATTENTION_RENAMES = {"pre_fusion": "pre_fusion_gate", "channel": "channel_gate", "spatial": "spatial_attention"}
 
 
 def grid_size_from_range(voxel_size: Sequence[float], lidar_range: Sequence[float], where: str) -> list:
@@ -105,7 +109,7 @@ def scatter_pillars_into(canvas: torch.Tensor, pillar_features: torch.Tensor, co
                          f"fit a canvas of {ch} channels")
     c = coords.long()
     upper = c.new_tensor([n, nz, h, w])
-    if c.numel() and bool(((c < 0) | (c >= upper)).any()):
+    if debug_checks() and c.numel() and bool(((c < 0) | (c >= upper)).any()):
         raise ValueError(f"scatter_pillars_into: coords out of the canvas (N={n}, nz={nz}, H={h}, W={w}); "
                          f"max coords {c.max(dim=0).values.tolist()}")
     view = canvas.view(n, ch // nz, nz, h, w)
@@ -128,7 +132,7 @@ class AttentionStages(nn.Module):
 
     def __init__(self, cfg: Optional[dict], pre_channels: int, gate_channels: int, where: str = "model.args.attention"):
         super().__init__()
-        c = check_keys(cfg or {}, where, ATTENTION_KEYS)
+        c = check_keys(rename_deprecated_keys(cfg or {}, ATTENTION_RENAMES, where), where, ATTENTION_KEYS)
         self.pre = None
         self.channel = None
         self.spatial = None
@@ -173,7 +177,8 @@ class CollaborativeBEVPipeline(nn.Module):
         self.channel_gate_at = channel_gate_at
         self.attention = AttentionStages(attention_cfg, in_channels, gate_ch, f"{where}.attention")
         r = as_float_list(lidar_range, f"{where}.lidar_range", 6)
-        self.fusion = Where2commFusion.from_config(fusion_cfg, (r[0], r[1]), f"{where}.fusion_args")
+        self.fusion = Where2commFusion.from_config(fusion_cfg, (r[0], r[1]), f"{where}.fusion_args",
+                                                   level_channels=self.backbone.level_channels)
         fv = self.fusion.voxel_size
         vs = as_float_list(voxel_size, f"{where}.voxel_size", 3)
         if any(abs(a - b) > 1e-9 for a, b in zip(fv, vs)):
@@ -200,6 +205,15 @@ class CollaborativeBEVPipeline(nn.Module):
         self.out_stride = float(self.backbone.stride) * shrink_stride
         self.out_channels = head_in
 
+    @property
+    def comm_threshold(self) -> Optional[float]:
+        """The communication's confidence threshold, settable at run time (see :class:`Where2commFusion`)."""
+        return self.fusion.comm_threshold
+
+    @comm_threshold.setter
+    def comm_threshold(self, value: float) -> None:
+        self.fusion.comm_threshold = value
+
     def _post_backbone(self, x: torch.Tensor, M: Optional[torch.Tensor]) -> torch.Tensor:
         """backbone output -> (channel gate) -> shrink -> (channel gate): the features to detect from."""
         a = self.attention
@@ -220,17 +234,21 @@ class CollaborativeBEVPipeline(nn.Module):
         """(H, W) of the zero-padded BEV the backbone reads: (ny, nx) rounded up to the backbone strides."""
         return ny + (-ny) % self.pad_multiple, nx + (-nx) % self.pad_multiple
 
-    def forward(self, S: torch.Tensor, M: Optional[torch.Tensor], record_len: torch.Tensor,
+    def forward(self, S: torch.Tensor, M: Optional[torch.Tensor], record_len,
                 pairwise_t_matrix: torch.Tensor, grid_hw: Optional[Sequence[int]] = None,
-                pre_gated: bool = False) -> dict:
+                pre_gated: bool = False, modality: Optional[torch.Tensor] = None) -> dict:
         """Reads ``S`` (N, C, ny, nx) BEV maps of all CAVs (CAV LiDAR frames), or already zero-padded to
         :meth:`padded_hw` when ``grid_hw = (ny, nx)`` is given; ``M`` (N, 1, ny, nx) (or padded) Doppler mask in
         [0, 1] or None, ``record_len`` (B,), ``pairwise_t_matrix`` (B, L, L, 4, 4). ``pre_gated``: the caller has
         applied the pre-fusion gate (Eq. 6) per pillar already (:meth:`PreFusionGate.forward_pillars`), so it is
-        skipped here.
+        skipped here. ``record_len``: a list of ints (no device read) or a tensor. ``modality`` (N, K) bool
+        per-agent modality table for the fuser, or None.
         Writes ``{psm (B, A, H, W), rm (B, 7A, H, W), psm_single (N, A, H, W), rm_single (N, 7A, H, W),
-        comm_rate 0-dim}``; H, W = (ny, nx) / output stride.
+        comm_rate 0-dim, comm_volume (dict, see Where2commFusion), fused_doppler_mask (B, 1, H, W) when the
+        spatial attention reads it}``; H, W = (ny, nx) / output stride. The fused map's spatial attention uses
+        the fused Doppler mask (every agent's mask warped to the ego and combined by max where it was sent).
         """
+        record_len = as_lengths(record_len)
         a = self.attention
         if a.any and M is None:
             raise ValueError("the attention stages need a Doppler mask (model.args.doppler_mask and radar input)")
@@ -248,15 +266,22 @@ class CollaborativeBEVPipeline(nn.Module):
             S = a.pre(S, M)
         feats = self._post_backbone(self.backbone(S), M)
         psm_single, rm_single = self._detect(feats, M)
-        M_ego = None
-        if M is not None:
-            M_ego = torch.stack([m[0] for m in regroup(M, record_len)], 0)
+        # the Doppler mask travels with the messages only when the fused map's spatial attention reads it
+        M_msg = M if a.spatial is not None else None
         if self.fusion.multi_scale:
-            fused, rate = self.fusion(S, psm_single, record_len, pairwise_t_matrix, self.backbone, out_hw)
-            fused = self._post_backbone(fused, M_ego)
+            fused, rate, ex = self.fusion(S, psm_single, record_len, pairwise_t_matrix, self.backbone, out_hw,
+                                          doppler_mask=M_msg, modality=modality, return_extras=True)
+            fused = self._post_backbone(fused, None)
         else:
-            fused, rate = self.fusion(feats, psm_single, record_len, pairwise_t_matrix, valid_hw=out_hw)
-        psm, rm = self._detect(fused, M_ego)
+            fused, rate, ex = self.fusion(feats, psm_single, record_len, pairwise_t_matrix, valid_hw=out_hw,
+                                          doppler_mask=M_msg, modality=modality, return_extras=True)
+        M_fused = ex["fused_doppler_mask"]
+        psm, rm = self._detect(fused, M_fused)
         h, w = out_hw
-        return {"psm": psm[..., :h, :w], "rm": rm[..., :h, :w], "psm_single": psm_single[..., :h, :w],
-                "rm_single": rm_single[..., :h, :w], "comm_rate": rate}
+        out = {"psm": psm[..., :h, :w], "rm": rm[..., :h, :w], "psm_single": psm_single[..., :h, :w],
+               "rm_single": rm_single[..., :h, :w], "comm_rate": rate, "comm_volume": ex["comm_volume"]}
+        if M_fused is not None:
+            out["fused_doppler_mask"] = M_fused[..., :h, :w]
+        if ex["fuser_extras"]:
+            out["fuser_extras"] = ex["fuser_extras"]
+        return out

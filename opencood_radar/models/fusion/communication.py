@@ -10,6 +10,7 @@ import torch.nn.functional as F
 
 from opencood_radar.errors import ModelConfigError
 from ..vfe.args import check_keys
+from .fusers import agent_slots, as_lengths
 
 
 def gaussian_kernel(k_size: int, sigma: float) -> torch.Tensor:
@@ -25,9 +26,11 @@ def confidence_map(psm_single: torch.Tensor) -> torch.Tensor:
     return psm_single.sigmoid().max(dim=1, keepdim=True)[0]
 
 
-def regroup(x: torch.Tensor, record_len: torch.Tensor) -> List[torch.Tensor]:
-    """Split the CAV axis (sum(record_len), ...) into one tensor per sample (record_len[b], ...)."""
-    lens = [int(v) for v in record_len.reshape(-1).tolist()]
+def regroup(x: torch.Tensor, record_len) -> List[torch.Tensor]:
+    """Split the CAV axis (sum(record_len), ...) into one tensor per sample (record_len[b], ...).
+
+    ``record_len``: a list of ints (no device read) or a (B,) tensor (read once)."""
+    lens = as_lengths(record_len)
     if sum(lens) != x.shape[0]:
         raise ValueError(f"record_len sums to {sum(lens)} but the features hold {x.shape[0]} CAVs")
     return list(torch.split(x, lens, dim=0))
@@ -46,9 +49,7 @@ class Communication(nn.Module):
 
     def __init__(self, thre: float, gaussian_smooth: Optional[dict] = None, train_random_k: bool = True):
         super().__init__()
-        if not isinstance(thre, (int, float)) or isinstance(thre, bool) or not 0.0 <= float(thre) <= 1.0:
-            raise ModelConfigError(f"communication.thre: expected a number in [0, 1], got {thre!r}")
-        self.thre = float(thre)
+        self.thre = thre
         self.train_random_k = bool(train_random_k)
         if gaussian_smooth is not None:
             gs = check_keys(gaussian_smooth, "communication.gaussian_smooth", ["k_size", "c_sigma"], ["k_size", "c_sigma"])
@@ -61,12 +62,23 @@ class Communication(nn.Module):
         else:
             self.kernel = None
 
+    @property
+    def thre(self) -> float:
+        """Confidence threshold; may be set at run time (validated: a number in [0, 1])."""
+        return self._thre
+
+    @thre.setter
+    def thre(self, value: float) -> None:
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0.0 <= float(value) <= 1.0:
+            raise ModelConfigError(f"communication.thre: expected a number in [0, 1], got {value!r}")
+        self._thre = float(value)
+
     @classmethod
     def from_config(cls, cfg: dict, where: str = "communication") -> "Communication":
         c = check_keys(cfg, where, ["thre", "gaussian_smooth", "train_random_k"], ["thre"])
         return cls(c["thre"], c.get("gaussian_smooth"), c.get("train_random_k", True))
 
-    def forward(self, psm_single: torch.Tensor, record_len: torch.Tensor, valid_hw=None) -> Tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, psm_single: torch.Tensor, record_len, valid_hw=None) -> Tuple[torch.Tensor, torch.Tensor]:
         """Reads: ``psm_single`` (N, A, H, W) single-agent class logits of all CAVs; ``record_len`` (B,);
         ``valid_hw`` (h, w): only the top-left h x w cells are real (the rest is padding the detector added
         so that the backbone levels align): padding is never sent and not counted in the rate.
@@ -81,26 +93,30 @@ class Communication(nn.Module):
             conf = conf[..., : int(valid_hw[0]), : int(valid_hw[1])]
         if self.kernel is not None:
             conf = F.conv2d(conf, self.kernel.to(conf.dtype), padding=self.kernel.shape[-1] // 2)
-        masks, sent, total = [], conf.new_zeros(()), 0
-        for c in regroup(conf, record_len):
-            L, _, H, W = c.shape
-            if self.training and self.train_random_k:
-                k = int(H * W * float(torch.rand(())))
-                flat = c.reshape(L, H * W)
-                m = torch.zeros_like(flat)
-                if k > 0:
-                    idx = torch.topk(flat, k=k, dim=1, sorted=False)[1]
-                    m.scatter_(1, idx, 1.0)
-                m = m.reshape(L, 1, H, W)
-            else:
-                m = (c > self.thre).to(c.dtype)
-            if L > 1:
-                sent = sent + m[1:].sum()
-                total += (L - 1) * H * W
-            if (H, W) != (Hf, Wf):
-                m = F.pad(m, (0, Wf - W, 0, Hf - H))
-            m = m.clone()
-            m[0] = 1.0
-            masks.append(m)
+        lens = as_lengths(record_len)
+        N, _, H, W = conf.shape
+        ego = torch.as_tensor([sum(lens[:b]) for b in range(len(lens))], dtype=torch.long, device=conf.device)
+        if self.training and self.train_random_k:
+            # Where2comm's training rule: top-K per agent with K = U(0, 1) * H * W drawn per sample
+            ks = [int(H * W * float(torch.rand(()))) for _ in lens]
+            flat = conf.reshape(N, H * W)
+            m = torch.zeros_like(flat)
+            k_max = max(ks) if ks else 0
+            if k_max > 0:
+                b_idx, _ = agent_slots(lens)
+                order = torch.topk(flat, k=k_max, dim=1, sorted=True)[1]
+                k_agent = torch.as_tensor([ks[b] for b in b_idx], device=conf.device)
+                keep = (torch.arange(k_max, device=conf.device)[None, :] < k_agent[:, None]).to(flat.dtype)
+                m.scatter_(1, order, keep)
+            m = m.reshape(N, 1, H, W)
+        else:
+            m = (conf > self.thre).to(conf.dtype)
+        n_collab = sum(max(n - 1, 0) for n in lens)
+        sent = m.sum() - m.index_select(0, ego).sum()
+        total = n_collab * H * W
+        if (H, W) != (Hf, Wf):
+            m = F.pad(m, (0, Wf - W, 0, Hf - H))
+        m = m.index_fill(0, ego, 1.0)
+        masks = [m]
         comm_rate = sent / total if total > 0 else conf.new_zeros(())
         return torch.cat(masks, 0).detach(), comm_rate.detach()

@@ -47,16 +47,19 @@ def normalize_pairwise_tfm(
     return out
 
 
-def warp_affine(src: torch.Tensor, M: torch.Tensor, dsize: Tuple[int, int]) -> torch.Tensor:
+def warp_affine(src: torch.Tensor, M: torch.Tensor, dsize: Tuple[int, int], mode: str = "bilinear") -> torch.Tensor:
     """Resample ``src`` (L, C, Hs, Ws) onto an (H, W) = ``dsize`` grid with ``M`` (L, 2, 3).
 
     ``M`` maps normalised output coordinates to normalised input coordinates (``F.affine_grid``
-    semantics, ``align_corners=False``); cells that fall outside the source are zero.
+    semantics, ``align_corners=False``); cells that fall outside the source are zero. The sampling grid is
+    built and used in fp32 whatever the feature dtype (an fp16 grid is off by up to a third of a cell on a
+    700-cell axis); the result is cast back to ``src``'s dtype. ``mode``: ``bilinear`` or ``nearest``.
     """
     L, C = src.shape[:2]
     H, W = int(dsize[0]), int(dsize[1])
-    grid = F.affine_grid(M.to(src.dtype), [L, C, H, W], align_corners=False)
-    return F.grid_sample(src, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    grid = F.affine_grid(M.to(torch.float32), [L, C, H, W], align_corners=False)
+    out = F.grid_sample(src.to(torch.float32), grid, mode=mode, padding_mode="zeros", align_corners=False)
+    return out.to(src.dtype)
 
 
 def is_identity(pairwise_t_matrix: torch.Tensor, atol: float = 1e-6) -> bool:

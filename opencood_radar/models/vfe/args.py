@@ -60,3 +60,23 @@ def as_float_list(value: Any, where: str, length: Optional[int] = None) -> list:
     if length is not None and len(out) != length:
         raise ModelConfigError(f"{where}: expected {length} numbers, got {value!r}")
     return out
+
+
+def rename_deprecated_keys(cfg: Any, renames: Mapping[str, str], where: str) -> Any:
+    """Return ``cfg`` with old key names replaced by the new ones, warning (``FutureWarning``) for each.
+
+    ``renames`` maps old -> new. Giving both the old and the new name of one key is an error. A non-mapping
+    ``cfg`` is returned unchanged (the caller's check reports it).
+    """
+    import warnings
+
+    if not isinstance(cfg, Mapping):
+        return cfg
+    out = dict(cfg)
+    for old, new in renames.items():
+        if old in out:
+            if new in out:
+                raise ModelConfigError(f"{where}: both {old!r} (old name) and {new!r} given; keep only {new!r}")
+            warnings.warn(f"{where}.{old} is deprecated; rename it to {where}.{new}", FutureWarning, stacklevel=3)
+            out[new] = out.pop(old)
+    return out

@@ -92,7 +92,7 @@ def test_per_pillar_path_gradients_equal_dense_path():
         assert torch.allclose(grads[0][n], grads[1][n], atol=1e-5, rtol=1e-4), n
 
 
-def test_scatter_into_one_canvas_equals_scatter_and_cat():
+def test_scatter_into_one_canvas_equals_scatter_and_cat(monkeypatch):
     g = torch.Generator().manual_seed(0)
     nx, ny, nz, n = 10, 6, 2, 3
     parts, coords_all = [], []
@@ -109,6 +109,7 @@ def test_scatter_into_one_canvas_equals_scatter_and_cat():
     assert canvas[..., ny:, :].abs().sum() == 0 and canvas[..., nx:].abs().sum() == 0
     bad = coords_all[1].clone()
     bad[0, 3] = nx + 6
+    monkeypatch.setenv("OPENCOOD_RADAR_DEBUG", "1")  # value checks read the device: debug mode only
     with pytest.raises(ValueError, match="out of the canvas"):
         scatter_pillars_into(canvas, parts[1], bad, 5, nz)
     with pytest.raises(ValueError, match="do not fit"):

@@ -29,8 +29,9 @@ def test_scatter_nz2_stacks_z_slices_into_channels():
     assert torch.equal(feats.grad, torch.ones_like(feats))
 
 
-def test_scatter_errors():
+def test_scatter_errors(monkeypatch):
     sc = PointPillarScatter(2, (3, 3, 1))
+    monkeypatch.setenv("OPENCOOD_RADAR_DEBUG", "1")  # the coordinate check reads the device: debug mode only
     with pytest.raises(ValueError, match="out of the grid"):
         sc(torch.ones(1, 2), torch.tensor([[0, 0, 3, 0]]), 1)
     with pytest.raises(ValueError, match=r"\(M, 2\)"):
