@@ -85,3 +85,12 @@ class TruckScenesWriterError(SimulationError):
 # ---------------------------------------------------------------- training state
 class CheckpointError(OpencoodRadarError, ValueError):
     """A checkpoint or train-state file is unreadable, unsafe or does not fit (message names the file)."""
+
+
+# ---------------------------------------------------------------- extension contracts
+class ContractError(OpencoodRadarError, AssertionError):
+    """A plug-in (e.g. a fuser) breaks its written contract; ``invariant`` names the broken rule."""
+
+    def __init__(self, invariant: str, message: str):
+        super().__init__(f"{invariant}: {message}")
+        self.invariant = invariant
