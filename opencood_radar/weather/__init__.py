@@ -17,7 +17,8 @@ __all__ = ["augment_lidar", "augment_camera", "CONDITIONS", "KEPT", "MOVED", "LO
 
 def augment_lidar(points, condition: str, *, rain_rate: Optional[float] = None, fog_model: Optional[str] = None,
                   visibility: Optional[float] = None, seed: int = 0,
-                  params: LidarParams = LidarParams()) -> Tuple[np.ndarray, np.ndarray]:
+                  params: LidarParams = LidarParams(),
+                  fog_convention: Optional[str] = None) -> Tuple[np.ndarray, np.ndarray]:
     """Apply a weather condition to a LiDAR scan (LISA, Kilic et al. 2021).
 
     Args:
@@ -26,6 +27,9 @@ def augment_lidar(points, condition: str, *, rain_rate: Optional[float] = None, 
         rain_rate: mm/h (required for ``rain``, optional for ``fog_rain``, default 40).
         fog_model: strong_advection | moderate_advection | chu_hogg (default moderate_advection), or
         visibility: fog MOR in metres (alpha = ln 20 / visibility).
+        fog_convention: ``lisa`` (default: the reference LISA code's fog extinction, as the paper's benchmark)
+            or ``physical`` (half of it: the drop-size density per diameter with its dr/dD = 1/2); only used
+            with ``fog_model``. See docs/weather.md.
         seed: RNG seed; same inputs and seed give the same output.
         params: sensor parameters (LISA defaults: 905 nm, m = 1.328, rmax 200 m, 3 mrad, D_min 0.05 mm,
             range accuracy 0.09 m, strongest return).
@@ -35,7 +39,7 @@ def augment_lidar(points, condition: str, *, rain_rate: Optional[float] = None, 
         labels: (N,) int8 per input point: KEPT (0), MOVED (1, return from a rain drop), LOST (2).
         ``points_out`` corresponds to ``points[labels != LOST]``.
     """
-    cfg = resolve(condition, rain_rate, fog_model, visibility)
+    cfg = resolve(condition, rain_rate, fog_model, visibility, fog_convention)
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] != 4:
         raise ValueError(f"points: expected an (N, 4) array [x, y, z, intensity], got shape {pts.shape}")
@@ -57,8 +61,9 @@ def augment_lidar(points, condition: str, *, rain_rate: Optional[float] = None, 
 
 
 def augment_camera(image, condition: str, *, depth=None, rain_rate: Optional[float] = None,
-                   fog_model: Optional[str] = None, visibility: Optional[float] = None, seed: int = 0, **kwargs):
+                   fog_model: Optional[str] = None, visibility: Optional[float] = None, seed: int = 0,
+                   fog_convention: Optional[str] = None, **kwargs):
     """Camera counterpart of :func:`augment_lidar`; see :mod:`opencood_radar.weather.camera`."""
     from .camera import augment_camera as _aug
     return _aug(image, condition, depth=depth, rain_rate=rain_rate, fog_model=fog_model,
-                visibility=visibility, seed=seed, **kwargs)
+                visibility=visibility, seed=seed, fog_convention=fog_convention, **kwargs)

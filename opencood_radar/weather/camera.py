@@ -110,13 +110,13 @@ def rain_image(image, rain_rate: float, alpha_rain: float, rng: np.random.Genera
 
 def augment_camera(image, condition: str, *, depth=None, rain_rate: Optional[float] = None,
                    fog_model: Optional[str] = None, visibility: Optional[float] = None, seed: int = 0,
-                   airlight: float = 0.8, **streak_kwargs) -> np.ndarray:
+                   airlight: float = 0.8, fog_convention: Optional[str] = None, **streak_kwargs) -> np.ndarray:
     """Weather for one RGB uint8 camera image (H, W, 3); ``depth`` (H, W) metres or a scalar.
 
     clear -> unchanged copy; fog -> Koschmieder fog (depth required); soft/heavy/rain -> rain;
     fog_rain -> fog then rain. Parameters resolve exactly as for the LiDAR (conditions.resolve).
     """
-    cfg = resolve(condition, rain_rate, fog_model, visibility)
+    cfg = resolve(condition, rain_rate, fog_model, visibility, fog_convention)
     img, d = _check(image, depth)
     rng = np.random.default_rng(seed)
     c = cfg["condition"]

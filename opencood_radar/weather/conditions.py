@@ -12,14 +12,18 @@ CONDITIONS = ("clear", "soft_rain", "heavy_rain", "rain", "fog", "fog_rain")
 
 
 def resolve(condition: str, rain_rate: Optional[float] = None, fog_model: Optional[str] = None,
-            visibility: Optional[float] = None) -> dict:
-    """Validate a condition and its options -> dict(condition, rain_rate, fog_model, visibility, alpha_rain, alpha_fog).
+            visibility: Optional[float] = None, fog_convention: Optional[str] = None) -> dict:
+    """Validate a condition and its options -> dict(condition, rain_rate, fog_model, visibility, fog_convention,
+    alpha_rain, alpha_fog).
 
     - clear: no options allowed.
     - soft_rain / heavy_rain: 12 / 40 mm/h; ``rain_rate`` may only repeat that value.
     - rain: ``rain_rate`` required.
     - fog: ``fog_model`` (one of physics.FOG_MODELS) or ``visibility`` (MOR, m), not both; default moderate_advection.
     - fog_rain: fog as above, then rain at ``rain_rate`` (default 40 mm/h).
+    - ``fog_convention`` (``lisa`` default | ``physical``, physics.FOG_CONVENTIONS): how a fog model's drop-size
+      density becomes its extinction (``lisa`` = the reference LISA code, twice ``physical``). It only matters
+      for ``fog_model``; a given ``visibility`` fixes alpha = ln 20 / visibility in both.
     Unknown names and contradictory options raise ValueError naming the option.
     """
     if condition not in CONDITIONS:
@@ -30,7 +34,9 @@ def resolve(condition: str, rain_rate: Optional[float] = None, fog_model: Option
         raise ValueError(f"rain_rate: not used by condition {condition!r}")
     if not has_fog and (fog_model is not None or visibility is not None):
         raise ValueError(f"fog_model/visibility: not used by condition {condition!r}")
-    out = dict(condition=condition, rain_rate=None, fog_model=None, visibility=None, alpha_rain=0.0, alpha_fog=0.0)
+    conv = ph.check_fog_convention(ph.DEFAULT_FOG_CONVENTION if fog_convention is None else fog_convention)
+    out = dict(condition=condition, rain_rate=None, fog_model=None, visibility=None, fog_convention=None,
+               alpha_rain=0.0, alpha_fog=0.0)
     if has_rain:
         if condition in RAIN_PRESETS:
             preset = RAIN_PRESETS[condition]
@@ -57,6 +63,7 @@ def resolve(condition: str, rain_rate: Optional[float] = None, fog_model: Option
             if model not in ph.FOG_MODELS:
                 raise ValueError(f"fog_model: unknown {model!r}; known: {', '.join(sorted(ph.FOG_MODELS))}")
             out["fog_model"] = model
-            out["alpha_fog"] = ph.fog_extinction(model)
+            out["fog_convention"] = conv
+            out["alpha_fog"] = ph.fog_extinction(model, convention=conv)
             out["visibility"] = ph.extinction_to_visibility(out["alpha_fog"])
     return out

@@ -5,7 +5,19 @@ timestamp ``<ts>`` (digits) that has a ``<ts>.pcd`` or ``<ts>.yaml``; its files 
 with ``<ts>.`` or ``<ts>_``. Of these, ``<ts>.pcd`` (LiDAR) and ``<ts>_camera{i}.png`` are degraded;
 everything else (YAML, radar ``.npy``, depth maps) is hard-linked (copied when linking fails or
 ``link=False``), so radar stays byte-identical (paper §4.1). Files that belong to no frame (e.g.
-``data_protocol.yaml``) are linked / copied as well. Names starting with '.' are ignored.
+``data_protocol.yaml``) are linked / copied as well.
+
+Folders are walked the way the dataset reads them: symlinked scenario / CAV folders are followed and
+dot-prefixed folders are read (the dataset lists them like any other folder); only the converter's own state
+folder ``.weather_state`` (of a source that is itself a conversion) is left out, and a symlink that loops back
+to a folder already walked is not followed twice. Dot-prefixed *files* are never frames (temporaries, editor
+files) and are not copied. Everything left out is counted and listed in the manifest (``left_out``) and printed.
+
+Cameras (``camera_weather="on"``): the depth for Koschmieder's law comes, per image, from the simulator's
+``<ts>_camera{i}_depth.npy`` (route ``depth_map``), else from ``camera_depth`` metres (``scalar_depth``), else
+from the frame's clear LiDAR projected into the image and densified (``lidar_projection``,
+:mod:`opencood_radar.weather.depth`); rain without any depth gets only its streaks (``streaks_only``).
+``camera_weather="off"`` passes the images through unchanged (``off``). The manifest counts the routes.
 
 Safety and resumption:
 - the destination may not equal, lie inside, or contain the source; the source is only read;
@@ -14,8 +26,9 @@ Safety and resumption:
   sha256 and size of each output, LiDAR label counts); a frame is skipped on a later run only if its
   marker parses, matches the parameters and every output still has the recorded size and hash;
 - a destination converted with other parameters is refused;
-- a frame that fails (unreadable PCD / PNG / depth, ...) is reported by path, its partial outputs are
-  removed, and the rest converts; ``weather_manifest.yaml`` lists failures. Exit code 1 if any failed.
+- a frame that fails (unreadable PCD / PNG / depth, ...) is reported by path and its partial outputs are
+  removed. Default fail-fast: the run stops there (exit code 1). With ``skip_bad_frames`` the rest converts
+  and the bad frames are counted and listed (``bad_frames`` in ``weather_manifest.yaml``, printed).
 """
 from __future__ import annotations
 
@@ -38,7 +51,9 @@ from .lidar import KEPT, LOST, MOVED, LidarParams
 
 STATE_DIR = ".weather_state"
 MANIFEST = "weather_manifest.yaml"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2          # 2: fog_convention and camera_weather in the parameters
+CAMERA_WEATHER = ("on", "off")
+CAMERA_ROUTES = ("depth_map", "scalar_depth", "lidar_projection", "streaks_only", "off")
 _TS_RE = re.compile(r"^(\d+)(\.|_)")
 _CAM_RE = re.compile(r"^(\d+)_camera(\d+)\.png$")
 
@@ -84,16 +99,42 @@ def check_paths(src: str, dst: str) -> Tuple[str, str]:
     return rs, rd
 
 
-def scan(src: str) -> Tuple[List[Frame], List[str]]:
-    """Walk ``src`` -> (frames sorted by key, other files as relative paths)."""
+def scan(src: str, dst: Optional[str] = None, left_out: Optional[List[dict]] = None) -> Tuple[List[Frame], List[str]]:
+    """Walk ``src`` -> (frames sorted by key, other files as relative paths).
+
+    Symlinked folders are followed and dot-prefixed folders read (as the dataset does); the converter's own
+    ``.weather_state`` folder, dot-prefixed files and a symlink back to a folder already walked are left out
+    and, when ``left_out`` is a list, appended to it as ``{"path", "why"}``. A followed folder that resolves
+    inside ``dst`` raises ConvertError (the conversion would read its own output).
+    """
     frames: List[Frame] = []
     others: List[str] = []
-    for root, dirs, files in os.walk(src):
-        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+    notes = left_out if left_out is not None else []
+    real_dst = os.path.realpath(dst) if dst else None
+    seen = {os.path.realpath(src)}
+    for root, dirs, files in os.walk(src, followlinks=True):
         rel = os.path.relpath(root, src)
+        keep = []
+        for d in sorted(dirs):
+            full = os.path.join(root, d)
+            rp = os.path.realpath(full)
+            rel_d = os.path.normpath(os.path.join(rel, d))
+            if d == STATE_DIR:
+                notes.append({"path": rel_d, "why": "the converter's own state folder (not data)"})
+                continue
+            if real_dst is not None and (rp == real_dst or os.path.commonpath([rp, real_dst]) == real_dst):
+                raise ConvertError(f"{full}: resolves to {rp}, inside the destination; the source may not link into it")
+            if rp in seen:
+                notes.append({"path": rel_d, "why": f"symlink to a folder already converted ({rp})"})
+                continue
+            seen.add(rp)
+            keep.append(d)
+        dirs[:] = keep
         groups: Dict[str, List[str]] = {}
         for name in sorted(files):
             if name.startswith("."):
+                notes.append({"path": os.path.normpath(os.path.join(rel, name)),
+                              "why": "dot-prefixed file (never a frame file)"})
                 continue
             m = _TS_RE.match(name)
             if m:
@@ -114,12 +155,21 @@ def link_or_copy(src_file: str, dst_file: str, link: bool = True) -> None:
     if link:
         folder = os.path.dirname(os.path.abspath(dst_file))
         os.makedirs(folder, exist_ok=True)
+        try:
+            if os.path.isfile(dst_file) and os.path.samefile(src_file, dst_file):
+                return                      # already this very file (a redone frame): nothing to do
+        except OSError:
+            pass
         tmp = os.path.join(folder, f".{os.path.basename(dst_file)}.{os.getpid()}.{time.time_ns()}.lnk")
         try:
             os.link(src_file, tmp)
             os.replace(tmp, dst_file)
             return
         except OSError:
+            pass
+        finally:
+            # rename() between two links of one inode succeeds without removing the source name: never
+            # leave the hidden link behind
             if os.path.lexists(tmp):
                 os.remove(tmp)
     with atomic_path(dst_file) as tmp:
@@ -210,6 +260,45 @@ def _remove_stale_temporaries(dst_dir: str, names: List[str]) -> None:
                     pass
 
 
+def _frame_yaml(path: str) -> dict:
+    import yaml
+    from .pcd import CorruptFrameError
+    try:
+        with open(path, "r", encoding="utf-8") as fh:
+            meta = yaml.load(fh, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    except Exception as exc:
+        raise CorruptFrameError(f"{path}: cannot read the frame YAML ({type(exc).__name__}: {exc})") from exc
+    return meta if isinstance(meta, dict) else {}
+
+
+def camera_depth_for(job: dict, src_dir: str, frame: Frame, cam: int, shape, lidar_points) -> Tuple[object, str]:
+    """(depth for camera ``cam`` or None, route name): the simulator's depth map, else the scalar
+    ``camera_depth``, else the frame's LiDAR projected and densified, else None (route ``streaks_only``).
+    ``lidar_points`` is a callable returning the frame's clear LiDAR scan (or None when it has none)."""
+    from .depth import lidar_depth_map
+    dpath = os.path.join(src_dir, f"{frame.ts}_camera{cam}_depth.npy")
+    if os.path.isfile(dpath):
+        return _read_depth(dpath, shape), "depth_map"
+    if job["camera_depth"] is not None:
+        return float(job["camera_depth"]), "scalar_depth"
+    ypath = os.path.join(src_dir, f"{frame.ts}.yaml")
+    pts = lidar_points()
+    why = []
+    if pts is None:
+        why.append(f"no {frame.ts}.pcd")
+    if not os.path.isfile(ypath):
+        why.append(f"no {frame.ts}.yaml")
+    if not why:
+        try:
+            return lidar_depth_map(pts, _frame_yaml(ypath), cam, shape[0], shape[1]), "lidar_projection"
+        except (KeyError, ValueError) as exc:
+            why.append(f"{ypath}: {exc}")
+    if job["cfg"]["alpha_fog"] > 0:
+        raise FileNotFoundError(f"{dpath}: missing, and no LiDAR depth for camera {cam} ({'; '.join(why)}); camera "
+                                f"fog needs a depth: pass --camera-depth METRES or --camera_weather off")
+    return None, "streaks_only"
+
+
 def convert_frame(job: dict) -> dict:
     """Convert one frame (runs in a worker). Returns dict(key, status 'done'|'failed', message, stats)."""
     from . import augment_camera, augment_lidar
@@ -221,17 +310,27 @@ def convert_frame(job: dict) -> dict:
     cfg = job["cfg"]
     seed = job["seed"]
     degrade = cfg["condition"] != "clear"
-    opts = dict(rain_rate=cfg["rain_rate_arg"], fog_model=cfg["fog_model_arg"], visibility=cfg["visibility_arg"])
+    opts = dict(rain_rate=cfg["rain_rate_arg"], fog_model=cfg["fog_model_arg"], visibility=cfg["visibility_arg"],
+                fog_convention=cfg["fog_convention_arg"])
     written: List[str] = []
     outputs: Dict[str, list] = {}
     stats = {"points_in": 0, "kept": 0, "moved": 0, "lost": 0}
+    routes: Dict[str, int] = {}
+    lidar_cache: Dict[str, object] = {}
+
+    def clear_lidar():
+        if "pts" not in lidar_cache:
+            path = os.path.join(src_dir, f"{frame.ts}.pcd")
+            lidar_cache["pts"] = read_points(path) if f"{frame.ts}.pcd" in frame.files else None
+        return lidar_cache["pts"]
+
     _remove_stale_temporaries(dst_dir, frame.files)
     try:
         for name in frame.files:
             sp, dp = os.path.join(src_dir, name), os.path.join(dst_dir, name)
             cam = _CAM_RE.match(name)
             if degrade and name == f"{frame.ts}.pcd":
-                pts = read_points(sp)
+                pts = clear_lidar()
                 out, labels = augment_lidar(pts, cfg["condition"], seed=[seed, 0], params=job["lidar_params"], **opts)
                 data = points_to_pcd_bytes(out)
                 written.append(dp)
@@ -240,30 +339,25 @@ def convert_frame(job: dict) -> dict:
                 counts = np.bincount(labels, minlength=3)
                 stats["points_in"] += int(len(pts))
                 stats["kept"] += int(counts[KEPT]); stats["moved"] += int(counts[MOVED]); stats["lost"] += int(counts[LOST])
-            elif degrade and cam:
+            elif degrade and cam and job["camera_weather"] == "on":
                 img = _read_png(sp)
-                dpath = os.path.join(src_dir, f"{frame.ts}_camera{cam.group(2)}_depth.npy")
-                if os.path.isfile(dpath):
-                    depth = _read_depth(dpath, img.shape[:2])
-                elif job["camera_depth"] is not None:
-                    depth = float(job["camera_depth"])
-                else:
-                    depth = None
-                    if cfg["alpha_fog"] > 0:
-                        raise FileNotFoundError(f"{dpath}: missing; camera fog needs a depth map "
-                                                f"(or pass --camera-depth METRES)")
+                depth, route = camera_depth_for(job, src_dir, frame, int(cam.group(2)), img.shape[:2], clear_lidar)
+                routes[route] = routes.get(route, 0) + 1
                 out = augment_camera(img, cfg["condition"], depth=depth, seed=[seed, 1 + int(cam.group(2))], **opts)
                 written.append(dp)
                 atomic_write_bytes(dp, _png_bytes(out))
                 _publish(dp)
             else:
+                if degrade and cam:
+                    routes["off"] = routes.get("off", 0) + 1
                 written.append(dp)
                 link_or_copy(sp, dp, job["link"])
             outputs[name] = [os.path.getsize(dp), _sha256(dp)]
-        marker = {"fingerprint": job["fingerprint"], "seed": seed, "outputs": outputs, "lidar": stats}
+        marker = {"fingerprint": job["fingerprint"], "seed": seed, "outputs": outputs, "lidar": stats,
+                  "camera_routes": routes}
         atomic_write_text(_marker_path(job["dst"], frame), json.dumps(marker, sort_keys=True))
-        return {"key": frame.key, "status": "done", "message": "", "stats": stats}
-    except Exception as exc:  # report and continue with the other frames
+        return {"key": frame.key, "status": "done", "message": "", "stats": stats, "routes": routes}
+    except Exception as exc:  # report; the caller stops (fail-fast) or goes on (skip_bad_frames)
         for p in written:
             try:
                 os.remove(p)
@@ -272,7 +366,7 @@ def convert_frame(job: dict) -> dict:
         msg = str(exc)
         if src_dir not in msg:
             msg = f"{src_dir}/{frame.ts}*: {type(exc).__name__}: {exc}"
-        return {"key": frame.key, "status": "failed", "message": msg, "stats": stats}
+        return {"key": frame.key, "status": "failed", "message": msg, "stats": stats, "routes": {}}
 
 
 @dataclass
@@ -281,28 +375,45 @@ class Summary:
     converted: int = 0
     skipped: int = 0
     failed: Dict[str, str] = field(default_factory=dict)
-    stopped_early: bool = False
+    stopped_early: bool = False        # max_frames reached (tests) or stopped at the first bad frame
+    stopped_on_error: bool = False     # fail-fast stop at a bad frame
+    skip_bad_frames: bool = False
     lidar: Dict[str, int] = field(default_factory=lambda: {"points_in": 0, "kept": 0, "moved": 0, "lost": 0})
+    camera_routes: Dict[str, int] = field(default_factory=dict)
+    left_out: List[dict] = field(default_factory=list)
     seconds: float = 0.0
+
+    @property
+    def not_attempted(self) -> int:
+        return self.total - self.converted - self.skipped - len(self.failed)
 
 
 def convert_dataset(src: str, dst: str, condition: str, *, seed: int = 0, workers: int = 1,
                     rain_rate: Optional[float] = None, fog_model: Optional[str] = None,
                     visibility: Optional[float] = None, camera_depth: Optional[float] = None,
                     link: bool = True, max_frames: Optional[int] = None, progress: bool = True,
-                    lidar_params: LidarParams = LidarParams()) -> Summary:
+                    lidar_params: LidarParams = LidarParams(), fog_convention: Optional[str] = None,
+                    camera_weather: str = "on", skip_bad_frames: bool = False) -> Summary:
     """Build the weather copy of ``src`` in ``dst`` (see module docstring). ``max_frames`` stops after that
-    many newly converted frames (used to test interruption / resumption)."""
+    many newly converted frames (used to test interruption / resumption).
+
+    ``fog_convention``: ``lisa`` (default, the reference LISA code's fog extinction, as the paper's benchmark) or
+    ``physical``; ``camera_weather``: ``on`` (default) or ``off``; ``skip_bad_frames``: go on past a frame that
+    cannot be converted (counted and listed) instead of stopping there (the default)."""
     t0 = time.time()
     src, dst = check_paths(src, dst)
-    cfg = resolve(condition, rain_rate, fog_model, visibility)
-    cfg.update(rain_rate_arg=rain_rate, fog_model_arg=fog_model, visibility_arg=visibility)
+    cfg = resolve(condition, rain_rate, fog_model, visibility, fog_convention)
+    cfg.update(rain_rate_arg=rain_rate, fog_model_arg=fog_model, visibility_arg=visibility,
+               fog_convention_arg=fog_convention)
     if workers < 1:
         raise ConvertError(f"--workers: expected >= 1, got {workers}")
+    if camera_weather not in CAMERA_WEATHER:
+        raise ConvertError(f"--camera_weather: expected one of {', '.join(CAMERA_WEATHER)}, got {camera_weather!r}")
     params = {
         "format_version": FORMAT_VERSION, "condition": cfg["condition"], "rain_rate_mm_h": cfg["rain_rate"],
-        "fog_model": cfg["fog_model"], "visibility_m": cfg["visibility"], "alpha_rain_per_m": cfg["alpha_rain"],
-        "alpha_fog_per_m": cfg["alpha_fog"], "seed": int(seed), "camera_depth_m": camera_depth,
+        "fog_model": cfg["fog_model"], "fog_convention": cfg["fog_convention"], "visibility_m": cfg["visibility"],
+        "alpha_rain_per_m": cfg["alpha_rain"], "alpha_fog_per_m": cfg["alpha_fog"], "seed": int(seed),
+        "camera_weather": camera_weather, "camera_depth_m": camera_depth,
         "lidar": {k: getattr(lidar_params, k) for k in lidar_params.__dataclass_fields__},
     }
     fingerprint = _params_fingerprint(params)
@@ -319,15 +430,18 @@ def convert_dataset(src: str, dst: str, condition: str, *, seed: int = 0, worker
         if old.get("fingerprint") != fingerprint:
             raise ConvertError(f"--dst {dst}: holds a conversion with other parameters ({old.get('params')}); "
                                f"use another destination")
+    summary = Summary(skip_bad_frames=bool(skip_bad_frames))
+    frames, others = scan(src, dst, summary.left_out)
     atomic_write_text(params_file, json.dumps({"fingerprint": fingerprint, "params": params}, sort_keys=True, indent=1))
-
-    frames, others = scan(src)
     for rel in others:
-        s, d = os.path.join(src, rel), os.path.join(dst, rel)
-        if not (os.path.isfile(d) and os.path.getsize(d) == os.path.getsize(s) and _sha256(d) == _sha256(s)):
-            link_or_copy(s, d, link)
+        s_, d_ = os.path.join(src, rel), os.path.join(dst, rel)
+        try:
+            if not (os.path.isfile(d_) and os.path.getsize(d_) == os.path.getsize(s_) and _sha256(d_) == _sha256(s_)):
+                link_or_copy(s_, d_, link)
+        except OSError as exc:
+            raise ConvertError(f"{s_}: cannot be read or copied ({type(exc).__name__}: {exc})") from exc
 
-    summary = Summary(total=len(frames))
+    summary.total = len(frames)
     seeds = {f.key: frame_seed(seed, f.key) for f in frames}
     pending = []
     for f in frames:
@@ -336,13 +450,15 @@ def convert_dataset(src: str, dst: str, condition: str, *, seed: int = 0, worker
             summary.skipped += 1
             for k in summary.lidar:
                 summary.lidar[k] += int(marker.get("lidar", {}).get(k, 0))
+            for k, v in (marker.get("camera_routes") or {}).items():
+                summary.camera_routes[k] = summary.camera_routes.get(k, 0) + int(v)
         else:
             pending.append(f)
     if max_frames is not None and len(pending) > max_frames:
         pending = pending[:max_frames]
         summary.stopped_early = True
     jobs = [dict(frame=f, src=src, dst=dst, cfg=cfg, seed=seeds[f.key], link=link, camera_depth=camera_depth,
-                 lidar_params=lidar_params, fingerprint=fingerprint) for f in pending]
+                 camera_weather=camera_weather, lidar_params=lidar_params, fingerprint=fingerprint) for f in pending]
 
     from tqdm import tqdm
     bar = tqdm(total=len(jobs), desc=f"weather {cfg['condition']}", unit="frame", disable=not progress, file=sys.stderr)
@@ -361,9 +477,14 @@ def convert_dataset(src: str, dst: str, condition: str, *, seed: int = 0, worker
                 summary.converted += 1
                 for k in summary.lidar:
                     summary.lidar[k] += res["stats"][k]
+                for k, v in res["routes"].items():
+                    summary.camera_routes[k] = summary.camera_routes.get(k, 0) + v
             else:
                 summary.failed[res["key"]] = res["message"]
-                bar.write(f"FAILED {res['message']}")
+                bar.write(f"{'SKIPPED bad frame' if skip_bad_frames else 'FAILED'} {res['message']}")
+                if not skip_bad_frames:
+                    summary.stopped_on_error = summary.stopped_early = True
+                    break
     except BaseException:
         if pool is not None:
             pool.terminate()
@@ -372,7 +493,10 @@ def convert_dataset(src: str, dst: str, condition: str, *, seed: int = 0, worker
     finally:
         bar.close()
         if pool is not None:
-            pool.close()
+            if summary.stopped_on_error:
+                pool.terminate()
+            else:
+                pool.close()
             pool.join()
 
     summary.seconds = time.time() - t0
@@ -383,10 +507,18 @@ def convert_dataset(src: str, dst: str, condition: str, *, seed: int = 0, worker
         "radar": "unchanged (hard link or byte copy), paper section 4.1",
         "complete": not summary.stopped_early and not summary.failed,
         "counts": {"frames": summary.total, "converted_now": summary.converted, "already_done": summary.skipped,
-                   "failed": len(summary.failed), "not_attempted": summary.total - summary.converted
-                   - summary.skipped - len(summary.failed)},
+                   "failed": len(summary.failed), "not_attempted": summary.not_attempted},
+        "on_bad_frame": "skip (listed in bad_frames)" if skip_bad_frames else "stop (fail-fast)",
+        "stopped_on_error": summary.stopped_on_error,
         "lidar_labels": dict(summary.lidar),
+        "camera_weather": camera_weather,
+        "camera_routes": {k: summary.camera_routes[k] for k in CAMERA_ROUTES if k in summary.camera_routes},
+        "camera_route_rule": "per image: <ts>_camera{i}_depth.npy (depth_map), else --camera-depth (scalar_depth), "
+                             "else the frame's LiDAR projected with the YAML calibration and densified "
+                             "(lidar_projection), else no depth (streaks_only, rain only); off: images unchanged",
         "failed": dict(summary.failed),
+        "bad_frames": sorted(summary.failed) if skip_bad_frames else [],
+        "left_out": list(summary.left_out),
         "frames": seeds,
     }
     import yaml

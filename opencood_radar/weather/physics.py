@@ -30,6 +30,20 @@ FOG_MODELS: Dict[str, Tuple[float, float, float, float]] = {
     "chu_hogg": (20.0, 2.0, 0.5, 1.0),
 }
 
+# How n(r) (a density per unit *radius*) becomes N(D) (a density per unit *diameter*):
+#   "physical": N(D) = n(D/2) dr/dD = n(D/2) / 2, so that integral N(D) dD = rho (the number of drops);
+#   "lisa":     N(D) = n(D/2), the reference LISA code's convention (no dr/dD factor), which doubles every
+#               fog extinction coefficient. The paper's benchmark was made with LISA's code, hence the default.
+FOG_CONVENTIONS = ("lisa", "physical")
+DEFAULT_FOG_CONVENTION = "lisa"
+
+
+def check_fog_convention(convention: str) -> str:
+    """Validate a fog convention name (``lisa`` | ``physical``) and return it."""
+    if convention not in FOG_CONVENTIONS:
+        raise ValueError(f"fog_convention: unknown {convention!r}; known: {', '.join(FOG_CONVENTIONS)}")
+    return convention
+
 
 def _trapz(y: np.ndarray, x: np.ndarray) -> float:
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(x)))
@@ -57,19 +71,26 @@ def rain_drop_density(rain_rate: float, d_min: float = D_MIN_RAIN, d_max: float 
     return 8000.0 / lam * (math.exp(-lam * d_min) - math.exp(-lam * d_max))
 
 
-def gamma_fog_distribution(diameter_mm, rho: float, alpha: float, g: float, r_c: float) -> np.ndarray:
+def gamma_fog_distribution(diameter_mm, rho: float, alpha: float, g: float, r_c: float,
+                           convention: str = DEFAULT_FOG_CONVENTION) -> np.ndarray:
     """Gamma (modified) drop-size distribution of fog, LISA (Kilic et al. 2021) after Rasshofer et al.
 
     n(r) = g rho b^((alpha+1)/g) / Gamma((alpha+1)/g) r^alpha exp(-b r^g), b = alpha / (g r_c^g),
     with r the radius in um, rho in cm^-3 (so that integral n(r) dr = rho), r_c the modal radius (um).
     Returned as a density per diameter, N(D) in m^-3 mm^-1, for D in mm:
-    N(D) = n(D/2 * 1e3) * (1/2 per um of diameter) * 1e3 (um per mm) * 1e6 (cm^3 per m^3).
+
+    - ``convention="physical"``: N(D) = n(D/2 * 1e3) * (dr/dD = 1/2) * 1e3 (um per mm) * 1e6 (cm^3 per m^3),
+      so that integral N(D) dD = rho * 1e6 m^-3;
+    - ``convention="lisa"``: N(D) = n(D/2 * 1e3) * 1e9, as the reference LISA implementation evaluates it
+      (without the dr/dD factor: integral N(D) dD = 2 rho * 1e6 m^-3, twice the extinction).
     """
+    check_fog_convention(convention)
     r_um = np.asarray(diameter_mm, dtype=np.float64) * 1e3 / 2.0
     b = alpha / (g * r_c ** g)
     k = (alpha + 1.0) / g
     log_n = math.log(g * rho) + k * math.log(b) - math.lgamma(k) + alpha * np.log(np.clip(r_um, 1e-30, None)) - b * r_um ** g
-    return np.exp(log_n) * 0.5 * 1e3 * 1e6
+    dr_dd = 0.5 if convention == "physical" else 1.0
+    return np.exp(log_n) * dr_dd * 1e3 * 1e6
 
 
 def extinction_coefficient(diameter_mm: np.ndarray, density: np.ndarray,
@@ -94,12 +115,16 @@ def rain_extinction(rain_rate: float, m: float = WATER_INDEX, wavelength_m: floa
 
 
 @lru_cache(maxsize=16)
-def fog_extinction(fog_model: str, m: float = WATER_INDEX, wavelength_m: float = WAVELENGTH_M) -> float:
-    """alpha (m^-1) of a gamma fog model: LISA's extinction integral (Kilic et al. 2021) over radii 0.01-300 um."""
+def fog_extinction(fog_model: str, m: float = WATER_INDEX, wavelength_m: float = WAVELENGTH_M,
+                   convention: str = DEFAULT_FOG_CONVENTION) -> float:
+    """alpha (m^-1) of a gamma fog model: LISA's extinction integral (Kilic et al. 2021) over radii 0.01-300 um,
+    with N(D) in the given ``convention`` (see :func:`gamma_fog_distribution`; ``lisa`` = 2 x ``physical``)."""
     if fog_model not in FOG_MODELS:
         raise ValueError(f"fog_model: unknown {fog_model!r}; known: {', '.join(sorted(FOG_MODELS))}")
+    check_fog_convention(convention)
     d_mm = np.logspace(np.log10(0.02e-3), np.log10(0.6), 3000)
-    return extinction_coefficient(d_mm, gamma_fog_distribution(d_mm, *FOG_MODELS[fog_model]), m, wavelength_m)
+    n_d = gamma_fog_distribution(d_mm, *FOG_MODELS[fog_model], convention=convention)
+    return extinction_coefficient(d_mm, n_d, m, wavelength_m)
 
 
 def visibility_to_extinction(visibility_m: float) -> float:

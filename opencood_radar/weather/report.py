@@ -39,17 +39,34 @@ def rain_table() -> List[dict]:
     return rows
 
 
-def fog_table() -> List[dict]:
+def fog_table(convention: str = ph.DEFAULT_FOG_CONVENTION) -> List[dict]:
+    """Per fog model: alpha (Mie), its Q_ext = 2 estimate 2 pi rho E[r^2] (x2 under ``lisa``), MOR, dB/km."""
+    ph.check_fog_convention(convention)
     rows = []
     for name, (rho, a, g, rc) in ph.FOG_MODELS.items():
-        alpha = ph.fog_extinction(name)
+        alpha = ph.fog_extinction(name, convention=convention)
         b = a / (g * rc ** g)
         k = (a + 1) / g
         er2 = math.exp(math.lgamma(k + 2 / g) - math.lgamma(k)) * b ** (-2 / g) * 1e-12
-        alpha_geo = 2 * math.pi * rho * 1e6 * er2
-        rows.append(dict(model=name, rho=rho, alpha_shape=a, g=g, rc=rc, alpha=alpha, alpha_q2=alpha_geo,
-                         mor=ph.extinction_to_visibility(alpha), db_km=float(ph.extinction_to_db_per_km(alpha))))
+        alpha_geo = 2 * math.pi * rho * 1e6 * er2 * (2.0 if convention == "lisa" else 1.0)
+        rows.append(dict(model=name, convention=convention, rho=rho, alpha_shape=a, g=g, rc=rc, alpha=alpha,
+                         alpha_q2=alpha_geo, mor=ph.extinction_to_visibility(alpha),
+                         db_km=float(ph.extinction_to_db_per_km(alpha))))
     return rows
+
+
+def fog_convention_table() -> str:
+    """The table of docs/weather.md: alpha (1/m) and visibility MOR = ln 20 / alpha (m) of every fog model under
+    both fog conventions (``lisa``: the reference LISA code; ``physical``: with dr/dD = 1/2)."""
+    rows = []
+    lisa = {r["model"]: r for r in fog_table("lisa")}
+    phys = {r["model"]: r for r in fog_table("physical")}
+    for name in ph.FOG_MODELS:
+        a, b = lisa[name], phys[name]
+        rows.append([name, f"{a['alpha']:.4e}", f"{a['mor']:.1f}", f"{b['alpha']:.4e}", f"{b['mor']:.1f}",
+                     f"{a['alpha'] / b['alpha']:.3f}"])
+    return _fmt_table(["fog model", "lisa alpha 1/m", "lisa MOR m", "physical alpha 1/m", "physical MOR m",
+                       "lisa/physical"], rows)
 
 
 def retention_curves(n_points: int = 60000, seed: int = 0) -> Dict[str, dict]:
@@ -146,12 +163,16 @@ def make_report(out_dir: str = "docs/figures", n_points: int = 60000, seed: int 
                               f"{r['ratio']:.3f}", f"{r['mor']:.0f}"] for r in rain]))
     worst = max(abs(r["ratio"] - 1) for r in rain)
     lines.append(f"largest deviation from Ulbrich-Atlas over 1-50 mm/h: {100 * worst:.1f} %")
-    fog = fog_table()
+    fog = fog_table("lisa") + fog_table("physical")
     lines.append("")
     lines.append("Fog models (gamma drop sizes, Mie at 905 nm): alpha, MOR = ln(20)/alpha, and the Q_ext = 2 estimate")
-    lines.append(_fmt_table(["model", "rho cm^-3", "alpha", "g", "r_c um", "alpha 1/m", "alpha(Q=2) 1/m", "MOR m"],
-                            [[f["model"], f["rho"], f["alpha_shape"], f["g"], f["rc"], f"{f['alpha']:.4e}",
-                              f"{f['alpha_q2']:.4e}", f"{f['mor']:.0f}"] for f in fog]))
+    lines.append(_fmt_table(["model", "convention", "rho cm^-3", "alpha", "g", "r_c um", "alpha 1/m",
+                             "alpha(Q=2) 1/m", "MOR m"],
+                            [[f["model"], f["convention"], f["rho"], f["alpha_shape"], f["g"], f["rc"],
+                              f"{f['alpha']:.4e}", f"{f['alpha_q2']:.4e}", f"{f['mor']:.0f}"] for f in fog]))
+    lines.append("")
+    lines.append("Fog conventions side by side (docs/weather.md)")
+    lines.append(fog_convention_table())
     ret = retention_curves(n_points, seed)
     bins = ret["bins"]
     lines.append("")

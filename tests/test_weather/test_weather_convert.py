@@ -66,19 +66,28 @@ def test_refuses_foreign_or_differently_parametrised_destination(source, tmp_pat
         convert_dataset(source, dst2, "fog", seed=1, progress=False)
 
 
-def test_corrupt_frame_reported_and_skipped(source, tmp_path, capsys):
+def test_corrupt_frame_stops_by_default_and_is_skipped_on_request(source, tmp_path, capsys):
     bad = os.path.join(source, CAV, "000002.pcd")
     with open(bad, "wb") as fh:
         fh.write(b"VERSION 0.7\nFIELDS x y\nthis is not a pcd")
-    dst = str(tmp_path / "dst")
-    rc = _cli("--src", source, "--dst", dst, "--condition", "heavy_rain")
+    key = f"{CAV}/000002".replace(os.sep, "/")
+    # default fail-fast: stops at the bad frame (frames are converted in key order), exit 1
+    dst0 = str(tmp_path / "dst0")
+    rc = _cli("--src", source, "--dst", dst0, "--condition", "heavy_rain")
     out = capsys.readouterr()
-    assert rc == 1
-    assert "1 failed" in out.out and bad in out.out
+    assert rc == 1 and "stopped at the first bad frame" in out.out and bad in out.out
+    man = yaml.safe_load(open(os.path.join(dst0, "weather_manifest.yaml")))
+    assert man["counts"] == {"frames": 4, "converted_now": 1, "already_done": 0, "failed": 1, "not_attempted": 2}
+    assert man["stopped_on_error"] and not man["complete"] and man["bad_frames"] == []
+    # --skip_bad_frames: the rest converts, the bad frame is counted and listed, exit 0 with a printed note
+    dst = str(tmp_path / "dst")
+    rc = _cli("--src", source, "--dst", dst, "--condition", "heavy_rain", "--skip_bad_frames")
+    out = capsys.readouterr()
+    assert rc == 0
+    assert "1 failed" in out.out and bad in out.out and "1 bad frame(s) skipped" in out.out
     man = yaml.safe_load(open(os.path.join(dst, "weather_manifest.yaml")))
     assert man["counts"]["failed"] == 1 and man["counts"]["converted_now"] == 3 and not man["complete"]
-    key = f"{CAV}/000002".replace(os.sep, "/")
-    assert bad in man["failed"][key]
+    assert man["bad_frames"] == [key] and bad in man["failed"][key]
     assert not any(n.startswith("000002") for n in os.listdir(os.path.join(dst, CAV)))   # no half frame
     assert os.path.isfile(os.path.join(dst, CAV, "000000.pcd"))
 
@@ -124,20 +133,22 @@ def test_parallel_equals_serial(source, tmp_path):
     assert strip(tree_digest(a)) == strip(tree_digest(b))
 
 
-def test_camera_fog_without_depth_fails_clearly(tmp_path):
+def test_camera_fog_without_depth_or_calibration_fails_clearly(tmp_path):
+    """The hand-made source has no camera calibration in its YAML: no LiDAR route, so fog names the missing
+    depth and the two ways out (a scalar depth, or camera weather off)."""
     src = make_source(str(tmp_path / "s"), frames=("000000",), cavs=("1",))
     os.remove(os.path.join(src, "train", "scene_0000", "1", "000000_camera1_depth.npy"))
     s = convert_dataset(src, str(tmp_path / "d"), "fog", progress=False)
-    assert len(s.failed) == 1 and "camera1_depth.npy" in next(iter(s.failed.values()))
+    msg = next(iter(s.failed.values()))
+    assert len(s.failed) == 1 and "camera1_depth.npy" in msg and "camera1" in msg and "--camera_weather off" in msg
     s = convert_dataset(src, str(tmp_path / "d2"), "fog", camera_depth=50.0, progress=False)
-    assert not s.failed and s.converted == 1
+    assert not s.failed and s.converted == 1 and s.camera_routes == {"depth_map": 1, "scalar_depth": 1}
+    s = convert_dataset(src, str(tmp_path / "d3"), "fog", camera_weather="off", progress=False)
+    assert not s.failed and s.camera_routes == {"off": 2}
 
 
 @pytest.mark.slow
 def test_on_simulated_dataset(request, tmp_path):
-    import opencood_radar.sim as sim
-    if not hasattr(sim, "generate"):
-        pytest.skip("opencood_radar.sim.generate not available yet")
     root = request.getfixturevalue("tiny_opv2v")
     dst = str(tmp_path / "fog")
     s = convert_dataset(root, dst, "fog_rain", progress=False, workers=2)

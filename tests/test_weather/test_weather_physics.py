@@ -41,14 +41,16 @@ def test_marshall_palmer_drop_density_closed_form():
 def test_gamma_fog_normalised_and_extinction_vs_moment(model):
     rho, a, g, rc = ph.FOG_MODELS[model]
     d = np.logspace(np.log10(0.02e-3), np.log10(0.6), 20000)
-    n = ph.gamma_fog_distribution(d, rho, a, g, rc)
+    n = ph.gamma_fog_distribution(d, rho, a, g, rc, convention="physical")
     assert _trapz(n, d) == pytest.approx(rho * 1e6, rel=1e-3)          # rho cm^-3 -> m^-3
+    n_lisa = ph.gamma_fog_distribution(d, rho, a, g, rc, convention="lisa")
+    assert _trapz(n_lisa, d) == pytest.approx(2 * rho * 1e6, rel=1e-3)  # LISA's N(D) lacks dr/dD = 1/2
     # geometric-optics estimate alpha ~ 2 pi rho E[r^2], E[r^2] of the generalised gamma in closed form
     b = a / (g * rc ** g)
     k = (a + 1) / g
     er2 = math.exp(math.lgamma(k + 2 / g) - math.lgamma(k)) * b ** (-2 / g) * 1e-12   # m^2
     alpha_geo = 2 * math.pi * rho * 1e6 * er2
-    alpha = ph.fog_extinction(model)
+    alpha = ph.fog_extinction(model, convention="physical")
     tol = 0.05 if model != "chu_hogg" else 0.35   # chu_hogg drops are ~1 um: Q_ext departs from 2
     assert alpha == pytest.approx(alpha_geo, rel=tol)
     mor = ph.extinction_to_visibility(alpha)
