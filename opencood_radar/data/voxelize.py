@@ -131,10 +131,12 @@ def _numba_kernel():
             return None
 
         @numba.njit(cache=True, nogil=True)
-        def _kernel(pts, vmin, vsz, nx, ny, nz, P, max_voxels, table, feats, num, coords):  # pragma: no cover
-            n, c = pts.shape
+        def _assign(pts, vmin, vsz, nx, ny, nz, P, max_voxels, table, vid, coords):  # pragma: no cover
+            """Pass 1: voxel id of every point (-1: dropped) in first-appearance order; returns M."""
+            n = pts.shape[0]
             m = 0
             for i in range(n):
+                vid[i] = -1
                 fx = np.floor((np.float32(pts[i, 0]) - vmin[0]) / vsz[0])
                 fy = np.floor((np.float32(pts[i, 1]) - vmin[1]) / vsz[1])
                 fz = np.floor((np.float32(pts[i, 2]) - vmin[2]) / vsz[2])
@@ -152,12 +154,32 @@ def _numba_kernel():
                     coords[v, 1] = iy
                     coords[v, 2] = ix
                     m += 1
-                k = num[v]
-                if k < P:  # the first P points of a voxel in input order
-                    for j in range(c):
-                        feats[v, k, j] = pts[i, j]
-                    num[v] = k + 1
+                vid[i] = v
             return m
+
+        @numba.njit(cache=True, nogil=True)
+        def _fill(pts, vid, P, feats, num):  # pragma: no cover
+            """Pass 2: copy the first P points of every voxel (input order) into its zero-padded row."""
+            n, c = pts.shape
+            for i in range(n):
+                v = vid[i]
+                if v >= 0:
+                    k = num[v]
+                    if k < P:
+                        for j in range(c):
+                            feats[v, k, j] = pts[i, j]
+                        num[v] = k + 1
+
+        def _kernel(pts, vmin, vsz, nx, ny, nz, P, max_voxels):
+            n = pts.shape[0]
+            table = np.full(nx * ny * nz, -1, dtype=np.int32)  # per call: thread-safe, ~0.1 ms at the paper grid
+            vid = np.empty(n, dtype=np.int32)
+            coords = np.empty((min(max_voxels, n), 3), dtype=np.int32)
+            m = _assign(pts, vmin, vsz, nx, ny, nz, P, max_voxels, table, vid, coords)
+            feats = np.zeros((m, P, pts.shape[1]), dtype=pts.dtype)  # only the M occupied voxels
+            num = np.zeros(m, dtype=np.int32)
+            _fill(pts, vid, P, feats, num)
+            return {"voxel_features": feats, "voxel_coords": coords[:m].copy(), "voxel_num_points": num}
 
         _NUMBA_KERNEL = _kernel
     return _NUMBA_KERNEL or None
@@ -165,14 +187,7 @@ def _numba_kernel():
 
 def _voxelize_compiled(kernel, pts: np.ndarray, grid, vmin, vsz, P: int, max_voxels: int):
     nx, ny, nz = (int(g) for g in grid)
-    table = np.full(nx * ny * nz, -1, dtype=np.int32)  # per call: thread-safe, ~0.1 ms at the paper grid
-    mv = int(min(max_voxels, pts.shape[0]))
-    feats = np.zeros((mv, P, pts.shape[1]), dtype=pts.dtype)
-    num = np.zeros(mv, dtype=np.int32)
-    coords = np.zeros((mv, 3), dtype=np.int32)
-    m = kernel(pts, vmin, vsz, nx, ny, nz, P, int(max_voxels), table, feats, num, coords)
-    return {"voxel_features": feats[:m], "voxel_coords": coords[:m], "voxel_num_points": num[:m]}
-
+    return kernel(pts, vmin, vsz, nx, ny, nz, P, int(max_voxels))
 
 def _group_by_table(key: np.ndarray, cells: int, P: int, max_voxels: int):
     """Group points by voxel with a dense grid table (no sort of all points).
