@@ -21,6 +21,7 @@ COMMANDS = {
     "truckscenes-prepare": ("opencood_radar.tools.truckscenes_prepare",
                             "split MAN TruckScenes (clear/overcast vs fog, 80/10/10) for the PointPillars ablation"),
     "bench": ("opencood_radar.tools.bench", "speed and memory benchmarks, figures side by side"),
+    "hypes": ("opencood_radar.tools.hypes", "convert an official Where2comm / BM2CP hypes YAML into ours"),
     "host-train": ("opencood_radar.host.train", "run OpenCOOD's own training with the radar plugin registered"),
     "host-inference": ("opencood_radar.host.inference", "run OpenCOOD's own inference with the plugin registered"),
 }

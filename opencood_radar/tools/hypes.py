@@ -1,0 +1,62 @@
+"""``opencood-radar hypes convert``: rewrite an official Where2comm / BM2CP hypes YAML into ours.
+
+``opencood-radar hypes convert --src opv2v_bm2cp.yaml --variant RCA --out bm2cp_rca_mine.yaml`` writes the
+converted YAML (to stdout without ``--out``) and prints the table of every key it kept, moved, changed,
+derived, added, dropped (with why) or did not understand (see :mod:`opencood_radar.config_convert`).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from opencood_radar.errors import ConfigError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="hypes_command", metavar="ACTION")
+    c = sub.add_parser("convert", help="convert a Where2comm / BM2CP hypes YAML into one of ours",
+                       description="Convert an official Where2comm or BM2CP hypes YAML into our hypes of one "
+                                   "variant, keeping its training parameters, ranges, anchors and fusion settings.")
+    c.add_argument("--src", required=True, help="the Where2comm or BM2CP hypes YAML")
+    c.add_argument("--variant", required=True, type=str.upper, choices=["L", "LR", "LRA", "LC", "RC", "RCA"],
+                   help="our variant: Where2comm L / LR / LRA or BM2CP LC / RC / RCA")
+    c.add_argument("--out", default=None, help="output YAML (default: the YAML goes to stdout, the table to stderr)")
+    c.add_argument("--template", default="opv2v_r",
+                   help="shipped hypes group whose YAML of the variant is the base (opv2v_r: paper geometry, "
+                        "tiny), or a YAML path (default opv2v_r)")
+    c.add_argument("--show_kept", action="store_true", help="list the kept keys in the table too")
+    c.add_argument("--strict", action="store_true", help="exit 3 when a key was not understood")
+    c.add_argument("--build", action="store_true",
+                   help="also build the model of the converted file (create_model) to check it")
+
+
+def run(args: argparse.Namespace) -> int:
+    if getattr(args, "hypes_command", None) != "convert":
+        print("usage: opencood-radar hypes convert --src FILE --variant L|LR|LRA|LC|RC|RCA [--out FILE]",
+              file=sys.stderr)
+        return 2
+    from opencood_radar.config_convert import conversion_text, convert_file
+    try:
+        conv = convert_file(args.src, args.variant, args.template)
+    except ConfigError as exc:
+        print(f"opencood-radar hypes convert: {exc}", file=sys.stderr)
+        return 2
+    text = conversion_text(conv, args.src)
+    table = conv.table(show_kept=args.show_kept)
+    if args.out:
+        from opencood_radar.utils.atomic import atomic_write_text
+        atomic_write_text(args.out, text)
+        print(table)
+        print(f"wrote {args.out}")
+    else:
+        sys.stdout.write(text)
+        print(table, file=sys.stderr)
+    if args.build:
+        from opencood_radar.config import parse_hypes
+        from opencood_radar.registry import create_model
+        model = create_model(parse_hypes(conv.hypes, source=args.out or args.src))
+        n = sum(p.numel() for p in model.parameters())
+        print(f"built {type(model).__name__}: {n} parameters", file=sys.stderr if not args.out else sys.stdout)
+    if args.strict and conv.by_status("unknown"):
+        return 3
+    return 0

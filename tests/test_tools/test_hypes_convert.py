@@ -1,0 +1,178 @@
+"""``opencood-radar hypes convert``: Where2comm- and BM2CP-structured hypes (fixtures written for these tests,
+tests/test_tools/fixtures) converted to all six variants build with ``create_model`` and take one optimisation
+step with our loss; every source key is accounted for; unknown keys are reported, never carried silently."""
+import copy
+import os
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from opencood_radar.config import load_hypes, parse_hypes, read_yaml
+from opencood_radar.config_convert import _TARGET_ROLES, VARIANTS, _leaves, convert_file, convert_hypes
+from opencood_radar.errors import ConfigError
+from opencood_radar.hypes import shipped_hypes
+from opencood_radar.bench.synthetic_batch import make_batch
+from opencood_radar.registry import build_postprocessor, create_loss, create_model
+from opencood_radar.tools.cli import main
+from opencood_radar.train_utils import setup_lr_scheduler, setup_optimizer
+
+FIX = os.path.join(os.path.dirname(__file__), "fixtures")
+W2C_DAIR = os.path.join(FIX, "w2c_dair_like.yaml")
+BM2CP = os.path.join(FIX, "bm2cp_opv2v_like.yaml")
+BM2CP_W2C = os.path.join(FIX, "bm2cp_where2comm_like.yaml")
+FIXTURES = [W2C_DAIR, BM2CP, BM2CP_W2C]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def one_step(hypes: dict) -> float:
+    """Build model + loss + optimiser from ``hypes``, one forward/backward/step on a synthetic batch with one
+    GT car; returns the loss and checks that the step moved the weights."""
+    torch.manual_seed(0)
+    model = create_model(hypes).train()
+    loss_fn = create_loss(hypes)
+    opt = setup_optimizer(hypes, model)
+    setup_lr_scheduler(hypes, opt, iters_per_epoch=1)
+    post = build_postprocessor(hypes["postprocess"], True)
+    anchors = post.generate_anchor_box()
+    gt = np.zeros((hypes["postprocess"]["max_num"], 7), np.float32)
+    gt[0] = [4.0, 2.0, -1.0, 1.56, 1.6, 3.9, 0.3]  # x y z h w l yaw
+    mask = np.zeros(len(gt), np.float32)
+    mask[0] = 1
+    label = post.collate_batch([post.generate_label(gt, anchors, mask)])
+    batch = make_batch(hypes, record_len=(2,), proj_first=bool(hypes["fusion"]["args"].get("proj_first", True)),
+                       n_pillars=40)
+    before = [p.detach().clone() for p in model.parameters()]
+    out = model(batch)
+    loss = loss_fn(out, label)
+    assert torch.isfinite(loss), float(loss)
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    moved = sum(int(not torch.equal(a, p.detach())) for a, p in zip(before, model.parameters()))
+    assert moved > len(before) // 2, f"only {moved} of {len(before)} parameter tensors changed"
+    return float(loss.detach())
+
+
+@pytest.mark.parametrize("src", FIXTURES, ids=os.path.basename)
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_converted_builds_and_trains_one_step(src, variant, tmp_path):
+    out = tmp_path / f"{variant}.yaml"
+    assert main(["hypes", "convert", "--src", src, "--variant", variant, "--template", "tiny", "--out", str(out)]) == 0
+    h = load_hypes(str(out))  # what a user then passes to `train --hypes_yaml`
+    fam, _ = VARIANTS[variant]
+    assert h["model"]["core_method"] == f"point_pillar_{fam}_radar"
+    one_step(h)
+
+
+@pytest.mark.parametrize("src", FIXTURES, ids=os.path.basename)
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_every_source_key_is_accounted_for(src, variant):
+    raw = read_yaml(src)
+    conv = convert_file(src, variant, "tiny")
+    seen = {c.source for c in conv.changes if c.source}
+    want = {k for k in _leaves(raw) if k != "data_augment"}
+    want |= {f"data_augment[{i}]" for i in range(len(raw.get("data_augment") or []))}
+    assert want - seen == set()
+    assert not conv.by_status("unknown"), conv.table()
+    for c in conv.by_status("dropped"):
+        assert c.reason, c
+
+
+@pytest.mark.parametrize("src,variant", [(W2C_DAIR, "LRA"), (BM2CP, "RCA"), (BM2CP_W2C, "LC")],
+                         ids=["w2c", "bm2cp", "bm2cp_w2c"])
+def test_training_parameters_ranges_anchors_and_fusion_kept(src, variant):
+    raw = read_yaml(src)
+    h = convert_file(src, variant, "tiny").hypes
+    assert h["train_params"] == raw["train_params"]
+    assert h["preprocess"]["cav_lidar_range"] == raw["preprocess"]["cav_lidar_range"]
+    assert h["preprocess"]["args"]["voxel_size"] == raw["preprocess"]["args"]["voxel_size"]
+    for k in ("max_points_per_voxel", "max_voxel_train", "max_voxel_test"):
+        assert h["preprocess"]["args"][k] == raw["preprocess"]["args"][k]
+    assert h["model"]["args"]["lidar_range"] == raw["preprocess"]["cav_lidar_range"]
+    assert h["postprocess"]["target_args"] == raw["postprocess"]["target_args"]
+    assert h["postprocess"]["anchor_args"] == raw["postprocess"]["anchor_args"]
+    for k in ("order", "max_num", "nms_thresh"):
+        assert h["postprocess"][k] == raw["postprocess"][k]
+    assert h["optimizer"] == raw["optimizer"] and h["lr_scheduler"] == raw["lr_scheduler"]
+    assert h["loss"]["args"] == raw["loss"]["args"]
+    collab = raw["model"]["args"].get("fusion_args") or raw["model"]["args"]["collaborative_fusion"]
+    assert h["model"]["args"]["fusion_args"]["in_channels"] == collab["in_channels"]
+    assert h["model"]["args"]["fusion_args"]["multi_scale"] == collab["multi_scale"]
+    backbone = raw["model"]["args"].get("base_bev_backbone") or raw["model"]["args"]["modality_fusion"]["bev_backbone"]
+    for k in ("layer_nums", "layer_strides", "num_filters", "upsample_strides", "num_upsample_filter"):
+        assert h["model"]["args"]["base_bev_backbone"][k] == backbone[k]
+    assert h["data_augment"] == []
+
+
+def test_bm2cp_camera_and_noise_mapping():
+    h = convert_file(BM2CP, "RC", "tiny").hypes
+    assert h["camera"]["final_dim"] == [48, 64] and h["camera"]["cams"] == [0, 1, 2, 3]
+    assert h["model"]["args"]["img_params"]["grid_conf"]["ddiscr"] == [2, 40, 24]
+    assert h["model"]["args"]["pillar_modality"] == "radar" and h["modality"] == {"lidar": False, "radar": True,
+                                                                                   "camera": True}
+    assert h["wild_setting"]["seed"] == 7 and h["wild_setting"]["backbone_delay"] == 5
+    w = convert_file(W2C_DAIR, "L", "tiny").hypes
+    assert w["wild_setting"]["xyz_std"] == 0.1 and w["wild_setting"]["ryp_std"] == 0.3
+    assert w["fusion"]["args"]["comm_range"] == 90
+    c = convert_file(BM2CP_W2C, "LR", "tiny").hypes
+    assert c["model"]["args"]["fusion_args"]["communication"]["thre"] == 0.02
+    assert c["model"]["args"]["fusion_args"]["downsample_rate"] == 1  # ours: 1 for multi-scale (source: 4)
+
+
+def test_unknown_key_reported_not_carried(tmp_path, capsys):
+    raw = read_yaml(W2C_DAIR)
+    raw["model"]["args"]["fusion_args"]["my_gate"] = 3
+    raw["my_top_level"] = {"x": 1}
+    conv = convert_hypes(raw, "LR", "tiny")
+    unknown = {c.key for c in conv.by_status("unknown")}
+    assert unknown == {"model.args.fusion_args.my_gate", "my_top_level.x"}
+    assert "my_gate" not in conv.hypes["model"]["args"]["fusion_args"] and "my_top_level" not in conv.hypes
+    table = conv.table()
+    assert "| unknown | model.args.fusion_args.my_gate |" in table and "unknown 2" in table
+    p = tmp_path / "src.yaml"
+    p.write_text(yaml.safe_dump(raw))
+    assert main(["hypes", "convert", "--src", str(p), "--variant", "LR", "--template", "tiny",
+                 "--out", str(tmp_path / "o.yaml"), "--strict"]) == 3
+    assert "| unknown | my_top_level.x |" in capsys.readouterr().out
+
+
+def test_not_a_where2comm_or_bm2cp_file():
+    raw = read_yaml(W2C_DAIR)
+    raw["model"]["core_method"] = "point_pillar_v2xvit"
+    with pytest.raises(ConfigError, match="model.core_method.*point_pillar_v2xvit"):
+        convert_hypes(raw, "L", "tiny")
+    with pytest.raises(ConfigError, match="--variant"):
+        convert_hypes(read_yaml(W2C_DAIR), "LX", "tiny")
+
+
+def test_stdout_mode_prints_yaml_and_table(capsys):
+    assert main(["hypes", "convert", "--src", BM2CP, "--variant", "LC", "--template", "tiny"]) == 0
+    cap = capsys.readouterr()
+    h = parse_hypes(yaml.safe_load(cap.out), validate=True, parse=True)
+    assert h["model"]["args"]["pillar_modality"] == "lidar"
+    assert "| dropped | data_augment[0] |" in cap.err and "random_world_flip" in cap.err
+
+
+@pytest.mark.parametrize("group", ["tiny", "opv2v_r"])
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_mapping_targets_exist_in_our_templates(group, variant):
+    """The converter writes only keys our shipped YAMLs have: a renamed key there shows up here."""
+    fam, stem = VARIANTS[variant]
+    t = _leaves(read_yaml(shipped_hypes(group)[stem]))
+    for role, path in _TARGET_ROLES[fam].items():
+        if path is not None:
+            assert any(k.startswith(path + ".") for k in t), f"{stem}.yaml has no {path} (role {role})"
+
+
+def test_paper_geometry_template_builds():
+    conv = convert_file(BM2CP, "RCA", "opv2v_r")
+    create_model(copy.deepcopy(conv.hypes))
