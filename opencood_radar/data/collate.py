@@ -9,8 +9,9 @@ import torch
 
 def collate_voxels(voxel_list: List[Dict]) -> Dict[str, torch.Tensor]:
     """Concatenate per-CAV voxels; ``voxel_coords`` gets the CAV index (over the batch) prepended: (M, 4)
-    ``[cav_idx, z, y, x]``. Accepts numpy or torch values."""
-    feats, coords, nums = [], [], []
+    ``[cav_idx, z, y, x]``. Accepts numpy or torch values. An optional per-point key ``voxel_dynamic``
+    (M, P) bool (flag-encoded radar, docs/data.md) is concatenated too when every CAV has it."""
+    feats, coords, nums, dyn = [], [], [], []
     for i, v in enumerate(voxel_list):
         f = torch.as_tensor(np.asarray(v["voxel_features"]) if not torch.is_tensor(v["voxel_features"]) else v["voxel_features"])
         c = torch.as_tensor(np.asarray(v["voxel_coords"]) if not torch.is_tensor(v["voxel_coords"]) else v["voxel_coords"])
@@ -18,7 +19,15 @@ def collate_voxels(voxel_list: List[Dict]) -> Dict[str, torch.Tensor]:
         feats.append(f.float())
         coords.append(torch.cat([torch.full((c.shape[0], 1), i, dtype=torch.int32), c.to(torch.int32).reshape(-1, 3)], 1))
         nums.append(n.to(torch.int32).reshape(-1))
+        if "voxel_dynamic" in v:
+            d = v["voxel_dynamic"]
+            dyn.append(torch.as_tensor(np.asarray(d) if not torch.is_tensor(d) else d).to(torch.bool))
     if not feats:
         raise ValueError("collate_voxels: empty list of CAV voxel dicts")
-    return {"voxel_features": torch.cat(feats, 0), "voxel_coords": torch.cat(coords, 0),
-            "voxel_num_points": torch.cat(nums, 0)}
+    out = {"voxel_features": torch.cat(feats, 0), "voxel_coords": torch.cat(coords, 0),
+           "voxel_num_points": torch.cat(nums, 0)}
+    if dyn:
+        if len(dyn) != len(feats):
+            raise ValueError("collate_voxels: 'voxel_dynamic' given for some CAVs only; give it for all or none")
+        out["voxel_dynamic"] = torch.cat(dyn, 0)
+    return out

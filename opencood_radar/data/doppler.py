@@ -140,7 +140,8 @@ def ego_velocity_from_poses(pose_cur, pose_prev=None, pose_next=None, dt: float 
     """Ego (LiDAR) velocity (m/s) expressed in the *current* LiDAR frame, from consecutive poses.
 
     Uses the central difference ``(p_next - p_prev) / (2 dt)`` when both neighbours exist, else the
-    one-sided difference; poses are ``[x, y, z, roll, yaw, pitch]`` (m, deg, world). Returns None when
+    one-sided difference (translation only, no rotation, no lever arm: the dataset uses
+    :func:`ego_motion_from_poses`, kept for callers of the old API); poses are ``[x, y, z, roll, yaw, pitch]`` (m, deg, world). Returns None when
     neither neighbour is given (use :func:`ego_velocity_from_speed`).
     """
     from opencood_radar.utils.transforms import x_to_world
@@ -156,6 +157,100 @@ def ego_velocity_from_poses(pose_cur, pose_prev=None, pose_next=None, dt: float 
         return None
     R = x_to_world(pose_cur)[:3, :3]
     return R.T @ v_world
+
+
+def rotation_vector(R) -> np.ndarray:
+    """Rotation vector (axis * angle, rad) of a 3x3 rotation matrix (the SO(3) logarithm); stable near 0 and pi."""
+    R = np.asarray(R, np.float64)
+    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    theta = float(np.arccos(c))
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if theta < 1e-6:
+        return 0.5 * w
+    if np.pi - theta < 1e-4:  # near pi: axis from the symmetric part
+        A = (R + np.eye(3)) / 2.0
+        axis = np.sqrt(np.clip(np.diag(A), 0.0, None))
+        k = int(np.argmax(axis))
+        axis = A[k] / max(axis[k], 1e-12)
+        axis /= np.linalg.norm(axis)
+        if w @ axis < 0:
+            axis = -axis
+        return theta * axis
+    return theta / (2.0 * np.sin(theta)) * w
+
+
+def _skew(w) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def twist_between_poses(pose_from, pose_to, dt: float) -> Tuple[np.ndarray, np.ndarray]:
+    """Constant body twist carrying the frame at ``pose_from`` to the frame at ``pose_to`` in ``dt`` seconds.
+
+    Poses are ``[x, y, z, roll, yaw, pitch]`` (m, deg, world). The SE(3) logarithm of the relative transform
+    ``T_from^-1 T_to`` divided by ``dt`` gives ``(v, w)``: the linear velocity of the frame's origin and the
+    angular velocity, both in the moving frame (the same at every instant of a constant-twist motion, so
+    they are the velocity *at* ``pose_to`` for a backward difference). Exact for motion at constant speed
+    and yaw rate (a vehicle on an arc); for straight motion ``v = R^T (p_to - p_from) / dt``, ``w = 0``.
+    """
+    from opencood_radar.utils.transforms import x_to_world
+
+    if not dt > 0:
+        raise ValueError(f"twist_between_poses: dt must be > 0, got {dt}")
+    T = np.linalg.inv(x_to_world(pose_from)) @ x_to_world(pose_to)
+    phi = rotation_vector(T[:3, :3])
+    theta = float(np.linalg.norm(phi))
+    t = T[:3, 3]
+    if theta < 1e-9:
+        rho = t
+    else:
+        K = _skew(phi)
+        # V^-1 of the SE(3) exponential: I - K/2 + (1 - theta sin / (2 (1 - cos))) K^2 / theta^2
+        Vinv = np.eye(3) - 0.5 * K + (1.0 - theta * np.sin(theta) / (2.0 * (1.0 - np.cos(theta)))) / theta ** 2 * (K @ K)
+        rho = Vinv @ t
+    return rho / dt, phi / dt
+
+
+def ego_motion_from_poses(pose_cur, pose_prev=None, pose_next=None, dt: float = 0.1, mode: str = "backward"
+                          ) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+    """Ego (LiDAR) linear and angular velocity ``(v, w)`` in the *current* LiDAR frame from neighbouring poses.
+
+    ``mode``:
+      * ``backward`` (causal, the default of the dataset): the twist from the previous to the current pose
+        (:func:`twist_between_poses`); only poses a vehicle has at the time of the scan are used.
+      * ``central`` (offline only: reads the *next* frame): the twist from the previous to the next pose over
+        ``2 dt`` (a constant twist is the same in the moving frame at every instant); one-sided at the ends.
+    Returns None when the needed neighbour is missing (``backward`` without a previous pose, ``central``
+    with neither neighbour): the caller falls back to the recorded speed.
+    """
+    if mode == "backward":
+        if pose_prev is None:
+            return None
+        return twist_between_poses(pose_prev, pose_cur, dt)
+    if mode != "central":
+        raise ValueError(f"ego_motion_from_poses: mode must be 'backward' or 'central', got {mode!r}")
+    # a constant body twist has the same (v, w) in the moving frame at every instant, so the twist over
+    # [prev, next] is already expressed in the current frame
+    if pose_prev is not None and pose_next is not None:
+        return twist_between_poses(pose_prev, pose_next, 2.0 * dt)
+    if pose_prev is not None:
+        return twist_between_poses(pose_prev, pose_cur, dt)
+    if pose_next is not None:
+        return twist_between_poses(pose_cur, pose_next, dt)
+    return None
+
+
+def sensor_velocity(v_ego, omega, mount) -> np.ndarray:
+    """Velocity of a sensor rigidly mounted at ``mount``: ``v_s = v + w x r_s`` (rigid-body lever arm).
+
+    This is the sensor velocity that Eq. (1) needs for each radar (``v_ego`` of Eq. (1) is the velocity of the
+    radar, not of the LiDAR): ``v_ego`` (3,) is the velocity of the reference origin (LiDAR or ego frame),
+    ``omega`` the angular velocity (3,) or a yaw rate (scalar, rad/s, about z), ``mount`` (3,) or (N, 3) the
+    sensor position(s) relative to that origin, all in one frame. Returns (3,) or (N, 3) m/s.
+    """
+    w = np.asarray(omega, np.float64)
+    if w.ndim == 0:
+        w = np.array([0.0, 0.0, float(w)])
+    return np.asarray(v_ego, np.float64) + np.cross(w, np.asarray(mount, np.float64))
 
 
 def ego_velocity_from_speed(ego_speed_kmh: float, vehicle_pose, lidar_pose) -> np.ndarray:

@@ -13,17 +13,23 @@ poses) -> Eq. (3)-(4) (see :func:`opencood_radar.data.doppler.radar_frame_featur
 """
 from __future__ import annotations
 
+import inspect
 import os
+import warnings
 from collections import OrderedDict
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 import torch
 
 from opencood_radar.data import doppler
+from opencood_radar.data import io as _io
 from opencood_radar.data.collate import collate_voxels
+from opencood_radar.data.frame_yaml import read_frame_yaml
 from opencood_radar.data.io import (DataIssues, MissingRadar, RadarScan, build_radar_reader, read_lidar_pcd)
-from opencood_radar.data.layout import index_split, read_frame_yaml
+from opencood_radar.data.layout import index_split
+from opencood_radar.data.schema import radar_columns, radar_feature_dim, scan_columns
+from opencood_radar.errors import ConfigError, DataError
 from opencood_radar.data import voxelize as _voxelize  # noqa: F401  (registers RadarVoxelPreprocessor)
 from opencood_radar.data.wild import WildSetting
 from opencood_radar.registry import DATASETS, build_preprocessor
@@ -36,9 +42,15 @@ LIDAR_FEATURES = ("x", "y", "z", "intensity")
 
 _MODALITY_KEYS = {"lidar", "radar", "camera"}
 _RADAR_KEYS = {"format", "points_frame", "velocity_field", "dynamic_eps", "history_frames", "frame_dt",
-               "num_sensors", "ego_velocity", "history_compensation"}
+               "num_sensors", "ego_velocity", "history_compensation", "lever_arm", "velocity_encoding"}
+#: ``radar.ego_velocity`` values: causal ``backward`` (default), offline ``central``, ``ego_speed``, ``estimate``
+EGO_VELOCITY_SOURCES = ("backward", "central", "ego_speed", "estimate")
+_EGO_VELOCITY_ALIASES = {"poses": "backward", "speed": "ego_speed"}
+#: object classes of Adver-City frame yamls (``class`` per object; pedestrians under ``walkers``, class ``walker``)
+OBJECT_CLASSES = ("car", "van", "truck", "motorcycle", "bicycle", "pedestrian")
+_CLASS_ALIASES = {"walker": "pedestrian"}
 _CAMERA_KEYS = {"depth_source", "cams", "final_dim", "mean", "std"}
-_SLIM_KEYS = {"lidar_pose", "true_ego_pos", "ego_speed", "true_ego_velocity"}
+_SLIM_KEYS = {"lidar_pose", "true_ego_pos", "ego_speed", "true_ego_velocity", "RSU"}
 _FUSION_ARGS = {"proj_first", "comm_range", "cur_ego_pose_flag", "clip_pc"}
 # optical (x right, y down, z forward) from camera body (x forward, y left, z up): p_opt = R @ p_body
 _R_OPT_FROM_BODY = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -83,6 +95,62 @@ def mask_ego_points(points: np.ndarray) -> np.ndarray:
     x, y = points[:, 0], points[:, 1]
     m = (x >= -1.95) & (x <= 1.95) & (y >= -1.1) & (y <= 1.1)
     return np.compress(~m, points, axis=0)  # == points[~m]
+
+
+def read_lidar_file(path: str, issues: Optional[DataIssues] = None) -> np.ndarray:
+    """(N, 4) ``x, y, z, intensity`` float32 of a LiDAR file, by extension: ``.pcd`` (OPV2V) or ``.ply``
+    (Adver-City, through ``opencood_radar.data.io.read_lidar``)."""
+    if path.endswith(".pcd"):
+        return read_lidar_pcd(path, issues)
+    reader = getattr(_io, "read_lidar", None)
+    if reader is None:
+        raise DataError(f"{path}: this build has no PLY LiDAR reader (opencood_radar.data.io.read_lidar)")
+    try:
+        takes_issues = len(inspect.signature(reader).parameters) >= 2
+    except (TypeError, ValueError):
+        takes_issues = False
+    pts = reader(path, issues) if takes_issues else reader(path)
+    return np.ascontiguousarray(np.asarray(pts, np.float32)[:, :4])
+
+
+def object_class(obj: dict) -> str:
+    """Class of one object of a frame yaml: its ``class`` (``walker`` -> ``pedestrian``); ``car`` when the
+    object has none (OPV2V labels only cars)."""
+    c = obj.get("class", "car") if isinstance(obj, dict) else "car"
+    c = str(c)
+    return _CLASS_ALIASES.get(c, c)
+
+
+def parse_classes(value, where: str = "classes") -> Tuple[str, ...]:
+    """``classes:`` of the hypes (a list of :data:`OBJECT_CLASSES`; default ``[car]``, the paper's)."""
+    if value is None:
+        return ("car",)
+    if isinstance(value, str) or not isinstance(value, (list, tuple)) or not value:
+        raise ConfigError(f"{where}: expected a non-empty list of {list(OBJECT_CLASSES)}, got {value!r}")
+    out = []
+    for v in value:
+        c = _CLASS_ALIASES.get(str(v), str(v))
+        if c not in OBJECT_CLASSES:
+            raise ConfigError(f"{where}: unknown class {v!r}; expected some of {list(OBJECT_CLASSES)}")
+        if c not in out:
+            out.append(c)
+    return tuple(out)
+
+
+def frame_objects(meta: dict, classes=("car",)) -> dict:
+    """``{id: object}`` of one frame yaml whose class is in ``classes``: ``vehicles`` and, when
+    ``pedestrian`` is asked for, ``walkers``. With the default (cars) and no ``class`` labels the
+    ``vehicles`` mapping itself is returned (OPV2V)."""
+    veh = meta.get("vehicles") or {}
+    want = set(classes)
+    if want == {"car"} and not any(isinstance(o, dict) and "class" in o for o in veh.values()):
+        return veh
+    out = {k: o for k, o in veh.items() if object_class(o) in want}
+    if "pedestrian" in want:
+        for k, o in (meta.get("walkers") or {}).items():
+            if isinstance(o, dict) and object_class(dict(o, **{"class": o.get("class", "walker")})) in want:
+                out[k] = o
+    return out
 
 
 def project_world_objects(vehicles: dict, target_pose, gt_range, order: str = "hwl",
@@ -154,17 +222,26 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
 
         rad = _check_keys(params.get("radar"), _RADAR_KEYS, "radar")
         self.radar_format = str(rad.get("format", "npy_multi"))
-        self.radar_reader = build_radar_reader(self.radar_format, rad.get("points_frame", "lidar"),
-                                               rad.get("velocity_field"), rad.get("num_sensors"))
+        reader_kw = {k: rad[k] for k in ("velocity_encoding",) if k in rad}
+        try:
+            self.radar_reader = build_radar_reader(self.radar_format, rad.get("points_frame", "lidar"),
+                                                   rad.get("velocity_field"), rad.get("num_sensors"), **reader_kw)
+        except TypeError as exc:
+            if not reader_kw:
+                raise
+            raise ConfigError(f"{src}: radar.{next(iter(reader_kw))}: not supported by this build's radar readers "
+                              f"({exc})") from exc
         self.dynamic_eps = float(rad.get("dynamic_eps", 0.5))
         self.history_frames = int(rad.get("history_frames", 3))
         if self.history_frames < 0:
             raise ValueError(f"radar.history_frames: expected >= 0, got {self.history_frames}")
         self.frame_dt = float(rad.get("frame_dt", 0.1))
-        self.ego_velocity_source = str(rad.get("ego_velocity", "poses"))
-        if self.ego_velocity_source not in ("poses", "speed", "estimate"):
-            raise ValueError(f"radar.ego_velocity: expected 'poses', 'speed' or 'estimate', got {self.ego_velocity_source!r}")
+        self.ego_velocity_source = self._ego_velocity_key(rad.get("ego_velocity", "backward"), src)
         self.history_compensation = bool(rad.get("history_compensation", True))
+        self.lever_arm = rad.get("lever_arm", True)
+        if not isinstance(self.lever_arm, bool):
+            raise ConfigError(f"{src}: radar.lever_arm: expected true or false, got {self.lever_arm!r}")
+        self.classes = parse_classes(params.get("classes"), f"{src}: classes")
 
         cam = _check_keys(params.get("camera"), _CAMERA_KEYS, "camera")
         self.depth_source = str(cam.get("depth_source", "lidar"))
@@ -216,6 +293,21 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
         self.augment_seed = int((params.get("train_params") or {}).get("seed", 0))
         self.epoch = 0
 
+    @staticmethod
+    def _ego_velocity_key(value, src: str = "hypes") -> str:
+        """``radar.ego_velocity`` -> one of :data:`EGO_VELOCITY_SOURCES` (old names accepted with a warning)."""
+        v = str(value)
+        if v in _EGO_VELOCITY_ALIASES:
+            new = _EGO_VELOCITY_ALIASES[v]
+            hint = (" ('poses' used to be the central difference, which reads the next frame; write 'central' "
+                    "for that offline variant)") if v == "poses" else ""
+            warnings.warn(f"{src}: radar.ego_velocity: {v!r} is deprecated, read as {new!r}{hint}",
+                          DeprecationWarning, stacklevel=3)
+            v = new
+        if v not in EGO_VELOCITY_SOURCES:
+            raise ConfigError(f"{src}: radar.ego_velocity: expected one of {list(EGO_VELOCITY_SOURCES)}, got {value!r}")
+        return v
+
     def clear_caches(self) -> None:
         """Forget every cached frame (parsed yamls, poses, Eq. (1) scans, the yaml scalar memo): the next
         sample reads and parses all its files again (benchmarks of cold access)."""
@@ -233,7 +325,7 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
 
     @property
     def radar_feature_dim(self) -> int:
-        return doppler.RADAR_FEATURE_DIM
+        return radar_feature_dim()
 
     @property
     def grid_size(self) -> np.ndarray:
@@ -298,50 +390,105 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
 
         return load()
 
+    def is_rsu(self, scen, cav: str, ts: str) -> bool:
+        """A road-side unit: a negative folder id or ``RSU: true`` in its frame yaml (static: no ego motion)."""
+        if cav.startswith("-"):
+            return True
+        return self._slim(scen, cav, ts).get("RSU") is True
+
     def _radar_eq1(self, scen, cav: str, ti: int):
-        """Cached per scan: (xyz, v_rel, v_r (Eq. 1), u) in the scan's LiDAR frame, or None if missing."""
+        """Cached per scan: ``(xyz, v_rel, v_r (Eq. 1), u, dynamic)`` in the scan's LiDAR frame, or None if
+        missing. ``dynamic`` is None for speed data (m/s); for flag-encoded data (``velocity_encoding ==
+        'flag'``: the 4th value is a 0/1 dynamic flag, not a speed) Eq. (1) is skipped, ``v_rel = v_r = 0``
+        and ``dynamic`` is the flag."""
         ts = scen.timestamps[ti]
 
         def load():
             scan = self._radar_scan(scen, cav, ts)
             if scan is None:
                 return None
-            xyz = scan.points[:, :3].astype(np.float64)
-            v_rel = scan.points[:, 3].astype(np.float64)
+            sc = scan_columns()
+            xyz = scan.points[:, sc.xyz].astype(np.float64)
+            v_rel = scan.points[:, sc["v_rel"]].astype(np.float64)
+            flag = getattr(scan, "velocity_encoding", "mps") == "flag"
             if len(scan) == 0:
-                return xyz, v_rel, v_rel, xyz
-            u = doppler.line_of_sight(xyz, scan.origins.astype(np.float64))
-            v_r = doppler.compensate_doppler(xyz, v_rel, self._ego_velocity(scen, cav, ti, scan),
-                                             scan.origins.astype(np.float64))
-            return xyz, v_rel, v_r, u
+                return xyz, v_rel, v_rel, xyz, (np.zeros(0, bool) if flag else None)
+            origins = scan.origins.astype(np.float64)
+            u = doppler.line_of_sight(xyz, origins)
+            if flag:
+                zero = np.zeros_like(v_rel)
+                return xyz, zero, zero, u, v_rel > 0.5
+            v_r = doppler.compensate_doppler(xyz, v_rel, self.sensor_velocities(scen, cav, ti, scan), origins)
+            return xyz, v_rel, v_r, u, None
 
         return self._eq1_cache.get((scen.path, cav, ts), load)
 
-    def _ego_velocity(self, scen, cav: str, ti: int, scan: RadarScan) -> np.ndarray:
-        """Ego velocity (m/s) in the CAV's LiDAR frame at timestamp index ``ti`` (``radar.ego_velocity``)."""
+    def ego_motion(self, scen, cav: str, ti: int, scan: Optional[RadarScan] = None) -> Tuple[np.ndarray, np.ndarray]:
+        """``(v, w)``: linear velocity (m/s) of the LiDAR origin and angular velocity (rad/s) in the CAV's LiDAR
+        frame at timestamp index ``ti``, from ``radar.ego_velocity``:
+
+        * ``backward`` (default, causal): twist from the previous pose to the current one
+          (:func:`doppler.ego_motion_from_poses`); the first frame of a sequence uses ``ego_speed``;
+        * ``central`` (offline: reads the next frame): twist over the previous and next poses;
+        * ``ego_speed``: the recorded speed along the vehicle yaw (:func:`doppler.ego_velocity_from_speed`),
+          yaw rate from the backward pose difference;
+        * ``estimate``: robust fit to the scan's own Doppler (:func:`doppler.estimate_ego_velocity_robust`),
+          else ``backward``.
+        Road-side units are static: ``(0, 0)``.
+        """
         ts = scen.timestamps
+        zero = np.zeros(3)
+        if self.is_rsu(scen, cav, ts[ti]):
+            return zero, zero
         cur = self._slim(scen, cav, ts[ti])
-        if self.ego_velocity_source == "estimate":
-            v, ratio, _ = doppler.estimate_ego_velocity_robust(scan.points[:, :3], scan.points[:, 3], scan.origins)
+        prev = self._slim(scen, cav, ts[ti - 1])["lidar_pose"] if ti > 0 and scen.has(cav, ts[ti - 1]) else None
+        src = self.ego_velocity_source
+        if src == "estimate" and scan is not None:
+            sc = scan_columns()
+            v, ratio, _ = doppler.estimate_ego_velocity_robust(scan.points[:, sc.xyz], scan.points[:, sc["v_rel"]],
+                                                               scan.origins)
             if ratio > 0:
-                return v
-        if self.ego_velocity_source in ("poses", "estimate"):
-            prev = self._slim(scen, cav, ts[ti - 1])["lidar_pose"] if ti > 0 and scen.has(cav, ts[ti - 1]) else None
-            nxt = (self._slim(scen, cav, ts[ti + 1])["lidar_pose"]
-                   if ti + 1 < len(ts) and scen.has(cav, ts[ti + 1]) else None)
-            v = doppler.ego_velocity_from_poses(cur["lidar_pose"], prev, nxt, self.frame_dt)
-            if v is not None:
-                return v
+                back = doppler.ego_motion_from_poses(cur["lidar_pose"], prev, None, self.frame_dt, "backward")
+                return v, (zero if back is None else back[1])
+        if src in ("backward", "central", "estimate"):
+            nxt = None
+            if src == "central" and ti + 1 < len(ts) and scen.has(cav, ts[ti + 1]):
+                nxt = self._slim(scen, cav, ts[ti + 1])["lidar_pose"]
+            mode = "central" if src == "central" else "backward"
+            vw = doppler.ego_motion_from_poses(cur["lidar_pose"], prev, nxt, self.frame_dt, mode)
+            if vw is not None:
+                return vw
         vehicle_pose = cur.get("true_ego_pos", cur["lidar_pose"])
-        return doppler.ego_velocity_from_speed(float(cur.get("ego_speed", 0.0)), vehicle_pose, cur["lidar_pose"])
+        v = doppler.ego_velocity_from_speed(float(cur.get("ego_speed", 0.0) or 0.0), vehicle_pose, cur["lidar_pose"])
+        back = doppler.ego_motion_from_poses(cur["lidar_pose"], prev, None, self.frame_dt, "backward")
+        return v, (zero if back is None else back[1])
+
+    def _ego_velocity(self, scen, cav: str, ti: int, scan: RadarScan) -> np.ndarray:
+        """Linear ego velocity (m/s) of the LiDAR origin in its frame (:meth:`ego_motion`)."""
+        return self.ego_motion(scen, cav, ti, scan)[0]
+
+    def sensor_velocities(self, scen, cav: str, ti: int, scan: RadarScan) -> np.ndarray:
+        """Per-point velocity (N, 3) m/s of the radar that saw each point, in the LiDAR frame: the ``v_ego`` of
+        Eq. (1) for that radar, ``v + w x r_s`` with ``r_s`` its mount (``scan.origins``;
+        :func:`doppler.sensor_velocity`); ``radar.lever_arm: false`` gives every radar the LiDAR's ``v``."""
+        v, w = self.ego_motion(scen, cav, ti, scan)
+        if not self.lever_arm or not np.any(w):
+            return v
+        return doppler.sensor_velocity(v, w, scan.origins.astype(np.float64))
 
     def radar_features(self, scen, cav: str, ti: int) -> Optional[np.ndarray]:
-        """(N, 8) RADAR_FEATURES of CAV ``cav`` at timestamp index ``ti`` (current + history), in its LiDAR
+        """(N, F) RADAR_FEATURES of CAV ``cav`` at timestamp index ``ti`` (current + history), in its LiDAR
         frame at ``ti``; None if the current scan is missing. History frames that do not exist (start of the
         sequence) or are missing are skipped."""
+        out = self.radar_features_and_flags(scen, cav, ti)
+        return None if out is None else out[0]
+
+    def radar_features_and_flags(self, scen, cav: str, ti: int) -> Optional[Tuple[np.ndarray, Optional[np.ndarray]]]:
+        """:meth:`radar_features` plus the per-point dynamic flag (N,) bool of flag-encoded data (None when
+        every scan used carries speeds in m/s)."""
         ts = scen.timestamps
         cur_pose = self._slim(scen, cav, ts[ti])["lidar_pose"]
-        feats, have_current = [], False
+        feats, flags, have_current, any_flag = [], [], False, False
         for k in range(0, self.history_frames + 1):
             tk = ti - k
             if tk < 0:
@@ -353,16 +500,26 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
                 continue
             if k == 0:
                 have_current = True
-            if pre[0].shape[0] == 0:
+            xyz, v_rel, v_r, u, dyn = pre
+            any_flag = any_flag or dyn is not None
+            if xyz.shape[0] == 0:
                 continue
             T = None if k == 0 else x1_to_x2(self._slim(scen, cav, ts[tk])["lidar_pose"], cur_pose)
-            feats.append(doppler.aggregate_scan_features(*pre, k * self.frame_dt, T, self.dynamic_eps,
+            feats.append(doppler.aggregate_scan_features(xyz, v_rel, v_r, u, k * self.frame_dt, T, self.dynamic_eps,
                                                          self.history_compensation))
+            flags.append(dyn)
         if not have_current:
             return None
+        F = radar_feature_dim()
         if not feats:
-            return np.zeros((0, doppler.RADAR_FEATURE_DIM), np.float32)
-        return np.concatenate(feats, 0).astype(np.float32)
+            return np.zeros((0, F), np.float32), (np.zeros(0, bool) if any_flag else None)
+        out = np.concatenate(feats, 0).astype(np.float32)
+        if not any_flag:
+            return out, None
+        vr = radar_columns()["v_r"]
+        dyn = np.concatenate([d if d is not None else np.abs(f[:, vr]) > self.dynamic_eps
+                              for d, f in zip(flags, feats)])
+        return out, dyn
 
     # ------------------------------------------------------------------ camera
     def _camera(self, scen, cav: str, ts: str, meta: dict, depth_points: np.ndarray):
@@ -483,7 +640,7 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
         objects = OrderedDict()
         for cav, _, _, _ in chosen:
             meta_now = self._yaml(scen, cav, ts_now)
-            for oid, box in project_world_objects(meta_now.get("vehicles") or {}, ego_pose, self.gt_range,
+            for oid, box in project_world_objects(frame_objects(meta_now, self.classes), ego_pose, self.gt_range,
                                                   skip=objects).items():
                 if oid not in objects:
                     objects[oid] = box
@@ -502,18 +659,21 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
             ts_d = scen.timestamps[td]
             lidar = None
             if need_lidar:
-                lidar = mask_ego_points(read_lidar_pcd(os.path.join(scen.cav_dir(cav), f"{ts_d}.pcd"), self.issues))
-            radar = None
+                lidar = mask_ego_points(read_lidar_file(scen.lidar_path(cav, ts_d), self.issues))
+            radar, radar_dynamic = None, None
             if need_radar:
-                radar = self.radar_features(scen, cav, td)
-                if radar is None:
-                    radar = np.zeros((0, doppler.RADAR_FEATURE_DIM), np.float32)
+                got = self.radar_features_and_flags(scen, cav, td)
+                if got is None:
+                    radar = np.zeros((0, radar_feature_dim()), np.float32)
+                else:
+                    radar, radar_dynamic = got
             camera = None
             if self.use_camera:
                 dpts = lidar if self.depth_source == "lidar" else radar
                 camera = self._camera(scen, cav, ts_d, self._yaml(scen, cav, ts_d), dpts)
             cav_entries.append({"cav_id": cav, "rank": rank, "is_ego": cav == ego_cav, "timestamp": ts_d,
-                                "lidar_pose": pose, "lidar": lidar, "radar": radar, "camera": camera})
+                                "lidar_pose": pose, "lidar": lidar, "radar": radar, "radar_dynamic": radar_dynamic,
+                                "camera": camera})
         sample = {"sample_idx": idx, "scenario": scen.name, "timestamp": ts_now, "ego_pose": ego_pose,
                   "cavs": cav_entries, "object_bbx_center": bbx, "object_bbx_mask": mask, "object_ids": ids}
         self._augment(sample, self._augment_rng(idx))
@@ -521,6 +681,11 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
         bbx, mask, ids = sample["object_bbx_center"], sample["object_bbx_mask"], sample["object_ids"]
 
         # --- projection, range filter, voxelisation
+        # flag-encoded radar (a 0/1 dynamic flag instead of a speed) in any CAV: every CAV's radar voxels carry
+        # ``voxel_dynamic`` (the flag, or |v_r| > dynamic_eps for speed data) and the sample says per CAV
+        # whether its velocity features are real (``radar_velocity_available``)
+        flagged = self.use_radar and any(e.get("radar_dynamic") is not None for e in sample["cavs"])
+        vr_col = radar_columns()["v_r"]
         lidar_list, radar_list, cam_list, poses, origin_lidar = [], [], [], [], []
         for entry in sample["cavs"]:
             pose = entry["lidar_pose"]
@@ -543,9 +708,19 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
                 if self.use_lidar:
                     lidar_list.append(self.pre_processor.preprocess(lid))
             if self.use_radar:
+                if flagged:
+                    dyn = entry.get("radar_dynamic")
+                    if dyn is None:
+                        dyn = np.abs(radar[:, vr_col]) > self.dynamic_eps
+                    radar = np.concatenate([radar, dyn.reshape(-1, 1).astype(np.float32)], 1)
                 rad = doppler.rotate_radar_features(radar, T_to_ego) if self.proj_first else radar
                 rad = mask_points_by_range(rad, self.lidar_range)
-                radar_list.append(self.radar_pre_processor.preprocess(rad))
+                vox = self.radar_pre_processor.preprocess(rad)
+                if flagged:
+                    vf = vox["voxel_features"]
+                    vox = dict(vox, voxel_features=np.ascontiguousarray(vf[..., :-1]),
+                               voxel_dynamic=np.ascontiguousarray(vf[..., -1] > 0.5))
+                radar_list.append(vox)
 
         n = len(sample["cavs"])
         pairwise = np.tile(np.eye(4, dtype=np.float32), (self.max_cav, self.max_cav, 1, 1))
@@ -564,6 +739,8 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
             ego["processed_lidar"] = lidar_list
         if self.use_radar:
             ego["processed_radar"] = radar_list
+            if flagged:
+                ego["radar_velocity_available"] = np.array([e.get("radar_dynamic") is None for e in sample["cavs"]])
         if self.use_camera:
             ego["image_inputs"] = cam_list
         if self.visualize:
@@ -588,7 +765,14 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
         if self.use_lidar:
             out["processed_lidar"] = collate_voxels([v for e in eg for v in e["processed_lidar"]])
         if self.use_radar:
-            out["processed_radar"] = collate_voxels([v for e in eg for v in e["processed_radar"]])
+            vox = [v for e in eg for v in e["processed_radar"]]
+            if any("voxel_dynamic" in v for v in vox):  # flag-encoded radar somewhere in the batch
+                vr = radar_columns()["v_r"]
+                vox = [v if "voxel_dynamic" in v else dict(v, voxel_dynamic=np.abs(
+                    np.asarray(v["voxel_features"])[..., vr]) > self.dynamic_eps) for v in vox]
+                out["radar_velocity_available"] = torch.from_numpy(np.concatenate([
+                    e.get("radar_velocity_available", np.ones(e["cav_num"], bool)) for e in eg]))
+            out["processed_radar"] = collate_voxels(vox)
         if self.use_camera:
             cams = [c for e in eg for c in e["image_inputs"]]
             out["image_inputs"] = {k: torch.from_numpy(np.stack([c[k] for c in cams])).float()
