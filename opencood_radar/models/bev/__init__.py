@@ -2,3 +2,4 @@
 from .base_bev_backbone import BaseBEVBackbone  # noqa: F401
 from .downsample_conv import DownsampleConv  # noqa: F401
 from .point_pillar_scatter import PointPillarScatter  # noqa: F401
+from .resnet_bev_backbone import ResNetBEVBackbone  # noqa: F401

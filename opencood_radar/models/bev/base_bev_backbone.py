@@ -100,8 +100,17 @@ class BaseBEVBackbone(nn.Module):
 
     @classmethod
     def from_config(cls, cfg: dict, input_channels: int) -> "BaseBEVBackbone":
-        """OpenCOOD's ``base_bev_backbone`` section (keys ``BASE_BEV_BACKBONE_KEYS``)."""
-        c = check_keys(cfg, "base_bev_backbone", BASE_BEV_BACKBONE_KEYS, ("layer_nums", "layer_strides", "num_filters"))
+        """OpenCOOD's ``base_bev_backbone`` section (keys ``BASE_BEV_BACKBONE_KEYS``); ``resnet: true`` builds
+        Where2comm's residual variant (:class:`~.resnet_bev_backbone.ResNetBEVBackbone`)."""
+        c = check_keys(cfg, "base_bev_backbone", BASE_BEV_BACKBONE_KEYS + ("resnet",),
+                       ("layer_nums", "layer_strides", "num_filters"))
+        resnet = c.pop("resnet", False)
+        if not isinstance(resnet, bool):
+            raise ModelConfigError(f"base_bev_backbone.resnet: expected true or false, got {resnet!r}")
+        if resnet:
+            from .resnet_bev_backbone import ResNetBEVBackbone
+
+            return ResNetBEVBackbone(int(input_channels), **c)
         return cls(int(input_channels), **c)
 
     def forward_levels(self, x: torch.Tensor) -> List[torch.Tensor]:

@@ -15,6 +15,7 @@ from opencood_radar.data.schema import RADAR_FEATURES, VELOCITY_FEATURES, RadarC
 
 RADAR_PILLAR_VFE_KEYS = (
     "use_norm",
+    "use_velocity",
     "num_filters",
     "velocity_scale",
     "use_velocity_mlp",
@@ -89,7 +90,9 @@ class RadarPillarVFE(nn.Module):
     """Radar pillar encoder (§3.2): per point ``[x, y, z, v_hat, p - mean, p - centre, (dt)]`` ->
     PFN -> max-pool over the real points.
 
-    ``use_velocity_mlp=False`` is the 'no Vel' ablation: ``v_hat`` is the normalised ``v`` itself.
+    ``use_velocity=False`` is the 'no Vel' ablation (the paper's "Vel" = velocity-conditioned PillarVFE):
+    the PFN gets no velocity channel at all (position and offsets only) and there is no MLP.
+    ``use_velocity_mlp=False`` (with ``use_velocity``) feeds the normalised ``v`` itself instead of Eq. (5).
     ``use_time_lag=True`` appends the time lag ``dt`` (s) of aggregated history points (§3.1).
     """
 
@@ -105,8 +108,12 @@ class RadarPillarVFE(nn.Module):
         velocity_hidden_dim: int = 16,
         velocity_embed_dim: int = 16,
         use_time_lag: bool = False,
+        use_velocity: bool = True,
     ):
         super().__init__()
+        if not bool(use_velocity) and bool(use_velocity_mlp):
+            raise ModelConfigError("radar_pillar_vfe.use_velocity_mlp: true needs use_velocity: true (the MLP "
+                                   "reads the velocity channels)")
         self.columns = radar_columns()
         if int(num_point_features) != self.columns.dim:
             raise ModelConfigError(
@@ -119,9 +126,13 @@ class RadarPillarVFE(nn.Module):
         self.voxel_size = as_float_list(voxel_size, "RadarPillarVFE.voxel_size", 3)
         self.point_cloud_range = as_float_list(point_cloud_range, "RadarPillarVFE.point_cloud_range", 6)
         self.velocity_scale = float(velocity_scale)
+        self.use_velocity = bool(use_velocity)
         self.use_velocity_mlp = bool(use_velocity_mlp)
         self.use_time_lag = bool(use_time_lag)
-        if self.use_velocity_mlp:
+        if not self.use_velocity:
+            self.velocity_mlp = None
+            v_ch = 0
+        elif self.use_velocity_mlp:
             self.velocity_mlp = VelocityMLP(len(VELOCITY_FEATURES), int(velocity_hidden_dim), int(velocity_embed_dim))
             v_ch = self.velocity_mlp.out_channels
         else:
@@ -154,7 +165,7 @@ class RadarPillarVFE(nn.Module):
         xyz, v, dt = assemble_radar_features(voxel_features, self.velocity_scale, self.columns)
         v_hat = self.velocity_mlp(v, mask) if self.velocity_mlp is not None else v
         f_cluster, f_center = pillar_offsets(xyz, mask, voxel_coords, self.voxel_size, self.point_cloud_range)
-        feats = [xyz, v_hat, f_cluster, f_center]
+        feats = [xyz, v_hat, f_cluster, f_center] if self.use_velocity else [xyz, f_cluster, f_center]
         if self.use_time_lag:
             feats.append(dt)
         x = torch.cat(feats, dim=-1) * mask.unsqueeze(-1).to(voxel_features.dtype)
