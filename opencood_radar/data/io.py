@@ -1,17 +1,21 @@
-"""Point-cloud readers for OPV2V-R style folders (LiDAR ``.pcd``, radar ``.npy`` / ``.pcd``).
+"""Point-cloud readers for OPV2V-R style folders (LiDAR ``.pcd`` / ``.ply``, radar ``.npy`` / ``.pcd``).
 
-Every radar reader returns a :class:`RadarScan`: ``points`` float32 (N, 4) ``[x, y, z, v_rel]`` in the
-CAV's LiDAR frame (metres, m/s) and ``origins`` float32 (N, 3), the position of the radar that measured
-each point, also in the LiDAR frame, so that Eq. (1) uses the line-of-sight unit vector of the right
-sensor. Readers are registered in :data:`opencood_radar.registry.RADAR_READERS` and chosen by the hypes
-key ``radar.format``.
+Every radar reader returns a :class:`RadarScan`: ``points`` float32 (N, 4) laid out as
+:data:`opencood_radar.data.schema.RADAR_SCAN_FIELDS` ``[x, y, z, v_rel]`` in the CAV's LiDAR frame (metres,
+m/s), ``origins`` float32 (N, 3), the position of the radar that measured each point (LiDAR frame), so that
+Eq. (1) uses the line-of-sight unit vector of the right sensor, and ``velocity_encoding``: ``'mps'`` (the
+4th value is a relative radial speed, m/s) or ``'flag'`` (it is a 0/1 dynamic flag, e.g. V2X-R: then it
+holds exactly 0.0 or 1.0 and there is no speed at all). Readers are registered in
+:data:`opencood_radar.registry.RADAR_READERS` and chosen by the hypes key ``radar.format``.
 
 Error policy (see docs/data.md):
 - a missing radar file -> :class:`MissingRadar` (the dataset turns it into "no radar for this CAV in this
-  frame", warns once and counts it);
+  frame", warns once and counts it); one missing sensor of several -> counted (``missing_radar_sensor``);
 - an empty file -> zero points (not an error);
-- rows with NaN/Inf -> dropped and counted in :class:`DataIssues`;
-- an unreadable or malformed file -> :class:`CorruptFileError` naming the path and what was expected.
+- rows with NaN/Inf -> dropped and counted in :class:`DataIssues`; |Doppler| above ``max_abs_doppler``
+  (default 100 m/s) -> dropped and counted (``radar_doppler_out_of_bound``);
+- an unreadable, truncated or malformed file (wrong width, fewer points than its header) ->
+  :class:`CorruptFileError` naming the path and what was expected.
 """
 from __future__ import annotations
 
@@ -20,14 +24,31 @@ import os
 import re
 import warnings
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from opencood_radar.data import pcd as _pcd
+from opencood_radar.data.ply import read_lidar_ply as _read_ply_points
+from opencood_radar.data.schema import scan_columns
 from opencood_radar.registry import RADAR_READERS
 
+from opencood_radar.errors import CorruptFileError, DataError, MissingRadar  # noqa: F401  (re-exported)
 
-from opencood_radar.errors import CorruptFileError, MissingRadar  # noqa: F401  (re-exported)
+# re-exported: the old import paths of the PCD helpers
+from opencood_radar.data.pcd import (decode_rgb_intensity as decode_pcl_rgb_intensity,  # noqa: F401
+                                     write_lidar_pcd)
+
+#: values of ``radar.velocity_encoding``
+VELOCITY_ENCODINGS = ("auto", "mps", "flag")
+#: a flag value >= this is "dynamic" (flags stored through an 8-bit colour channel read as R / 255)
+FLAG_THRESHOLD = 0.5
+#: default physical bound on |Doppler| (m/s); larger values are dropped and counted
+DEFAULT_MAX_ABS_DOPPLER = 100.0
+#: radars per CAV in OPV2V-R / Adver-City-R when neither ``radar.num_sensors`` nor the frame yaml says
+DEFAULT_NUM_RADARS = 6
+#: PCD fields that hold a packed colour (the V2X-R radar stores its flag there)
+COLOUR_FIELDS = ("rgb", "rgba")
 
 
 @dataclass
@@ -52,17 +73,35 @@ class DataIssues:
 
 @dataclass
 class RadarScan:
-    """Radar returns of one CAV at one timestamp, in that CAV's LiDAR frame."""
+    """Radar returns of one CAV at one timestamp, in that CAV's LiDAR frame.
 
-    points: np.ndarray  # (N, 4) float32 [x, y, z, v_rel]
+    ``velocity_encoding == 'flag'``: the ``v_rel`` column holds a 0/1 dynamic flag, not a speed: Eq. (1)
+    and Eq. (2) must not be applied, the velocity features are unavailable (zero), and the dynamic mask
+    is :meth:`dynamic_flag`.
+    """
+
+    points: np.ndarray  # (N, 4) float32 [x, y, z, v_rel] (RADAR_SCAN_FIELDS)
     origins: np.ndarray  # (N, 3) float32 sensor origin per point
+    velocity_encoding: str = "mps"
 
     @staticmethod
-    def empty() -> "RadarScan":
-        return RadarScan(np.zeros((0, 4), np.float32), np.zeros((0, 3), np.float32))
+    def empty(velocity_encoding: str = "mps") -> "RadarScan":
+        return RadarScan(np.zeros((0, scan_columns().dim), np.float32), np.zeros((0, 3), np.float32),
+                         velocity_encoding)
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
+
+    @property
+    def velocity_available(self) -> bool:
+        """True when the 4th value is a speed (m/s) that Eq. (1) can use."""
+        return self.velocity_encoding == "mps"
+
+    def dynamic_flag(self) -> Optional[np.ndarray]:
+        """(N,) bool "this return is dynamic" for flag scans; None for speed scans (use Eq. (1) + eps)."""
+        if self.velocity_encoding != "flag":
+            return None
+        return self.points[:, scan_columns()["v_rel"]] >= FLAG_THRESHOLD
 
 
 def drop_nonfinite(arr: np.ndarray, path: str, issues: Optional[DataIssues], kind: str) -> np.ndarray:
@@ -84,85 +123,116 @@ def drop_nonfinite(arr: np.ndarray, path: str, issues: Optional[DataIssues], kin
 
 
 # ---------------------------------------------------------------------------------------------
-# PCD
+# LiDAR
 # ---------------------------------------------------------------------------------------------
 def _read_pcd_struct(path: str):
-    """Read a PCD (ascii / binary / binary_compressed) with pypcd4 -> (field names, dict name -> array)."""
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{path}: point cloud file not found")
-    if os.path.getsize(path) == 0:
-        raise CorruptFileError(f"{path}: empty file, expected a PCD header")
-    try:
-        from pypcd4 import PointCloud
-
-        pc = PointCloud.from_path(path)
-        names = list(pc.fields)
-        data = pc.pc_data if hasattr(pc, "pc_data") else None
-        cols = {}
-        if data is not None and getattr(data, "dtype", None) is not None and data.dtype.names:
-            for n in names:
-                cols[n] = np.asarray(data[n])
-        else:
-            arr = pc.numpy()
-            for i, n in enumerate(names):
-                cols[n] = arr[:, i]
-    except (FileNotFoundError, CorruptFileError):
-        raise
-    except Exception as exc:  # pypcd4 raises a variety of errors on bad headers / truncated data
-        raise CorruptFileError(f"{path}: cannot parse PCD file ({type(exc).__name__}: {exc})") from exc
-    return names, cols
-
-
-def decode_pcl_rgb_intensity(rgb: np.ndarray) -> np.ndarray:
-    """PCL packed colour (uint32 0x00RRGGBB viewed as float32) -> intensity R/255 (HOST_FACTS §4)."""
-    rgb = np.ascontiguousarray(rgb)
-    if rgb.dtype == np.float32:
-        u = rgb.view(np.uint32)
-    elif rgb.dtype in (np.uint32, np.int32):
-        u = rgb.astype(np.uint32)
-    else:
-        u = rgb.astype(np.float32).view(np.uint32)
-    return ((u >> 16) & 0xFF).astype(np.float32) / 255.0
+    """(field names, {name: array}) of a PCD, validated against its header (:func:`opencood_radar.data.pcd.read_pcd`)."""
+    return _pcd.read_pcd(path)
 
 
 def read_lidar_pcd(path: str, issues: Optional[DataIssues] = None) -> np.ndarray:
     """OPV2V LiDAR ``.pcd`` -> float32 (N, 4) ``[x, y, z, intensity]`` in the LiDAR frame.
 
     Intensity comes from an ``intensity`` field if present, else from the red channel of PCL's packed
-    ``rgb`` (R = round(255 i), HOST_FACTS §4), else 0. ascii and binary PCDs are accepted (pypcd4).
+    ``rgb`` (R = round(255 i)), else 0. ascii, binary and binary_compressed PCDs are accepted; a file with
+    fewer points than its header's ``POINTS`` is a CorruptFileError.
     """
-    names, cols = _read_pcd_struct(path)
-    for k in ("x", "y", "z"):
-        if k not in cols:
-            raise CorruptFileError(f"{path}: PCD field {k!r} missing; expected fields x y z (+ rgb or intensity), got {names}")
-    n = len(cols["x"])
-    if "intensity" in cols:
-        inten = np.asarray(cols["intensity"], np.float32)
-    elif "rgb" in cols:
-        inten = decode_pcl_rgb_intensity(cols["rgb"])
-    else:
-        inten = np.zeros(n, np.float32)
-    pts = np.stack([np.asarray(cols["x"], np.float32), np.asarray(cols["y"], np.float32),
-                    np.asarray(cols["z"], np.float32), inten.reshape(n)], axis=1)
+    return drop_nonfinite(_pcd.read_lidar_points(path), path, issues, "lidar_nonfinite_rows")
+
+
+def read_lidar_ply(path: str, issues: Optional[DataIssues] = None) -> np.ndarray:
+    """Adver-City LiDAR ``.ply`` (ascii / binary) -> float32 (N, 4) ``[x, y, z, intensity]`` (see
+    :mod:`opencood_radar.data.ply`); NaN rows dropped and counted."""
+    return drop_nonfinite(_read_ply_points(path), path, issues, "lidar_nonfinite_rows")
+
+
+def _check_npy(path: str, fh) -> Tuple[tuple, np.dtype]:
+    """Validate an open ``.npy``'s magic and header against the file size -> (shape, dtype)."""
+    fmt = np.lib.format
+    magic = fh.read(6)
+    if magic != b"\x93NUMPY":
+        raise CorruptFileError(f"{path}: not a valid .npy file (no NPY magic header; starts with {magic!r})")
+    fh.seek(0)
+    try:
+        major, _minor = fmt.read_magic(fh)
+        if major == 1:
+            shape, fortran, dtype = fmt.read_array_header_1_0(fh)
+        elif major in (2, 3):
+            shape, fortran, dtype = fmt.read_array_header_2_0(fh)
+        else:
+            raise ValueError(f"unknown .npy format version {major}")
+    except Exception as exc:
+        raise CorruptFileError(f"{path}: not a valid .npy file (bad header: {exc})") from exc
+    if dtype.hasobject:
+        raise CorruptFileError(f"{path}: .npy holds object (pickled) data, dtype {dtype}; expected a numeric array")
+    need = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    have = os.fstat(fh.fileno()).st_size - fh.tell()
+    if have < need:
+        raise CorruptFileError(f"{path}: truncated .npy: header says shape {shape} {dtype} ({need} bytes) but the "
+                               f"file holds {have} bytes")
+    return shape, dtype
+
+
+def read_npy_points(path: str, width: int, what: str) -> np.ndarray:
+    """A numeric (N, width) ``.npy`` -> float32, checked: magic, header, size, numeric dtype, exact width.
+
+    Random bytes give "not a valid .npy file" (never numpy's "pickled data" message); an (N, width+1)
+    array is an error, not its first ``width`` columns.
+    """
+    try:
+        with open(path, "rb") as fh:
+            _check_npy(path, fh)
+    except FileNotFoundError:
+        raise
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except Exception as exc:
+        raise CorruptFileError(f"{path}: cannot read .npy file ({type(exc).__name__}: {exc}); expected {what}") from exc
+    arr = np.asarray(arr)
+    if arr.size == 0 and arr.ndim <= 2 and (arr.ndim < 2 or arr.shape[1] in (0, width)):
+        return np.zeros((0, width), np.float32)
+    if arr.ndim != 2 or arr.shape[1] != width or not np.issubdtype(arr.dtype, np.number):
+        raise CorruptFileError(f"{path}: array has shape {arr.shape} dtype {arr.dtype}; expected {what} "
+                               f"(exactly {width} columns)")
+    return arr.astype(np.float32)
+
+
+def read_lidar_npy(path: str, issues: Optional[DataIssues] = None) -> np.ndarray:
+    """LiDAR ``.npy`` float (N, 4) ``[x, y, z, intensity]``."""
+    pts = read_npy_points(path, 4, "a numeric N x 4 [x, y, z, intensity] LiDAR array")
     return drop_nonfinite(pts, path, issues, "lidar_nonfinite_rows")
+
+
+def read_lidar_bin(path: str, issues: Optional[DataIssues] = None) -> np.ndarray:
+    """KITTI-style LiDAR ``.bin``: raw float32 records ``[x, y, z, intensity]`` (16 bytes per point)."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: point cloud file not found")
+    size = os.path.getsize(path)
+    if size % 16:
+        raise CorruptFileError(f"{path}: .bin LiDAR size {size} bytes is not a multiple of 16 (float32 x y z "
+                               f"intensity per point): truncated or another layout")
+    pts = np.fromfile(path, dtype="<f4").reshape(-1, 4).astype(np.float32)
+    return drop_nonfinite(pts, path, issues, "lidar_nonfinite_rows")
+
+
+#: LiDAR readers by file extension (:func:`read_lidar`)
+LIDAR_READERS = {".pcd": read_lidar_pcd, ".ply": read_lidar_ply, ".npy": read_lidar_npy, ".bin": read_lidar_bin}
+
+
+def read_lidar(path: str, issues: Optional[DataIssues] = None) -> np.ndarray:
+    """Any LiDAR file -> float32 (N, 4) ``[x, y, z, intensity]``, by extension (:data:`LIDAR_READERS`)."""
+    ext = os.path.splitext(path)[1].lower()
+    reader = LIDAR_READERS.get(ext)
+    if reader is None:
+        raise DataError(f"{path}: unknown LiDAR file type {ext!r}; expected one of {sorted(LIDAR_READERS)}")
+    return reader(path, issues)
 
 
 # ---------------------------------------------------------------------------------------------
 # Radar readers
 # ---------------------------------------------------------------------------------------------
 def _load_npy(path: str) -> np.ndarray:
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except Exception as exc:
-        raise CorruptFileError(f"{path}: cannot read .npy radar file ({type(exc).__name__}: {exc}); "
-                               f"expected a float array N x 4 [x, y, z, v_rel]") from exc
-    arr = np.asarray(arr)
-    if arr.size == 0:
-        return np.zeros((0, 4), np.float32)
-    if arr.ndim != 2 or arr.shape[1] < 4 or not np.issubdtype(arr.dtype, np.number):
-        raise CorruptFileError(f"{path}: radar array has shape {arr.shape} dtype {arr.dtype}; "
-                               f"expected a numeric N x 4 [x, y, z, v_rel] array")
-    return arr[:, :4].astype(np.float32)
+    return read_npy_points(path, scan_columns().dim, "a float array N x 4 [x, y, z, v_rel]")
 
 
 def _extrinsic(frame_yaml: dict, key: str, where: str) -> Optional[np.ndarray]:
@@ -175,22 +245,151 @@ def _extrinsic(frame_yaml: dict, key: str, where: str) -> Optional[np.ndarray]:
     return T
 
 
+def radar_pose_extrinsic(frame_yaml: dict, where: str) -> Optional[np.ndarray]:
+    """4x4 radar -> LiDAR transform from the frame yaml's ``radar_pose`` (V2X-R), or None if absent.
+
+    ``radar_pose`` is read like ``lidar_pose``: ``[x, y, z, roll, yaw, pitch]`` (m, deg, world frame); a
+    4x4 world matrix is accepted too. Both must be finite; the frame's ``lidar_pose`` is needed to express
+    it in the LiDAR frame.
+    """
+    if not isinstance(frame_yaml, dict) or frame_yaml.get("radar_pose") is None:
+        return None
+    from opencood_radar.utils.transforms import x_to_world
+
+    try:
+        rp = np.asarray(frame_yaml["radar_pose"], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise CorruptFileError(f"{where}: radar_pose: expected 6 numbers [x, y, z, roll, yaw, pitch] or a 4x4 "
+                               f"matrix, got {frame_yaml['radar_pose']!r}") from None
+    if rp.shape not in ((6,), (4, 4)) or not np.isfinite(rp).all():
+        raise CorruptFileError(f"{where}: radar_pose: expected 6 finite numbers [x, y, z, roll, yaw, pitch] or a "
+                               f"finite 4x4 matrix, got shape {rp.shape}")
+    lp = frame_yaml.get("lidar_pose")
+    try:
+        lp = np.asarray(lp, dtype=np.float64)
+    except (TypeError, ValueError):
+        lp = np.zeros(0)
+    if lp.shape != (6,) or not np.isfinite(lp).all():
+        raise CorruptFileError(f"{where}: radar_pose given but lidar_pose is not 6 finite numbers "
+                               f"(needed to place the radar in the LiDAR frame)")
+    T_radar = x_to_world(rp.tolist()) if rp.shape == (6,) else rp
+    return np.linalg.inv(x_to_world(lp.tolist())) @ T_radar
+
+
 class RadarReader:
-    """Base class: ``reader(cav_dir, ts, frame_yaml, issues) -> RadarScan``."""
+    """Base class: ``reader(cav_dir, ts, frame_yaml, issues) -> RadarScan``.
+
+    Args:
+        points_frame: ``'lidar'`` (points already in the LiDAR frame) or ``'sensor'``.
+        velocity_field: PCD field holding the 4th value (default: the first field after x y z).
+        num_sensors: radars per CAV (``npy_multi``; default from the frame yaml, else 6).
+        velocity_encoding: ``'auto'`` | ``'mps'`` | ``'flag'`` (see :meth:`resolve_encoding`).
+        max_abs_doppler: |speed| bound (m/s); larger values are dropped and counted. None = no bound.
+    """
 
     def __init__(self, points_frame: str = "lidar", velocity_field: Optional[str] = None,
-                 num_sensors: Optional[int] = None):
+                 num_sensors: Optional[int] = None, velocity_encoding: str = "auto",
+                 max_abs_doppler: Optional[float] = DEFAULT_MAX_ABS_DOPPLER):
         if points_frame not in ("lidar", "sensor"):
             raise ValueError(f"radar.points_frame: expected 'lidar' or 'sensor', got {points_frame!r}")
+        if velocity_encoding not in VELOCITY_ENCODINGS:
+            raise ValueError(f"radar.velocity_encoding: expected one of {VELOCITY_ENCODINGS}, got {velocity_encoding!r}")
+        if max_abs_doppler is not None and (isinstance(max_abs_doppler, bool) or not float(max_abs_doppler) > 0):
+            raise ValueError(f"radar.max_abs_doppler: expected a positive number (m/s) or null, got {max_abs_doppler!r}")
+        if num_sensors is not None and (isinstance(num_sensors, bool) or int(num_sensors) < 1):
+            raise ValueError(f"radar.num_sensors: expected a positive integer, got {num_sensors!r}")
         self.points_frame = points_frame
         self.velocity_field = velocity_field
-        self.num_sensors = num_sensors
+        self.num_sensors = None if num_sensors is None else int(num_sensors)
+        self.velocity_encoding = velocity_encoding
+        self.max_abs_doppler = None if max_abs_doppler is None else float(max_abs_doppler)
+        self.detected_encoding: Optional[str] = None  # 'auto': fixed by the first decisive scan
+        self._warned: set = set()
 
     def exists(self, cav_dir: str, ts: str) -> bool:
         raise NotImplementedError
 
     def __call__(self, cav_dir: str, ts: str, frame_yaml: dict, issues: Optional[DataIssues] = None) -> RadarScan:
         raise NotImplementedError
+
+    # ------------------------------------------------------------------ helpers
+    def _warn_once(self, kind: str, message: str, issues: Optional[DataIssues]) -> None:
+        """One warning per dataset (its DataIssues) or, without one, per reader."""
+        if issues is not None:
+            issues.add(kind, 1, message)
+        elif kind not in self._warned:
+            self._warned.add(kind)
+            warnings.warn(f"[opencood_radar.data] {message}", stacklevel=4)
+
+    def resolve_encoding(self, values: np.ndarray, path: str, colour_layout: bool,
+                         issues: Optional[DataIssues]) -> str:
+        """Decide how the 4th value of one scan is read: ``'mps'`` or ``'flag'``.
+
+        ``auto``: a colour-channel field (``rgb`` / ``rgba``, values R / 255 in [0, 1]) or values all in
+        {0, 1} (at least one 1) -> ``'flag'``, with one warning per dataset; a scan of zeros only decides
+        nothing (it reads the same either way); the first decisive scan fixes the reader's choice, and a
+        later scan holding speeds outside [0, 1] after a flag decision is an error naming the file.
+        ``mps`` on flag-like data warns; ``flag`` on values outside [0, 1] is an error naming the file.
+        """
+        v = values[np.isfinite(values)]
+        outside = bool(v.size) and bool(((v < 0.0) | (v > 1.0)).any())
+        binary = bool(v.size) and not outside and bool(((v == 0.0) | (v == 1.0)).all())
+        nonzero = bool(v.size) and bool((v != 0.0).any())
+        flag_like = (colour_layout and not outside) or (binary and nonzero)
+        if self.velocity_encoding == "flag":
+            if outside:
+                raise DataError(f"{path}: radar.velocity_encoding is 'flag' but the velocity values span "
+                                f"[{v.min():.4g}, {v.max():.4g}] m/s, outside [0, 1]: these are speeds, not a "
+                                f"0/1 dynamic flag; set radar.velocity_encoding: mps (or auto)")
+            return "flag"
+        if self.velocity_encoding == "mps":
+            if flag_like:
+                self._warn_once("radar_velocity_flag_read_as_mps",
+                                f"{path}: the radar velocity field looks like a 0/1 dynamic flag "
+                                f"({'colour channel' if colour_layout else 'values in {0, 1}'}) but is read as "
+                                f"m/s because radar.velocity_encoding is 'mps'", issues)
+            return "mps"
+        # auto
+        if self.detected_encoding == "flag":
+            if outside:
+                raise DataError(f"{path}: radar velocity values span [{v.min():.4g}, {v.max():.4g}], outside "
+                                f"[0, 1], but earlier scans of this dataset were detected as a 0/1 dynamic flag "
+                                f"(radar.velocity_encoding: auto); set radar.velocity_encoding explicitly")
+            return "flag"
+        if self.detected_encoding == "mps":
+            return "mps"
+        if flag_like:
+            self.detected_encoding = "flag"
+            self._warn_once("radar_velocity_read_as_flag",
+                            f"{path}: the radar velocity field is read as a 0/1 dynamic flag, not a speed "
+                            f"({'colour-channel field' if colour_layout else 'all values in {0, 1}'}; "
+                            f"radar.velocity_encoding: auto): Eq. (1)/(2) are skipped and the velocity features "
+                            f"are unavailable for this data", issues)
+            return "flag"
+        if nonzero:
+            self.detected_encoding = "mps"
+        return "mps"
+
+    def finish(self, pts: np.ndarray, encoding: str, path: str, issues: Optional[DataIssues]) -> np.ndarray:
+        """Apply the encoding to the 4th column: flags -> exactly 0.0 / 1.0; speeds beyond
+        ``max_abs_doppler`` -> rows dropped and counted (``radar_doppler_out_of_bound``)."""
+        iv = scan_columns()["v_rel"]
+        if pts.shape[0] == 0:
+            return pts
+        if encoding == "flag":
+            pts = pts.copy()
+            pts[:, iv] = (pts[:, iv] >= FLAG_THRESHOLD).astype(np.float32)
+            return pts
+        if self.max_abs_doppler is not None:
+            bad = np.abs(pts[:, iv]) > self.max_abs_doppler
+            n_bad = int(bad.sum())
+            if n_bad:
+                if issues is not None:
+                    issues.add("radar_doppler_out_of_bound", n_bad,
+                               f"{path}: dropped {n_bad} radar rows with |Doppler| > {self.max_abs_doppler:g} m/s "
+                               f"(max {float(np.abs(pts[bad, iv]).max()):.4g}; radar.max_abs_doppler)")
+                pts = pts[~bad]
+        return pts
 
 
 def _to_lidar(pts: np.ndarray, T: Optional[np.ndarray], points_frame: str, path: str, key: str):
@@ -201,9 +400,10 @@ def _to_lidar(pts: np.ndarray, T: Optional[np.ndarray], points_frame: str, path:
             raise CorruptFileError(f"{path}: radar.points_frame is 'sensor' but the frame yaml has no {key}.extrinsic "
                                    f"(4x4 radar -> LiDAR) to move the points into the LiDAR frame")
         if pts.shape[0]:
-            xyz = pts[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+            ixyz = scan_columns().xyz
+            xyz = pts[:, ixyz].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
             pts = pts.copy()
-            pts[:, :3] = xyz.astype(np.float32)
+            pts[:, ixyz] = xyz.astype(np.float32)
     return pts, origin
 
 
@@ -213,10 +413,13 @@ class NpyMultiRadarReader(RadarReader):
 
     ``points_frame='lidar'``: points already in the LiDAR frame; ``'sensor'``: in radar i's frame, moved
     with ``radar{i}.extrinsic`` (radar -> LiDAR) from the frame yaml. The origin of radar i is the
-    translation of that extrinsic (LiDAR origin when the yaml lacks it).
+    translation of that extrinsic (LiDAR origin when the yaml lacks it). The expected sensors are
+    ``radar0 .. radar{num_sensors-1}``, else the ``radar{i}`` sections of the frame yaml, else six; each
+    one missing while others exist is counted (``missing_radar_sensor``) and warned once.
     """
 
     _pat = re.compile(r"_radar(\d+)\.npy$")
+    _key = re.compile(r"^radar(\d+)$")
 
     def files(self, cav_dir: str, ts: str) -> List[tuple]:
         out = []
@@ -229,6 +432,15 @@ class NpyMultiRadarReader(RadarReader):
             out = [(i, p) for i, p in out if i < self.num_sensors]
         return out
 
+    def expected_sensors(self, frame_yaml: dict) -> List[int]:
+        if self.num_sensors is not None:
+            return list(range(self.num_sensors))
+        if isinstance(frame_yaml, dict):
+            ids = sorted(int(m.group(1)) for m in (self._key.match(str(k)) for k in frame_yaml) if m)
+            if ids:
+                return ids
+        return list(range(DEFAULT_NUM_RADARS))
+
     def exists(self, cav_dir: str, ts: str) -> bool:
         return len(self.files(cav_dir, ts)) > 0
 
@@ -236,24 +448,43 @@ class NpyMultiRadarReader(RadarReader):
         files = self.files(cav_dir, ts)
         if not files:
             raise MissingRadar(f"{cav_dir}: no radar file {ts}_radar*.npy")
-        pts_all, org_all = [], []
+        iv = scan_columns()["v_rel"]
+        raw = []
         for i, path in files:
-            pts = _load_npy(path)
-            pts = drop_nonfinite(pts, path, issues, "radar_nonfinite_rows")
+            pts = drop_nonfinite(_load_npy(path), path, issues, "radar_nonfinite_rows")
+            raw.append((i, path, pts))
+        vals = np.concatenate([p[:, iv] for _, _, p in raw]) if raw else np.zeros(0, np.float32)
+        enc = self.resolve_encoding(vals, files[0][1], False, issues)
+        pts_all, org_all = [], []
+        for i, path, pts in raw:
+            pts = self.finish(pts, enc, path, issues)
             T = _extrinsic(frame_yaml, f"radar{i}", os.path.join(cav_dir, f"{ts}.yaml"))
             pts, origin = _to_lidar(pts, T, self.points_frame, path, f"radar{i}")
             pts_all.append(pts)
             org_all.append(np.broadcast_to(origin.astype(np.float32), (pts.shape[0], 3)))
+        present = {i for i, _ in files}
+        missing = [i for i in self.expected_sensors(frame_yaml) if i not in present]
+        if missing:
+            msg = (f"{cav_dir}: {ts}: radar sensor file(s) {[f'{ts}_radar{i}.npy' for i in missing]} missing "
+                   f"(expected radar{{0..{max(self.expected_sensors(frame_yaml))}}}; set radar.num_sensors if "
+                   f"this dataset has fewer)")
+            if issues is not None:
+                issues.add("missing_radar_sensor", len(missing), msg)
+            else:
+                self._warn_once("missing_radar_sensor", msg, None)
         return RadarScan(np.concatenate(pts_all, 0).astype(np.float32),
-                         np.ascontiguousarray(np.concatenate(org_all, 0), dtype=np.float32))
+                         np.ascontiguousarray(np.concatenate(org_all, 0), dtype=np.float32), enc)
 
 
 @RADAR_READERS.register("pcd")
 class PcdRadarReader(RadarReader):
-    """V2X-R style: one ``<ts>_radar.pcd`` per agent, ``x y z`` + velocity.
+    """V2X-R style: one ``<ts>_radar.pcd`` per agent, ``x y z`` + a 4th value (speed or dynamic flag).
 
-    The velocity is the field named by ``radar.velocity_field`` if given, else the 4th field of the file.
-    ``points_frame='sensor'`` uses ``radar.extrinsic`` (or ``radar0.extrinsic``) of the frame yaml.
+    The 4th value is the field named by ``radar.velocity_field`` if given, else the first field after
+    x y z. A packed-colour field (``rgb`` / ``rgba``, V2X-R's layout) is decoded like open3d / OpenCOOD do
+    (red channel / 255). ``points_frame='sensor'`` uses ``radar.extrinsic`` (or ``radar0.extrinsic``) of
+    the frame yaml, else ``radar_pose``; the radar origin is that transform's translation (V2X-R points
+    are already in the LiDAR frame; ``radar_pose`` then only gives the origin).
     """
 
     def path(self, cav_dir: str, ts: str) -> str:
@@ -273,53 +504,52 @@ class PcdRadarReader(RadarReader):
         if self.velocity_field is not None:
             if self.velocity_field not in cols:
                 raise CorruptFileError(f"{path}: radar.velocity_field {self.velocity_field!r} not in the PCD fields {names}")
-            vel = cols[self.velocity_field]
+            vname = self.velocity_field
         else:
             extra = [n for n in names if n not in ("x", "y", "z")]
             if not extra:
                 raise CorruptFileError(f"{path}: PCD has only x y z; expected a 4th (velocity) field "
                                        f"or set radar.velocity_field")
-            vel = cols[extra[0]]
+            vname = extra[0]
         n = len(cols["x"])
-        pts = np.stack([np.asarray(cols["x"], np.float32), np.asarray(cols["y"], np.float32),
-                        np.asarray(cols["z"], np.float32), np.asarray(vel, np.float32).reshape(n)], axis=1)
+        colour = vname.lower() in COLOUR_FIELDS
+        vel = _pcd.decode_rgb_intensity(cols[vname]) if colour else np.asarray(cols[vname], np.float32)
+        sc = scan_columns()
+        pts = sc.assemble(n, np.float32, x=np.asarray(cols["x"], np.float32).reshape(n),
+                          y=np.asarray(cols["y"], np.float32).reshape(n), z=np.asarray(cols["z"], np.float32).reshape(n),
+                          v_rel=np.asarray(vel, np.float32).reshape(n))
         pts = drop_nonfinite(pts, path, issues, "radar_nonfinite_rows")
+        enc = self.resolve_encoding(pts[:, sc["v_rel"]], path, colour, issues)
+        pts = self.finish(pts, enc, path, issues)
         where = os.path.join(cav_dir, f"{ts}.yaml")
         key = "radar" if isinstance(frame_yaml, dict) and isinstance(frame_yaml.get("radar"), dict) else "radar0"
         T = _extrinsic(frame_yaml, key, where)
+        if T is None:
+            T = radar_pose_extrinsic(frame_yaml, where)
+            if T is not None:
+                key = "radar_pose"
         pts, origin = _to_lidar(pts, T, self.points_frame, path, key)
         return RadarScan(pts.astype(np.float32),
-                         np.ascontiguousarray(np.broadcast_to(origin.astype(np.float32), (pts.shape[0], 3))))
+                         np.ascontiguousarray(np.broadcast_to(origin.astype(np.float32), (pts.shape[0], 3))), enc)
+
+
+#: hypes ``radar`` keys the readers understand (the dataset validates its section against these + its own)
+RADAR_READER_KEYS = ("format", "points_frame", "velocity_field", "num_sensors", "velocity_encoding", "max_abs_doppler")
 
 
 def build_radar_reader(fmt: str, points_frame: str = "lidar", velocity_field: Optional[str] = None,
-                       num_sensors: Optional[int] = None) -> RadarReader:
+                       num_sensors: Optional[int] = None, velocity_encoding: str = "auto",
+                       max_abs_doppler: Optional[float] = DEFAULT_MAX_ABS_DOPPLER) -> RadarReader:
     """``RADAR_READERS[fmt](...)``; an unknown ``radar.format`` lists the known ones."""
     cls = RADAR_READERS.get(fmt, "radar.format")
-    return cls(points_frame=points_frame, velocity_field=velocity_field, num_sensors=num_sensors)
+    return cls(points_frame=points_frame, velocity_field=velocity_field, num_sensors=num_sensors,
+               velocity_encoding=velocity_encoding, max_abs_doppler=max_abs_doppler)
 
 
-def write_lidar_pcd(path: str, points: np.ndarray, encoding: str = "binary") -> None:
-    """Write (N, 4) ``[x, y, z, intensity]`` as ``FIELDS x y z rgb`` (HOST_FACTS §4), atomically (test helper)."""
-    from pypcd4 import Encoding, PointCloud
-
-    from opencood_radar.utils.atomic import atomic_path
-
-    pts = np.asarray(points, np.float32).reshape(-1, 4)
-    rgb = (np.round(np.clip(pts[:, 3], 0, 1) * 255).astype(np.uint32) << 16).view(np.float32)
-    pc = PointCloud.from_points([pts[:, 0], pts[:, 1], pts[:, 2], rgb], ("x", "y", "z", "rgb"),
-                                (np.float32,) * 4)
-    if encoding not in ("binary", "ascii"):
-        raise ValueError(f"write_lidar_pcd: encoding must be 'binary' or 'ascii', got {encoding!r}")
-    with atomic_path(path) as tmp:
-        if encoding == "binary":
-            with open(tmp, "wb") as fh:
-                pc.save(fh, encoding=Encoding.BINARY)
-        else:  # pypcd4's ascii writer uses fixed-point and loses the packed rgb floats; write %.9g
-            n = pts.shape[0]
-            head = ("# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z rgb\nSIZE 4 4 4 4\n"
-                    f"TYPE F F F F\nCOUNT 1 1 1 1\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA ascii\n")
-            body = "".join(f"{a:.9g} {b:.9g} {c:.9g} {d:.9g}\n" for a, b, c, d in
-                           zip(pts[:, 0].tolist(), pts[:, 1].tolist(), pts[:, 2].tolist(), rgb.tolist()))
-            with open(tmp, "w") as fh:
-                fh.write(head + body)
+def radar_reader_from_config(rad: Optional[dict]) -> RadarReader:
+    """Reader from a hypes ``radar`` section (keys :data:`RADAR_READER_KEYS`; others are the dataset's)."""
+    rad = rad or {}
+    return build_radar_reader(str(rad.get("format", "npy_multi")), rad.get("points_frame", "lidar"),
+                              rad.get("velocity_field"), rad.get("num_sensors"),
+                              rad.get("velocity_encoding", "auto"),
+                              rad.get("max_abs_doppler", DEFAULT_MAX_ABS_DOPPLER))

@@ -34,7 +34,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from opencood_radar.utils.atomic import atomic_path, atomic_write_text
+from opencood_radar.utils.atomic import atomic_write_text
 
 TABLES = ("attribute", "calibrated_sensor", "category", "ego_motion_cabin", "ego_motion_chassis", "ego_pose",
           "instance", "sample", "sample_annotation", "sample_data", "scene", "sensor", "visibility",
@@ -223,13 +223,10 @@ def _tok(*parts) -> str:
 
 
 def _write_pcd(path: str, columns: Sequence[np.ndarray], fields: Sequence[str], types: Sequence) -> None:
-    import pypcd4
+    """Binary PCD, atomically (alias of :func:`opencood_radar.data.pcd.write_pcd`)."""
+    from opencood_radar.data.pcd import write_pcd
 
-    arr = [np.asarray(c) for c in columns]
-    n = len(arr[0])
-    pc = pypcd4.PointCloud.from_points([a.astype(t).reshape(n) for a, t in zip(arr, types)], list(fields), list(types))
-    with atomic_path(path) as tmp:
-        pc.save(tmp)
+    write_pcd(path, columns, fields, types, "binary")
 
 
 def write_tiny_truckscenes(dataroot: str, version: str = "v1.2-mini", scenes: int = 6, samples_per_scene: int = 3,

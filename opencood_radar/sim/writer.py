@@ -56,22 +56,19 @@ def _dump_yaml(data) -> str:
 
 def encode_pcd(points: np.ndarray) -> bytes:
     """LiDAR points (N, 4) [x, y, z, intensity] -> binary PCD bytes with FIELDS x y z rgb (float32), where
-    rgb = (uint32(round(255 * intensity)) << 16) viewed as float32 (PCL packed colour, HOST_FACTS §4)."""
-    from pypcd4 import Encoding, PointCloud
+    rgb = (uint32(round(255 * intensity)) << 16) viewed as float32 (PCL packed colour). Alias of
+    :func:`opencood_radar.data.pcd.lidar_pcd_bytes`."""
+    from opencood_radar.data.pcd import lidar_pcd_bytes
 
-    pts = np.asarray(points, dtype=np.float32).reshape(-1, 4)
-    rgb_u = (np.round(np.clip(pts[:, 3], 0.0, 1.0) * 255.0).astype(np.uint32) << np.uint32(16))
-    arr = np.concatenate([pts[:, :3], rgb_u.view(np.float32)[:, None]], axis=1)
-    pc = PointCloud.from_points(arr, ("x", "y", "z", "rgb"), (np.float32,) * 4)
-    buf = io.BytesIO()
-    pc.save(buf, encoding=Encoding.BINARY)
-    return buf.getvalue()
+    return lidar_pcd_bytes(points, "binary")
 
 
 def decode_pcd_intensity(rgb_float: np.ndarray) -> np.ndarray:
-    """Inverse of the packing in :func:`encode_pcd`: float32 rgb -> intensity in [0, 1] (R channel / 255)."""
-    u = np.asarray(rgb_float, dtype=np.float32).view(np.uint32)
-    return ((u >> np.uint32(16)) & np.uint32(0xFF)).astype(np.float32) / 255.0
+    """Inverse of the packing in :func:`encode_pcd`: float32 rgb -> intensity in [0, 1] (R channel / 255).
+    Alias of :func:`opencood_radar.data.pcd.decode_rgb_intensity`."""
+    from opencood_radar.data.pcd import decode_rgb_intensity
+
+    return decode_rgb_intensity(np.asarray(rgb_float, dtype=np.float32))
 
 
 def _npy_bytes(arr: np.ndarray) -> bytes:

@@ -1,67 +1,42 @@
-"""Minimal LiDAR .pcd read / write for the converter (OPV2V layout: FIELDS x y z rgb, HOST_FACTS §4)."""
-from __future__ import annotations
+"""LiDAR .pcd read / write for the weather converter: thin aliases of :mod:`opencood_radar.data.pcd`.
 
-import io
+OPV2V layout ``FIELDS x y z rgb`` (intensity in the red channel of the packed colour). The converter's
+own policy, kept here: an ``intensity`` field above 1 is taken as 0..255 and scaled to [0, 1] (the weather
+models need intensity in [0, 1]); NaN/Inf rows are dropped; an unreadable, truncated or inconsistent file
+(fewer points than its header's ``POINTS``, ...) is a :class:`CorruptFrameError` naming it, so a damaged
+scan is never rewritten as a well-formed one.
+"""
+from __future__ import annotations
 
 import numpy as np
 
+from opencood_radar.data import pcd as _pcd
+from opencood_radar.errors import CorruptFileError, CorruptFrameError  # noqa: F401  (re-exported: old import path)
 from opencood_radar.utils.atomic import atomic_write_bytes
 
-
-from opencood_radar.errors import CorruptFrameError  # noqa: F401  (re-exported: old import path)
-
-
-def decode_rgb_intensity(rgb: np.ndarray) -> np.ndarray:
-    """PCL packed colour (float32 view of uint32 0x00RRGGBB) -> intensity R / 255."""
-    u = np.ascontiguousarray(rgb, dtype=np.float32).view(np.uint32)
-    return ((u >> 16) & 0xFF).astype(np.float32) / 255.0
-
-
-def encode_rgb_intensity(intensity: np.ndarray) -> np.ndarray:
-    """intensity in [0, 1] -> float32 view of uint32(round(255 i)) << 16 (R channel only, G = B = 0)."""
-    r = np.round(np.clip(np.asarray(intensity, dtype=np.float64), 0, 1) * 255.0).astype(np.uint32)
-    return (r << 16).view(np.float32)
+#: PCL packed colour <-> intensity (the same functions the dataset uses)
+decode_rgb_intensity = _pcd.decode_rgb_intensity
+encode_rgb_intensity = _pcd.encode_rgb_intensity
 
 
 def read_points(path: str) -> np.ndarray:
-    """.pcd -> float32 (N, 4) [x, y, z, intensity]; intensity from ``rgb`` or ``intensity`` (else 0)."""
+    """.pcd -> float32 (N, 4) [x, y, z, intensity]; intensity from ``intensity`` (0..255 scaled) or ``rgb``."""
     try:
-        from pypcd4 import PointCloud
-        pc = PointCloud.from_path(path)
-        fields = list(pc.fields)
-        missing = [f for f in ("x", "y", "z") if f not in fields]
-        if missing:
-            raise CorruptFrameError(f"{path}: PCD lacks fields {missing} (has {fields})")
-        xyz = pc.numpy(("x", "y", "z")).astype(np.float32)
-        if "rgb" in fields:
-            inten = decode_rgb_intensity(pc.numpy(("rgb",))[:, 0])
-        elif "intensity" in fields:
-            inten = pc.numpy(("intensity",))[:, 0].astype(np.float32)
-            if inten.size and np.nanmax(inten) > 1.0:
-                inten = inten / 255.0
-        else:
-            inten = np.zeros(len(xyz), np.float32)
-    except CorruptFrameError:
-        raise
-    except Exception as exc:  # pypcd4 raises many kinds of errors on bad headers / truncated data
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        raise CorruptFrameError(f"{path}: cannot read PCD ({type(exc).__name__}: {msg})") from exc
-    pts = np.concatenate([xyz, inten[:, None]], axis=1)
+        names, cols = _pcd.read_pcd(path)
+        pts = _pcd.lidar_points(path, names, cols)
+    except (CorruptFileError, FileNotFoundError) as exc:
+        raise CorruptFrameError(str(exc)) from exc
+    if "intensity" in cols and pts.shape[0] and np.nanmax(pts[:, 3]) > 1.0:
+        pts[:, 3] /= 255.0
     bad = ~np.all(np.isfinite(pts), axis=1)
-    if bad.any():   # CARLA/OPV2V scans occasionally carry NaN rows: drop them rather than fail the frame
+    if bad.any():  # CARLA/OPV2V scans occasionally carry NaN rows: drop them rather than fail the frame
         pts = pts[~bad]
     return pts
 
 
 def points_to_pcd_bytes(points: np.ndarray) -> bytes:
     """(N, 4) [x, y, z, intensity] -> binary PCD bytes with FIELDS x y z rgb (float32)."""
-    from pypcd4 import PointCloud
-    p = np.asarray(points, dtype=np.float32).reshape(-1, 4)
-    arr = np.stack([p[:, 0], p[:, 1], p[:, 2], encode_rgb_intensity(p[:, 3])], axis=1).astype(np.float32)
-    pc = PointCloud.from_points(arr, ("x", "y", "z", "rgb"), (np.float32,) * 4)
-    buf = io.BytesIO()
-    pc.save(buf)
-    return buf.getvalue()
+    return _pcd.lidar_pcd_bytes(points, "binary")
 
 
 def write_points(path: str, points: np.ndarray) -> None:
