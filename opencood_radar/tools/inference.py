@@ -3,13 +3,15 @@
 ``eval.yaml`` holds OpenCOOD's ``ap_30, ap_50, ap_70`` (combined split), the mean ``comm_rate``, the mean
 model-only forward latency ``latency_ms`` and, per split present (S sparse, D dense, C combined), the three APs;
 each AP with its 95 % bootstrap interval over scenarios (``ap_XX_ci``, ``--bootstrap N``) and, under ``ranges``,
-per band of range (``--range_bins``).
+per band of range (``--range_bins``); ``checkpoint`` (the epoch loaded and why: ``selected.yaml`` of the run
+folder, ``--epoch`` or ``--last``) and ``provenance`` (what trained the checkpoint and what evaluated it).
+With ``--split_dir`` the record says ``split: null`` and ``split_dir: <the folder>``.
 """
 from __future__ import annotations
 
 import os
 
-from opencood_radar import train_utils
+from opencood_radar import training
 from opencood_radar.eval import protocol
 
 
@@ -19,13 +21,16 @@ def add_arguments(parser) -> None:
                         help="which split of the dataset (default: test)")
     parser.add_argument("--data_dir", default=None, help="dataset root holding <split>/ (default: from config.yaml)")
     parser.add_argument("--split_dir", default=None, help="evaluate exactly this folder of scenarios (overrides --split)")
-    parser.add_argument("--epoch", type=int, default=None, help="checkpoint to load (default: the latest)")
+    parser.add_argument("--epoch", type=int, default=None,
+                        help="checkpoint to load (default: the epoch <model_dir>/selected.yaml names, else the latest)")
+    parser.add_argument("--last", action="store_true", help="load the latest checkpoint, not the selected one")
     parser.add_argument("--wild", nargs="*", default=[], metavar="KEY=VALUE",
                         help=f"override wild_setting keys ({', '.join(protocol.WILD_KEYS)})")
     parser.add_argument("--global_sort", action="store_true", help="sort detections globally by score (OpenCOOD option)")
     parser.add_argument("--device", default=None, help="cpu | cuda (default: cuda when available)")
     parser.add_argument("--output", default=None, help="eval YAML path (default: <model_dir>/eval.yaml)")
-    parser.add_argument("--max_frames", type=int, default=None, help="evaluate only the first N frames (per split)")
+    parser.add_argument("--max_frames", type=_positive_int, default=None, metavar="N",
+                        help="evaluate only the first N >= 1 frames (per split)")
     parser.add_argument("--no_progress", action="store_true")
     # --- uncertainty and AP by range (opencood_radar.eval.bootstrap / protocol.eval_record)
     parser.add_argument("--bootstrap", type=int, default=1000, metavar="N",
@@ -34,6 +39,18 @@ def add_arguments(parser) -> None:
     parser.add_argument("--bootstrap_seed", type=int, default=0, help="seed of the bootstrap (default: %(default)s)")
     parser.add_argument("--range_bins", type=float, nargs="+", default=None, metavar="M",
                         help="edges (m) of the AP-by-range bands (default: 0 30 50 100)")
+
+
+def _positive_int(text: str) -> int:
+    import argparse
+
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1 (0 frames give no AP), got {v}")
+    return v
 
 
 def split_folder(hypes: dict, split: str, data_dir=None) -> str:
@@ -47,8 +64,25 @@ def split_folder(hypes: dict, split: str, data_dir=None) -> str:
     return path
 
 
-def load_trained(model_dir: str, device, epoch=None):
-    """(hypes, model, epoch) of a run folder, model in eval mode on ``device``."""
+def choose_epoch(model_dir: str, epoch=None, last: bool = False):
+    """(epoch or None for the latest, how it was chosen): ``--epoch``, ``--last``, ``selected.yaml``, latest."""
+    if epoch is not None:
+        return int(epoch), "--epoch"
+    if not last:
+        sel = training.selected_epoch(model_dir)
+        if sel is not None:
+            rec = training.read_selected(model_dir) or {}
+            return sel, f"selected.yaml (select_by: {rec.get('select_by')})"
+    return None, "latest"
+
+
+def load_trained(model_dir: str, device, epoch=None, last: bool = False):
+    """(hypes, model, epoch) of a run folder, model in eval mode on ``device``.
+
+    ``epoch`` None: the epoch ``selected.yaml`` names (``train_params.select_by``), else the latest; ``last``:
+    the latest. A ``config.yaml`` edited since training is warned about (the changed keys are named); weights
+    that do not fit the model raise :class:`~opencood_radar.errors.CheckpointError` saying what differs.
+    """
     from opencood_radar.config import load_hypes
     from opencood_radar.registry import create_model
 
@@ -57,13 +91,31 @@ def load_trained(model_dir: str, device, epoch=None):
         raise FileNotFoundError(f"{cfg}: not found (is --model_dir a run folder?)")
     hypes = load_hypes(cfg)
     model = create_model(hypes)
-    ep = train_utils.load_model_weights(model, model_dir, epoch, map_location="cpu")
+    ep, _ = choose_epoch(model_dir, epoch, last)
+    ep = training.load_model_weights(model, model_dir, ep, map_location="cpu", hypes=hypes)
     return hypes, model.to(device).eval(), ep
 
 
+def checkpoint_record(model_dir: str, epoch: int, how: str) -> dict:
+    """``checkpoint`` and ``provenance`` entries of eval.yaml for ``net_epoch<epoch>.pth`` of ``model_dir``."""
+    from opencood_radar.training import provenance
+
+    try:
+        ts = training.read_train_state(model_dir, epoch)
+    except training.CheckpointError:
+        ts = None
+    return {
+        "checkpoint": {"model_dir": os.path.abspath(model_dir), "file": f"net_epoch{epoch}.pth", "epoch": int(epoch),
+                       "chosen_by": how},
+        "provenance": {"training": (ts or {}).get("provenance"),
+                       "evaluation": dict(provenance.environment(), command=provenance.command_line())},
+    }
+
+
 def run(args) -> int:
-    device = train_utils.resolve_device(args.device)
-    hypes, model, ep = load_trained(args.model_dir, device, args.epoch)
+    device = training.resolve_device(args.device)
+    _, how = choose_epoch(args.model_dir, args.epoch, getattr(args, "last", False))
+    hypes, model, ep = load_trained(args.model_dir, device, args.epoch, getattr(args, "last", False))
     wild = protocol.parse_wild(args.wild)
     hypes = protocol.apply_wild(hypes, wild)
     split_dir = args.split_dir or split_folder(hypes, args.split, args.data_dir)
@@ -71,11 +123,13 @@ def run(args) -> int:
                                   global_sort=args.global_sort, max_frames=args.max_frames,
                                   range_edges=getattr(args, "range_bins", None))
     rec = protocol.eval_record(res, bootstrap=getattr(args, "bootstrap", 1000),
-                               bootstrap_seed=getattr(args, "bootstrap_seed", 0), split=args.split,
+                               bootstrap_seed=getattr(args, "bootstrap_seed", 0),
+                               split=None if args.split_dir else args.split,
                                split_dir=os.path.abspath(split_dir), epoch=ep, wild=wild,
-                               global_sort=bool(args.global_sort))
+                               global_sort=bool(args.global_sort), **checkpoint_record(args.model_dir, ep, how))
     out = args.output or os.path.join(args.model_dir, "eval.yaml")
     protocol.write_eval_yaml(out, rec)
+    # --- optional outputs after the evaluation (e.g. visualisations of the first frames) go here
     for tag, s in rec["splits"].items():
         print(f"{tag}: AP@0.3 {protocol.fmt_ap_ci(s['ap_30'], s.get('ap_30_ci'))}  "
               f"AP@0.5 {protocol.fmt_ap_ci(s['ap_50'], s.get('ap_50_ci'))}  "

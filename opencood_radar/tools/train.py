@@ -5,12 +5,14 @@ Examples::
     opencood-radar train --hypes_yaml hypes_yaml/tiny/where2comm_lra.yaml --data_dir data/opv2v_r
     opencood-radar train --hypes_yaml X.yaml --model_dir opencood_radar_logs/run_2026_...   # resume
     torchrun --nproc_per_node 2 -m opencood_radar train --hypes_yaml X.yaml --device cpu      # gloo / NCCL
+
+The engine is :mod:`opencood_radar.training` (see docs/training.md).
 """
 from __future__ import annotations
 
 import os
 
-from opencood_radar import train_utils
+from opencood_radar import training
 
 
 def add_arguments(parser) -> None:
@@ -18,12 +20,17 @@ def add_arguments(parser) -> None:
                         help="hypes YAML; optional with --model_dir (then <model_dir>/config.yaml is used)")
     parser.add_argument("--model_dir", default=None, help="resume: continue the run in this folder from its latest checkpoint")
     parser.add_argument("--data_dir", default=None, help="dataset root with train/ validate/ test/ (overrides root_dir, validate_dir, test_dir)")
-    parser.add_argument("--logs_dir", default=train_utils.DEFAULT_LOGS_DIR, help="where new run folders go (default: %(default)s)")
+    parser.add_argument("--logs_dir", default=training.DEFAULT_LOGS_DIR, help="where new run folders go (default: %(default)s)")
     parser.add_argument("--epochs", type=int, default=None, help="total epochs (overrides train_params.epoches)")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default: train_params.seed or 0)")
     parser.add_argument("--amp", action="store_true", help="mixed precision (CUDA only)")
     parser.add_argument("--device", default=None, help="cpu | cuda | cuda:K (default: cuda when available)")
-    parser.add_argument("--num_workers", type=int, default=0, help="DataLoader workers (default: 0)")
+    parser.add_argument("--num_workers", type=int, default=None,
+                        help="DataLoader workers per process (default: one less than the cores per process, at most 4; "
+                             "0 reads in the training process); workers persist across epochs")
+    parser.add_argument("--skip_bad_frames", action="store_true",
+                        help="skip frames whose files are corrupt (counted, listed in <run>/bad_frames.yaml) "
+                             "instead of stopping the run")
     parser.add_argument("--no_progress", action="store_true", help="no tqdm bars")
 
 
@@ -50,11 +57,14 @@ def run(args) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"opencood-radar train: {exc}", file=sys.stderr)
         return 2
-    hypes = train_utils.override_data_dirs(hypes, args.data_dir)
-    run_dir = train_utils.train(hypes, model_dir=args.model_dir, logs_dir=args.logs_dir, epochs=args.epochs,
-                                seed=args.seed, amp=args.amp, device=args.device, num_workers=args.num_workers,
-                                progress=not args.no_progress)
-    rank, _, _ = train_utils.dist_env()
+    if args.num_workers is not None and args.num_workers < 0:
+        print(f"opencood-radar train: --num_workers: expected >= 0, got {args.num_workers}", file=sys.stderr)
+        return 2
+    hypes = training.override_data_dirs(hypes, args.data_dir)
+    run_dir = training.train(hypes, model_dir=args.model_dir, logs_dir=args.logs_dir, epochs=args.epochs,
+                             seed=args.seed, amp=args.amp, device=args.device, num_workers=args.num_workers,
+                             progress=not args.no_progress, skip_bad_frames=args.skip_bad_frames)
+    rank, _, _ = training.dist_env()
     if rank == 0:
         print(f"run folder: {run_dir}")
     return 0

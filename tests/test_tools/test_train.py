@@ -37,7 +37,7 @@ def test_resume_restores_scheduler_state(toy_data, tmp_path):
     hypes = toy_hypes(toy_data, epochs=2)
     hypes["lr_scheduler"] = {"core_method": "step", "step_size": 1, "gamma": 0.5}
     run = tu.train(hypes, logs_dir=str(tmp_path), device="cpu", progress=False, log=lambda *_: None)
-    st = torch.load(os.path.join(run, "train_state_epoch2.pth"), weights_only=False)
+    st = torch.load(os.path.join(run, "train_state_epoch2.pth"), weights_only=True)
     assert st["optimizer"]["param_groups"][0]["lr"] == pytest.approx(0.02 * 0.25)
 
 
