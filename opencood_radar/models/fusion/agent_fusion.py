@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from .fusers import LEGACY_AGG_MODES, Fuser, build_fuser, fuser_spec_from_config, masked_agent_attention
+from .fusers import LEGACY_AGG_MODES, fuser_spec_from_config, masked_agent_attention
 
 
 def scaled_dot_product_agent_attention(x: torch.Tensor) -> torch.Tensor:
@@ -39,10 +39,19 @@ class MaxFusion(nn.Module):
         return x.max(dim=0)[0]
 
 
-def build_agg_operator(cfg: dict, where: str = "fusion_args.agg_operator", in_channels: int = 0) -> Fuser:
-    """Old schema ``{mode: ATTEN|MAX, feature_dim}`` -> the registered fuser (``where2comm`` / ``fcooper``)."""
-    name, args = fuser_spec_from_config({"agg_operator": cfg}, where.rsplit(".", 1)[0] if "." in where else where)
-    return build_fuser(name, args, in_channels or int((cfg or {}).get("feature_dim") or 1))
+#: the single-sample modules of the old ``agg_operator.mode`` values (kept for callers of build_agg_operator)
+SINGLE_SAMPLE_OPERATORS = {"ATTEN": AttentionFusion, "MAX": MaxFusion}
+
+
+def build_agg_operator(cfg: dict, where: str = "fusion_args.agg_operator") -> nn.Module:
+    """Old schema ``{mode: ATTEN|MAX, feature_dim}`` -> a single-sample module (L, C, H, W) -> (C, H, W).
+
+    New code selects a registered fuser instead (``fusion_args.fuser``; ATTEN = ``where2comm``, MAX =
+    ``fcooper``), see :mod:`.fusers`.
+    """
+    parent = where.rsplit(".", 1)[0] if "." in where else where
+    fuser_spec_from_config({"agg_operator": cfg}, parent)  # validates, lists the known modes
+    return SINGLE_SAMPLE_OPERATORS[dict(cfg)["mode"]]()
 
 
 __all__ = ["AttentionFusion", "MaxFusion", "build_agg_operator", "scaled_dot_product_agent_attention", "LEGACY_AGG_MODES"]
