@@ -2,7 +2,8 @@
 
 Layout is walked generically (``split/scenario/cav`` or any depth): in every folder a *frame* is a
 timestamp ``<ts>`` (digits) that has a ``<ts>.pcd`` or ``<ts>.yaml``; its files are all names starting
-with ``<ts>.`` or ``<ts>_``. Of these, ``<ts>.pcd`` (LiDAR) and ``<ts>_camera{i}.png`` are degraded;
+with ``<ts>.`` or ``<ts>_``. Of these, the LiDAR (``<ts>.pcd``, or Adver-City's ``<ts>_lidar.ply``, written
+back in its own format) and ``<ts>_camera{i}.png`` are degraded;
 everything else (YAML, radar ``.npy``, depth maps) is hard-linked (copied when linking fails or
 ``link=False``), so radar stays byte-identical (paper §4.1). Files that belong to no frame (e.g.
 ``data_protocol.yaml``) are linked / copied as well.
@@ -56,6 +57,56 @@ CAMERA_WEATHER = ("on", "off")
 CAMERA_ROUTES = ("depth_map", "scalar_depth", "lidar_projection", "streaks_only", "off")
 _TS_RE = re.compile(r"^(\d+)(\.|_)")
 _CAM_RE = re.compile(r"^(\d+)_camera(\d+)\.png$")
+#: LiDAR file of a frame, in the dataset's order of preference: OPV2V ``.pcd``, Adver-City ``_lidar.ply``
+LIDAR_NAMES = ("{ts}.pcd", "{ts}_lidar.ply", "{ts}.ply", "{ts}_lidar.pcd")
+
+
+def lidar_name(frame: "Frame") -> Optional[str]:
+    """The frame's LiDAR file name (first of :data:`LIDAR_NAMES` present), or None."""
+    for pat in LIDAR_NAMES:
+        name = pat.format(ts=frame.ts)
+        if name in frame.files:
+            return name
+    return None
+
+
+def _read_lidar(path: str) -> np.ndarray:
+    """(N, 4) x y z intensity of a ``.pcd`` or ``.ply`` LiDAR file, NaN rows dropped."""
+    if path.endswith(".ply"):
+        from opencood_radar.data.ply import read_lidar_ply
+        pts = read_lidar_ply(path)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if pts.size and float(pts[:, 3].max()) > 1.0:      # 8-bit intensities: LISA wants reflectivity in [0, 1]
+            pts[:, 3] /= 255.0
+        return pts
+    from .pcd import read_points
+    return read_points(path)
+
+
+def _ply_intensity(path: str) -> Tuple[str, float]:
+    """(intensity property name, scale) of a source PLY: its own name (CARLA's ``I`` ...) and 255 when its
+    values exceed 1 (8-bit units), so that the output keeps the source's convention."""
+    try:
+        from opencood_radar.data.ply import INTENSITY_NAMES, read_ply
+        names, cols = read_ply(path)
+        name = next((n for n in INTENSITY_NAMES if n in names), None)
+        if name is None:
+            return "intensity", 1.0
+        v = np.asarray(cols[name], np.float64)
+        v = v[np.isfinite(v)]
+        return name, (255.0 if v.size and v.max() > 1.0 else 1.0)
+    except Exception:
+        return "intensity", 1.0
+
+
+def ply_bytes(points: np.ndarray, intensity_name: str = "intensity", intensity_scale: float = 1.0) -> bytes:
+    """(N, 4) -> binary little-endian PLY with float properties x y z <intensity_name> (intensity times
+    ``intensity_scale``, 255 for a source stored in 8-bit units)."""
+    p = np.array(np.asarray(points, dtype="<f4").reshape(-1, 4), dtype="<f4")
+    p[:, 3] *= intensity_scale
+    head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(p)}\nproperty float x\nproperty float y\n"
+            f"property float z\nproperty float {intensity_name}\nend_header\n").encode("ascii")
+    return head + p.tobytes()
 
 
 from opencood_radar.errors import ConvertError  # noqa: F401  (re-exported: old import path)
@@ -285,7 +336,7 @@ def camera_depth_for(job: dict, src_dir: str, frame: Frame, cam: int, shape, lid
     pts = lidar_points()
     why = []
     if pts is None:
-        why.append(f"no {frame.ts}.pcd")
+        why.append(f"no LiDAR file ({', '.join(n.format(ts=frame.ts) for n in LIDAR_NAMES)})")
     if not os.path.isfile(ypath):
         why.append(f"no {frame.ts}.yaml")
     if not why:
@@ -302,7 +353,7 @@ def camera_depth_for(job: dict, src_dir: str, frame: Frame, cam: int, shape, lid
 def convert_frame(job: dict) -> dict:
     """Convert one frame (runs in a worker). Returns dict(key, status 'done'|'failed', message, stats)."""
     from . import augment_camera, augment_lidar
-    from .pcd import points_to_pcd_bytes, read_points
+    from .pcd import points_to_pcd_bytes
 
     frame: Frame = job["frame"]
     src_dir = os.path.join(job["src"], frame.rel_dir)
@@ -318,10 +369,11 @@ def convert_frame(job: dict) -> dict:
     routes: Dict[str, int] = {}
     lidar_cache: Dict[str, object] = {}
 
+    lname = lidar_name(frame)
+
     def clear_lidar():
         if "pts" not in lidar_cache:
-            path = os.path.join(src_dir, f"{frame.ts}.pcd")
-            lidar_cache["pts"] = read_points(path) if f"{frame.ts}.pcd" in frame.files else None
+            lidar_cache["pts"] = _read_lidar(os.path.join(src_dir, lname)) if lname else None
         return lidar_cache["pts"]
 
     _remove_stale_temporaries(dst_dir, frame.files)
@@ -329,10 +381,10 @@ def convert_frame(job: dict) -> dict:
         for name in frame.files:
             sp, dp = os.path.join(src_dir, name), os.path.join(dst_dir, name)
             cam = _CAM_RE.match(name)
-            if degrade and name == f"{frame.ts}.pcd":
+            if degrade and name == lname:
                 pts = clear_lidar()
                 out, labels = augment_lidar(pts, cfg["condition"], seed=[seed, 0], params=job["lidar_params"], **opts)
-                data = points_to_pcd_bytes(out)
+                data = ply_bytes(out, *_ply_intensity(sp)) if name.endswith(".ply") else points_to_pcd_bytes(out)
                 written.append(dp)
                 atomic_write_bytes(dp, data)
                 _publish(dp)
