@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import copy
+import difflib
 import math
 import os
 import re
@@ -217,16 +218,84 @@ class _Checker:
         return v
 
 
+#: Every top-level key a hypes file may have, with what it is. OpenCOOD's own keys and those of the official
+#: Where2comm / BM2CP files stay valid (so their YAMLs load); ours add modality, radar, camera, truckscenes,
+#: radar_preprocess and classes. User keys go under ``extras:`` (any content, never read by the pipeline).
+TOP_LEVEL_KEYS = {
+    "name": "run name", "root_dir": "training split", "validate_dir": "validation split", "test_dir": "test split",
+    "data_dir": "dataset root (DAIR-V2X files of Where2comm / BM2CP)", "yaml_parser": "parser hook name",
+    "train_params": "batch size, epochs, max_cav", "fusion": "dataset class and its args",
+    "preprocess": "voxeliser", "data_augment": "augmentation list", "postprocess": "anchors and targets",
+    "model": "detector", "loss": "loss", "optimizer": "optimizer", "lr_scheduler": "learning-rate schedule",
+    "wild_setting": "pose noise and latency", "comm_range": "communication range (OpenCOOD top-level form)",
+    "noise_setting": "pose noise block of Where2comm's DAIR-V2X files",
+    "device": "BM2CP's YAML-anchor variable", "train": "BM2CP's YAML-anchor variable",
+    "modality": "which sensors are read", "radar": "radar reading", "camera": "camera settings",
+    "radar_preprocess": "a separate radar voxeliser", "truckscenes": "MAN TruckScenes settings",
+    "classes": "object classes to detect", "extras": "your own keys (not read by the pipeline)",
+}
+#: Keys that hold a boolean wherever they appear; a string such as "false" there is an error (it would read as True).
+BOOLEAN_KEYS = frozenset({
+    "lidar", "radar", "camera",  # under modality
+    "proj_first", "cur_ego_pose_flag", "clip_pc", "history_compensation", "async", "loc_err", "add_noise",
+    "use_norm", "with_distance", "use_absolute_xyz", "use_velocity_mlp", "use_time_lag", "multi_scale",
+})
+
+
+def _did_you_mean(key: str, known) -> str:
+    close = difflib.get_close_matches(str(key), sorted(known), n=1, cutoff=0.6)
+    return f"did you mean {close[0]!r}? " if close else ""
+
+
+def validate_top_level(hypes: dict, source: str = "<hypes>", extra_keys=()) -> None:
+    """Unknown top-level keys are errors (with a did-you-mean); ``extras:`` must be a mapping.
+
+    ``extra_keys`` lets a caller allow more names. Keys starting with ``__`` are private (``__file__``).
+    """
+    known = set(TOP_LEVEL_KEYS) | set(extra_keys)
+    for key in hypes:
+        if isinstance(key, str) and key.startswith("__"):
+            continue
+        if key not in known:
+            raise ConfigError(
+                f"{source}: {key}: unknown top-level key; {_did_you_mean(key, known)}known keys: "
+                f"{', '.join(sorted(known))} (put your own keys under `extras:`)")
+    if "extras" in hypes and not isinstance(hypes["extras"], dict):
+        raise ConfigError(f"{source}: extras: expected a mapping of your own keys, got {_describe(hypes['extras'])}")
+
+
+def validate_booleans(node: Any, source: str = "<hypes>", path: str = "") -> None:
+    """Every key of :data:`BOOLEAN_KEYS` holds true / false, and no value anywhere is the *string* "true" /
+    "false" (quoted in the YAML: Python reads any non-empty string as True). ``extras`` is not checked."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            if not path and k == "extras":
+                continue
+            p = f"{path}.{k}" if path else str(k)
+            if k in BOOLEAN_KEYS and v is not None and not isinstance(v, (bool, dict)):
+                hint = " (write it without quotes)" if isinstance(v, str) else ""
+                raise ConfigError(f"{source}: {p}: expected a boolean true / false{hint}, got {_describe(v)}")
+            if isinstance(v, str) and v.strip().lower() in ("true", "false"):
+                raise ConfigError(f"{source}: {p}: expected a boolean true / false (write it without quotes), "
+                                  f"got the string {v!r}")
+            validate_booleans(v, source, p)
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            validate_booleans(v, source, f"{path}[{i}]")
+
+
 def validate_hypes(hypes: dict, source: str = "<hypes>") -> None:
     """Check the sections shared by every pipeline; raise :class:`ConfigError` on the first problem.
 
-    Checked: ``name``; ``train_params`` (batch_size, epoches, eval_freq, save_freq, max_cav);
+    Checked: the top-level keys (:func:`validate_top_level`) and booleans (:func:`validate_booleans`); ``name``; ``train_params`` (batch_size, epoches, eval_freq, save_freq, max_cav);
     ``fusion.core_method``; ``preprocess`` (core_method, args.voxel_size (3 positive numbers),
     max_points_per_voxel, max_voxel_train, max_voxel_test, cav_lidar_range (6 numbers) and the grid
     being a whole number of voxels); ``postprocess`` (core_method, anchor_args, target_args, order,
     max_num, nms_thresh); ``model``, ``loss``, ``optimizer`` (core_method, lr). Sections owned by
     one part (``model.args``, ``radar``, ``modality``) are validated by that part's constructor.
     """
+    validate_top_level(hypes, source)
+    validate_booleans(hypes, source)
     c = _Checker(hypes, source)
     c.string("name")
     c.section("train_params")

@@ -93,3 +93,80 @@ def test_parse_hypes_does_not_mutate_input():
     out = parse_hypes(h, "mem")
     assert "grid_size" not in h["model"]["args"]["lidar"]["point_pillar_scatter"]
     assert out["model"]["args"]["lidar"]["point_pillar_scatter"]["grid_size"] == [700, 200, 2]
+
+
+# -- top level and booleans ---------------------------------------------------------------------
+from opencood_radar.config import TOP_LEVEL_KEYS, read_yaml, validate_booleans, validate_top_level  # noqa: E402
+from opencood_radar.hypes import hypes_groups, shipped_hypes  # noqa: E402
+
+
+@pytest.mark.parametrize("typo, meant", [("modalty", "modality"), ("wild_settings", "wild_setting"),
+                                         ("lr_schedular", "lr_scheduler"), ("postprocesss", "postprocess")])
+def test_top_level_typo_names_key_and_suggests(tmp_path, typo, meant):
+    h = copy.deepcopy(BASE)
+    h[typo] = {"x": 1}
+    path = write(tmp_path, h)
+    with pytest.raises(ConfigError) as exc:
+        load_hypes(path)
+    msg = str(exc.value)
+    assert msg.startswith(f"{path}: {typo}: unknown top-level key; did you mean {meant!r}?"), msg
+    assert "extras" in msg
+
+
+def test_top_level_unknown_without_close_match_lists_known():
+    with pytest.raises(ConfigError, match=r"zzz: unknown top-level key; known keys: .*train_params"):
+        validate_top_level({"zzz": 1}, "mem")
+
+
+def test_extras_and_private_keys_allowed():
+    validate_top_level({"extras": {"anything": "false", "n": 3}, "__file__": "x", "name": "a"}, "mem")
+    validate_booleans({"extras": {"flag": "false"}}, "mem")  # user keys are not ours to judge
+    with pytest.raises(ConfigError, match="extras: expected a mapping"):
+        validate_top_level({"extras": [1, 2]}, "mem")
+    validate_top_level({"mine": 1}, "mem", extra_keys=("mine",))
+
+
+@pytest.mark.parametrize("path, value", [
+    ("modality.radar", "false"), ("fusion.args.proj_first", "false"), ("modality.lidar", "True"),
+    ("fusion.args.proj_first", 0), ("model.args.lidar.pillar_vfe.use_norm", "yes"),
+])
+def test_booleans_must_be_booleans(tmp_path, path, value):
+    h = copy.deepcopy(BASE)
+    h["modality"] = {"lidar": True, "radar": True, "camera": False}
+    node = h
+    *head, last = path.split(".")
+    for k in head:
+        node = node.setdefault(k, {})
+    node[last] = value
+    p = write(tmp_path, h)
+    with pytest.raises(ConfigError) as exc:
+        load_hypes(p)
+    assert f"{p}: {path}: expected a boolean true / false" in str(exc.value)
+
+
+def test_quoted_true_false_anywhere_is_an_error():
+    with pytest.raises(ConfigError, match=r"wild_setting.custom: .*got the string 'False'"):
+        validate_booleans({"wild_setting": {"custom": "False"}}, "mem")
+    validate_booleans({"camera": {"depth_source": "lidar"}, "modality": {"radar": False}}, "mem")
+
+
+def test_every_shipped_yaml_still_loads():
+    n = 0
+    for group in hypes_groups():
+        for path in shipped_hypes(group).values():
+            load_hypes(path)
+            n += 1
+    assert n >= 22
+
+
+def test_official_style_top_level_keys_are_known():
+    """OpenCOOD / Where2comm / BM2CP top-level keys (our fixtures of their structure) stay valid."""
+    import os
+    fx = os.path.join(os.path.dirname(__file__), "..", "test_tools", "fixtures")
+    for f in sorted(os.listdir(fx)):
+        if f.endswith(".yaml"):
+            validate_top_level(read_yaml(os.path.join(fx, f)), f)
+    for k in ("name", "root_dir", "validate_dir", "test_dir", "yaml_parser", "train_params", "fusion",
+              "preprocess", "data_augment", "postprocess", "model", "loss", "optimizer", "lr_scheduler",
+              "wild_setting", "comm_range", "noise_setting", "data_dir", "device", "train"):
+        assert k in TOP_LEVEL_KEYS
