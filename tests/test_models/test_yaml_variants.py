@@ -10,6 +10,15 @@ from opencood_radar.config import load_hypes
 ROOT = os.path.join(os.path.dirname(__file__), "..", "..", "hypes_yaml")
 GEOS = ["opv2v_r", "tiny"]
 FAMILIES = {"where2comm": ["l", "lr", "lra"], "bm2cp": ["lc", "rc", "rca"]}
+#: the Where2comm ablation ladder (docs/reproduce.md, "Ablation ladder"): each row adds one named component
+W2C_LADDER = [("lr", None), ("lr_a", "A"), ("lr_vel_a", "Vel"), ("lra", "Temp")]
+#: what each named component switches (the same keys on OPV2V-R and TruckScenes)
+W2C_COMPONENT_KEYS = {
+    "Vel": {"model.args.radar_pillar.pillar_vfe.use_velocity", "model.args.radar_pillar.pillar_vfe.use_velocity_mlp"},
+    "Temp": {"radar.history_frames", "model.args.radar_pillar.pillar_vfe.use_time_lag"},
+}
+#: Table 4 baselines built on the Where2comm files: fuser, single scale, every cell sent
+W2C_BASELINES = {"attfuse": "att_fuse", "fcooper": "fcooper", "s_adafusion": "s_adafusion"}
 TOP_KEYS = {"name", "root_dir", "validate_dir", "test_dir", "yaml_parser", "train_params", "fusion", "modality",
             "radar", "camera", "preprocess", "data_augment", "postprocess", "model", "loss", "optimizer",
             "lr_scheduler", "wild_setting"}
@@ -46,10 +55,41 @@ def test_where2comm_family_differs_only_in_variant_keys(geo):
     l, lr, lra = (raw(geo, "where2comm", v) for v in FAMILIES["where2comm"])
     radar_keys = _under(leaves(lr), "model.args.radar_pillar") | _under(leaves(lr), "model.args.doppler_mask")
     assert radar_keys and differing(l, lr) == {"name", "modality.radar"} | radar_keys
-    att = _under(leaves(lra), "model.args.attention")
-    # the A variant is the paper's full model (Table 5): attention + Vel (Eq. 5 MLP) + Temp (history, Eq. 2)
-    full = {"radar.history_frames", "model.args.radar_pillar.pillar_vfe.use_velocity_mlp"}
-    assert att and differing(lr, lra) == {"name"} | att | full
+    assert differing(lr, lra) - {"name"} == (_under(leaves(lra), "model.args.attention")
+                                             | W2C_COMPONENT_KEYS["Vel"] | W2C_COMPONENT_KEYS["Temp"])
+
+
+@pytest.mark.parametrize("geo", GEOS)
+def test_where2comm_ablation_ladder_adds_one_component_per_row(geo):
+    rows = [(v, comp, raw(geo, "where2comm", v)) for v, comp in W2C_LADDER]
+    for (_, _, above), (var, comp, here) in zip(rows, rows[1:]):
+        diff = differing(above, here) - {"name"}
+        want = _under(leaves(here), "model.args.attention") if comp == "A" else W2C_COMPONENT_KEYS[comp]
+        assert want and diff == want, (geo, var, comp, sorted(diff))
+    # Vel off really means no velocity channel (not only no MLP); Temp on adds the history and dt channel
+    lr_vfe = rows[0][2]["model"]["args"]["radar_pillar"]["pillar_vfe"]
+    assert lr_vfe["use_velocity"] is False and lr_vfe["use_velocity_mlp"] is False
+    full = rows[-1][2]
+    assert full["radar"]["history_frames"] > 0 and full["model"]["args"]["radar_pillar"]["pillar_vfe"]["use_time_lag"] is True
+
+
+@pytest.mark.parametrize("geo", GEOS)
+@pytest.mark.parametrize("base", ["l", "lr"])
+@pytest.mark.parametrize("label", sorted(W2C_BASELINES))
+def test_table4_baselines_differ_from_where2comm_only_in_the_fusion(geo, base, label):
+    ref, bl = raw(geo, "where2comm", base), raw(geo, "where2comm", f"{base}_{label}")
+    diff = differing(ref, bl) - {"name"}
+    assert diff == ({"model.args.fusion_args.fuser.core_method", "model.args.fusion_args.multi_scale",
+                     "model.args.fusion_args.downsample_rate", "model.args.fusion_args.communication"}
+                    | _under(leaves(ref), "model.args.fusion_args.communication"))
+    assert bl["model"]["args"]["fusion_args"]["fuser"]["core_method"] == W2C_BASELINES[label]
+    assert bl["model"]["args"]["fusion_args"]["communication"] is None
+
+
+@pytest.mark.parametrize("var", ["l", "lr", "lra"])
+def test_paper_scale_where2comm_uses_the_resnet_backbone(var):
+    bb = raw("opv2v_r", "where2comm", var)["model"]["args"]["base_bev_backbone"]
+    assert bb["resnet"] is True and bb["layer_nums"] == [3, 4, 5]
 
 
 @pytest.mark.parametrize("geo", GEOS)
@@ -68,7 +108,9 @@ def test_bm2cp_family_differs_only_in_variant_keys(geo):
 
 
 @pytest.mark.parametrize("geo", GEOS)
-@pytest.mark.parametrize("name", [f"{f}_{v}" for f, vs in FAMILIES.items() for v in vs])
+@pytest.mark.parametrize("name", [f"{f}_{v}" for f, vs in FAMILIES.items() for v in vs]
+                         + [f"where2comm_{v}" for v, _ in W2C_LADDER[1:3]]
+                         + [f"where2comm_{b}_{lab}" for b in ("l", "lr") for lab in W2C_BASELINES])
 def test_complete_schema_loads_and_parses(geo, name):
     path = os.path.join(ROOT, geo, f"{name}.yaml")
     with open(path) as f:

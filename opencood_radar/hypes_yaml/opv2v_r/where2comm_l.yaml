@@ -1,6 +1,6 @@
 # Where2comm (LiDAR only)
 # paper geometry (§4.1): range [-140, 140] x [-40, 40] x [-4, 4] m, voxel 0.4 x 0.4 x 4 m (nz = 2). Complete OpenCOOD-schema file (no inheritance); variants of the family differ only in the keys
-# their variant changes (tests/models/test_yaml_variants.py).
+# their variant changes (tests/test_models/test_yaml_variants.py).
 name: opv2v_r_where2comm_l
 root_dir: data/OPV2V-R/train
 validate_dir: data/OPV2V-R/validate
@@ -87,7 +87,8 @@ model:
         num_features: 64
         grid_size: null   # filled by load_radar_point_pillar_params (nx, ny, nz)
     base_bev_backbone:
-      layer_nums: [3, 5, 8]
+      resnet: true   # Where2comm's ResNet BEV backbone (BasicBlock stages)
+      layer_nums: [3, 4, 5]   # Where2comm's official ResNet configs
       layer_strides: [2, 2, 2]
       num_filters: [64, 128, 256]
       upsample_strides: [1, 2, 4]
@@ -103,9 +104,9 @@ model:
       downsample_rate: 1
       in_channels: *out_channels
       multi_scale: true
-      agg_operator:
-        mode: ATTEN
-        feature_dim: *out_channels
+      fuser:   # a registered fuser (opencood_radar.registry.FUSERS; docs/extending.md)
+        core_method: where2comm
+        args: {}
       communication:
         thre: 0.01
         gaussian_smooth:

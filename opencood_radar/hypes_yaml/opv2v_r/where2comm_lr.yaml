@@ -1,6 +1,6 @@
 # Where2comm-LR (LiDAR + radar)
 # paper geometry (§4.1): range [-140, 140] x [-40, 40] x [-4, 4] m, voxel 0.4 x 0.4 x 4 m (nz = 2). Complete OpenCOOD-schema file (no inheritance); variants of the family differ only in the keys
-# their variant changes (tests/models/test_yaml_variants.py).
+# their variant changes (tests/test_models/test_yaml_variants.py).
 name: opv2v_r_where2comm_lr
 root_dir: data/OPV2V-R/train
 validate_dir: data/OPV2V-R/validate
@@ -91,7 +91,8 @@ model:
         use_norm: true
         num_filters: [64]
         velocity_scale: 10.0
-        use_velocity_mlp: false   # Vel off: the plain R variant has neither Vel nor Temp (paper Table 5)
+        use_velocity: false   # Vel off: no velocity channel in the PFN input (docs/reproduce.md, Ablation ladder)
+        use_velocity_mlp: false   # Vel off: no Eq. (5) MLP either
         velocity_hidden_dim: 16
         velocity_embed_dim: 16
         use_time_lag: false
@@ -105,7 +106,8 @@ model:
       reduce: max
       dilation: 3
     base_bev_backbone:
-      layer_nums: [3, 5, 8]
+      resnet: true   # Where2comm's ResNet BEV backbone (BasicBlock stages)
+      layer_nums: [3, 4, 5]   # Where2comm's official ResNet configs
       layer_strides: [2, 2, 2]
       num_filters: [64, 128, 256]
       upsample_strides: [1, 2, 4]
@@ -121,9 +123,9 @@ model:
       downsample_rate: 1
       in_channels: *out_channels
       multi_scale: true
-      agg_operator:
-        mode: ATTEN
-        feature_dim: *out_channels
+      fuser:   # a registered fuser (opencood_radar.registry.FUSERS; docs/extending.md)
+        core_method: where2comm
+        args: {}
       communication:
         thre: 0.01
         gaussian_smooth:

@@ -1,6 +1,6 @@
 # Where2comm-LRA (LiDAR + radar + Doppler-guided attention)
 # paper geometry (§4.1): range [-140, 140] x [-40, 40] x [-4, 4] m, voxel 0.4 x 0.4 x 4 m (nz = 2). Complete OpenCOOD-schema file (no inheritance); variants of the family differ only in the keys
-# their variant changes (tests/models/test_yaml_variants.py).
+# their variant changes (tests/test_models/test_yaml_variants.py).
 name: opv2v_r_where2comm_lra
 root_dir: data/OPV2V-R/train
 validate_dir: data/OPV2V-R/validate
@@ -91,10 +91,11 @@ model:
         use_norm: true
         num_filters: [64]
         velocity_scale: 10.0
-        use_velocity_mlp: true   # Vel: velocity MLP of Eq. (5) (full model, paper Table 5)
+        use_velocity: true   # Vel: velocity channels in the PFN input ...
+        use_velocity_mlp: true   # ... encoded by the velocity MLP of Eq. (5)
         velocity_hidden_dim: 16
         velocity_embed_dim: 16
-        use_time_lag: false
+        use_time_lag: true   # Temp: the time-lag channel dt of the aggregated history points
       point_pillar_scatter:
         num_features: 64
         grid_size: null   # filled by load_radar_point_pillar_params (nx, ny, nz)
@@ -115,7 +116,8 @@ model:
         norm: bn
         init_gamma: 0.0
     base_bev_backbone:
-      layer_nums: [3, 5, 8]
+      resnet: true   # Where2comm's ResNet BEV backbone (BasicBlock stages)
+      layer_nums: [3, 4, 5]   # Where2comm's official ResNet configs
       layer_strides: [2, 2, 2]
       num_filters: [64, 128, 256]
       upsample_strides: [1, 2, 4]
@@ -131,9 +133,9 @@ model:
       downsample_rate: 1
       in_channels: *out_channels
       multi_scale: true
-      agg_operator:
-        mode: ATTEN
-        feature_dim: *out_channels
+      fuser:   # a registered fuser (opencood_radar.registry.FUSERS; docs/extending.md)
+        core_method: where2comm
+        args: {}
       communication:
         thre: 0.01
         gaussian_smooth:

@@ -1,6 +1,6 @@
 # Where2comm-LR (LiDAR + radar)
 # tiny CPU geometry: range [-32, 32] x [-16, 16] x [-4, 4] m, voxel 0.8 x 0.8 x 4 m (nz = 2), small channels. Complete OpenCOOD-schema file (no inheritance); variants of the family differ only in the keys
-# their variant changes (tests/models/test_yaml_variants.py).
+# their variant changes (tests/test_models/test_yaml_variants.py).
 name: tiny_where2comm_lr
 root_dir: data/tiny_opv2v_r/train
 validate_dir: data/tiny_opv2v_r/validate
@@ -91,7 +91,8 @@ model:
         use_norm: true
         num_filters: [16]
         velocity_scale: 10.0
-        use_velocity_mlp: false   # Vel off: the plain R variant has neither Vel nor Temp (paper Table 5)
+        use_velocity: false   # Vel off: no velocity channel in the PFN input (docs/reproduce.md, Ablation ladder)
+        use_velocity_mlp: false   # Vel off: no Eq. (5) MLP either
         velocity_hidden_dim: 8
         velocity_embed_dim: 8
         use_time_lag: false
@@ -105,6 +106,7 @@ model:
       reduce: max
       dilation: 3
     base_bev_backbone:
+      resnet: true   # Where2comm's ResNet BEV backbone (BasicBlock stages)
       layer_nums: [1, 1, 1]
       layer_strides: [2, 2, 2]
       num_filters: [16, 32, 64]
@@ -121,9 +123,9 @@ model:
       downsample_rate: 1
       in_channels: *out_channels
       multi_scale: true
-      agg_operator:
-        mode: ATTEN
-        feature_dim: *out_channels
+      fuser:   # a registered fuser (opencood_radar.registry.FUSERS; docs/extending.md)
+        core_method: where2comm
+        args: {}
       communication:
         thre: 0.01
         gaussian_smooth:

@@ -1,6 +1,6 @@
 # Where2comm-LRA (LiDAR + radar + Doppler-guided attention)
 # tiny CPU geometry: range [-32, 32] x [-16, 16] x [-4, 4] m, voxel 0.8 x 0.8 x 4 m (nz = 2), small channels. Complete OpenCOOD-schema file (no inheritance); variants of the family differ only in the keys
-# their variant changes (tests/models/test_yaml_variants.py).
+# their variant changes (tests/test_models/test_yaml_variants.py).
 name: tiny_where2comm_lra
 root_dir: data/tiny_opv2v_r/train
 validate_dir: data/tiny_opv2v_r/validate
@@ -91,10 +91,11 @@ model:
         use_norm: true
         num_filters: [16]
         velocity_scale: 10.0
-        use_velocity_mlp: true   # Vel: velocity MLP of Eq. (5) (full model, paper Table 5)
+        use_velocity: true   # Vel: velocity channels in the PFN input ...
+        use_velocity_mlp: true   # ... encoded by the velocity MLP of Eq. (5)
         velocity_hidden_dim: 8
         velocity_embed_dim: 8
-        use_time_lag: false
+        use_time_lag: true   # Temp: the time-lag channel dt of the aggregated history points
       point_pillar_scatter:
         num_features: 16
         grid_size: null   # filled by load_radar_point_pillar_params (nx, ny, nz)
@@ -115,6 +116,7 @@ model:
         norm: bn
         init_gamma: 0.0
     base_bev_backbone:
+      resnet: true   # Where2comm's ResNet BEV backbone (BasicBlock stages)
       layer_nums: [1, 1, 1]
       layer_strides: [2, 2, 2]
       num_filters: [16, 32, 64]
@@ -131,9 +133,9 @@ model:
       downsample_rate: 1
       in_channels: *out_channels
       multi_scale: true
-      agg_operator:
-        mode: ATTEN
-        feature_dim: *out_channels
+      fuser:   # a registered fuser (opencood_radar.registry.FUSERS; docs/extending.md)
+        core_method: where2comm
+        args: {}
       communication:
         thre: 0.01
         gaussian_smooth:
