@@ -28,6 +28,9 @@ from opencood_radar.eval import ap as _ap
 DEFAULT_N = 1000
 DEFAULT_SEED = 0
 DEFAULT_LEVEL = 0.95
+# fewer scenarios than this: the interval is computed but not shown, and no claim verdict is drawn from it
+# (two scenarios allow three distinct resamples; a percentile interval of those says nothing)
+MIN_SCENARIOS = 3
 
 ScenarioStats = Mapping[str, dict]
 

@@ -83,8 +83,13 @@ def result_from_interval(spec: ClaimSpec, measured: str, b: Optional[Dict[str, f
     if b is None:
         return ClaimResult(spec.key, spec.text, measured, None, None, None, spec.direction, spec.margin, spec.unit,
                            NOT_RUN)
+    v = verdict(b.get("lo"), b.get("hi"), spec.direction, spec.margin)
+    ns = b.get("n_scenarios")
+    if ns is not None and ns < B.MIN_SCENARIOS:
+        v = INCONCLUSIVE  # too few scenarios for an interval
+        measured += f" ({ns} scenario{'s' if ns != 1 else ''}: too few)"
     return ClaimResult(spec.key, spec.text, measured, b.get("value"), b.get("lo"), b.get("hi"), spec.direction,
-                       spec.margin, spec.unit, verdict(b.get("lo"), b.get("hi"), spec.direction, spec.margin))
+                       spec.margin, spec.unit, v)
 
 
 LIDAR_FOG = ClaimSpec("lidar_fog", "LiDAR-only AP falls in fog", "<", 0.0, "%")
@@ -170,7 +175,12 @@ def claims_table(results: Sequence[ClaimResult], note: str = ""):
     """The claims as a :class:`opencood_radar.eval.protocol.Table` (Markdown / CSV)."""
     from opencood_radar.eval.protocol import Table
 
-    return Table("Claims of the paper, checked on this run", HEADER, [r.cells() for r in results],
-                 note or "verdict from the 95 % bootstrap interval of the effect (scenarios resampled, paired; "
-                         "seeds resampled when several): holds = interval wholly on the claimed side of the margin, "
-                         "fails = wholly on the other side, inconclusive = it contains the margin")
+    ran = [r for r in results if r.verdict != NOT_RUN]
+    skipped = [r for r in results if r.verdict == NOT_RUN]
+    txt = note or ("verdict from the 95 % bootstrap interval of the effect (scenarios resampled, paired; seeds "
+                   "resampled when several): holds = interval wholly on the claimed side of the margin, fails = "
+                   "wholly on the other side, inconclusive = it contains the margin (or fewer than "
+                   f"{B.MIN_SCENARIOS} scenarios)")
+    if skipped:
+        txt += "; not checkable in this run (variant or set not run): " + ", ".join(r.key for r in skipped)
+    return Table("Claims of the paper, checked on this run", HEADER, [r.cells() for r in ran], txt)

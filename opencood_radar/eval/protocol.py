@@ -524,9 +524,14 @@ def fmt_cell(v) -> str:
     :func:`opencood_radar.eval.bootstrap.bootstrap_ap` returns) as ``AP [lo, hi]``, with ``+- std`` of the
     per-seed APs when several seeds were pooled (``AP +- std [lo, hi]``)."""
     if isinstance(v, dict):
+        from opencood_radar.eval.bootstrap import MIN_SCENARIOS
+
         val = v.get("value")
         if val is None or not np.isfinite(val):
             return "n/a"
+        ns = v.get("n_scenarios")
+        if ns is not None and ns < MIN_SCENARIOS and v.get("n", 0):
+            return f"{fmt_ap(val)} [{ns} scenario{'s' if ns != 1 else ''}: no interval]"
         txt = fmt_ap_ci(val, (v.get("lo"), v.get("hi")))
         if v.get("std") is not None and int(v.get("n_seeds", 1) or 1) > 1:
             head, _, tail = txt.partition(" [")
@@ -599,6 +604,19 @@ def table3(results: Dict[str, Dict[str, Dict[str, float]]], variants: Sequence[s
         rows.append(row)
     return Table("Table 3: zero-shot AP@0.5 on the Adver-City-R-like sets (S / D)",
                  ["Weather"] + [f"{label(v)} S/D" for v in variants], rows, note)
+
+
+def table_ranges(results: Dict[str, Dict[str, Dict[str, Any]]], variants: Sequence[str], weathers: Sequence[str],
+                 bands: Sequence[str], note: str = "") -> Table:
+    """Zero-shot AP@0.5 by range: ``results[variant][weather][band]`` (combined split; detections and GT both
+    restricted to the band of BEV centre distance from the ego, matched within it)."""
+    rows = []
+    for v in variants:
+        for w in weathers:
+            cells = results.get(v, {}).get(w, {})
+            rows.append([label(v), WEATHER_LABELS.get(w, w)] + [fmt_cell(cells.get(b)) for b in bands])
+    return Table("Table 3 by range: zero-shot AP@0.5 (combined split) per band of distance from the ego",
+                 ["Model", "Weather"] + [f"{b} m" for b in bands], rows, note)
 
 
 def table4(results: Dict[str, Dict[str, float]], variants: Sequence[str], note: str = "") -> Table:

@@ -3,7 +3,9 @@
 On a fresh machine it simulates a small OPV2V-R-like dataset (sparse and dense scenarios), trains the tiny
 LiDAR-only (``where2comm_l``) and LiDAR-radar (``where2comm_lra``) models on clear weather, makes clear and
 fog copies of a held-out set with the LISA-style converter, evaluates both models zero-shot on them (S / D),
-prints the table and writes the figures. Rerunning continues where it stopped. The numbers are whatever
+prints the table with 95 % bootstrap intervals (scenarios resampled), the claims table (what the paper claims
+that these two models can check: LiDAR-only AP falls in fog, LRA >= LR is not checkable without LR, Doppler
+latency) and writes the figures. Rerunning continues where it stopped. The numbers are whatever
 this run measures on synthetic data with tiny CPU models; they are printed as measured.
 
 The fog set uses the ``demo`` preset's ``fog_visibility`` (a MOR of 30 m) instead of the converter's default
@@ -32,19 +34,31 @@ def add_arguments(parser) -> None:
     parser.add_argument("--threads", type=int, default=1,
                         help="torch CPU threads (default: %(default)s; 0 = torch's default). The tiny models gain "
                              "little from more, and on a shared machine several threads can run many times slower")
+    parser.add_argument("--seeds", type=int, default=1, metavar="K", help="training seeds per model (default: %(default)s)")
+    parser.add_argument("--bootstrap", type=int, default=1000, metavar="N",
+                        help="bootstrap replicates of the 95%% intervals, resampling scenarios (default: %(default)s)")
 
 
 def demo_table(summary: dict, fog_visibility=None) -> protocol.Table:
     """Clear vs fog AP@0.5 (S / D / C) per model, and the fog - clear change of C; ``fog_visibility``
     (m, or None for the converter's default fog) goes into the caption."""
     rows = []
+    cells = (summary.get("cells") or {}).get("zero_shot") or {}
     for v in DEMO_VARIANTS:
         zs = summary["zero_shot"].get(v, {})
         for w in DEMO_WEATHERS:
             sp = zs.get(w, {}).get("splits", {})
+            cv = cells.get(v, {}).get(w, {})
             rows.append([protocol.label(v), protocol.WEATHER_LABELS[w]] +
-                        [protocol.fmt_ap(sp.get(t, {}).get("ap_50")) for t in ("S", "D", "C")])
-        if all(w in zs for w in DEMO_WEATHERS):
+                        [protocol.fmt_cell(cv[t]) if cv.get(t) else protocol.fmt_ap(sp.get(t, {}).get("ap_50"))
+                         for t in ("S", "D", "C")])
+        eff = (summary.get("fog_effect") or {}).get(v)
+        if eff is not None:
+            txt = f"{100.0 * eff['value']:+.2f}"
+            if eff.get("lo") is not None and eff["lo"] == eff["lo"]:
+                txt += f" [{100.0 * eff['lo']:+.2f}, {100.0 * eff['hi']:+.2f}]"
+            rows.append([protocol.label(v), "Fog - Clear", "", "", txt])
+        elif all(w in zs for w in DEMO_WEATHERS):
             d = zs["fog"]["splits"]["C"]["ap_50"] - zs["clear"]["splits"]["C"]["ap_50"]
             rows.append([protocol.label(v), "Fog - Clear", "", "", f"{100.0 * d:+.2f}"])
     fog = ("default moderate advection fog (~160 m visibility)" if fog_visibility is None else
@@ -55,7 +69,9 @@ def demo_table(summary: dict, fog_visibility=None) -> protocol.Table:
                           "Demo: zero-shot AP@0.5 (%) on the Adver-City-R-like clear and fog sets",
                           ["Model", "Weather", "S", "D", "C"], rows,
                           f"tiny CPU models trained on synthetic clear-weather data; {fog}; radar untouched by the "
-                          f"weather (paper §4.1); measured, not tuned")
+                          f"weather (paper §4.1); measured, not tuned"
+                          + (f"; {summary['interval_note']}; Fog - Clear: paired over the source scenarios"
+                             if summary.get("interval_note") else ""))
 
 
 def run(args) -> int:
@@ -70,12 +86,14 @@ def run(args) -> int:
         torch.set_num_threads(args.threads)
     plan = reproduce.Plan(preset="demo", out=args.out, variants=list(DEMO_VARIANTS), weathers=list(DEMO_WEATHERS),
                           seed=args.seed, device=args.device, epochs=args.epochs, sweeps=False, figures=True,
-                          progress=not args.no_progress)
+                          progress=not args.no_progress, seeds=getattr(args, "seeds", 1),
+                          bootstrap=getattr(args, "bootstrap", 1000))
     summary = reproduce.Reproduction(plan).run()
     t = demo_table(summary, reproduce.PRESETS[plan.preset].fog_visibility)
     t.write(f"{args.out}/tables/demo")
     print(summary["tables"]["table1"].markdown())
     print(t.markdown())
+    print(summary["tables"]["claims"].markdown())
     print("figures:", ", ".join(f for f in summary["files"] if f.endswith(".png")))
     print(f"demo wall time {time.time() - t0:.1f} s (steps run {len(summary['steps_ran'])}, "
           f"cached {len(summary['steps_cached'])})")

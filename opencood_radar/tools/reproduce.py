@@ -31,6 +31,7 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 
 
 from opencood_radar import train_utils
+from opencood_radar.eval import claims as claims_mod
 from opencood_radar.eval import protocol
 from opencood_radar.eval.sweeps import sweep_settings
 from opencood_radar.utils.atomic import atomic_path, atomic_write_text
@@ -50,6 +51,23 @@ SWEEP_VARIANTS = ("bm2cp_rca", "where2comm_lra")
 TRUCKSCENES = (("pp_l", "PP-L (LiDAR-only)"), ("pp_lr", "PP-LR (LiDAR-radar)"), ("pp_lr_a", "PP-LR + A"),
                ("pp_lr_a_vel", "PP-LR + A + Vel"), ("pp_lr_a_vel_temp", "PP-LR + A + Vel + Temp"))
 from opencood_radar.hypes import resolve_hypes_path  # noqa: E402
+
+EVAL_VERSION = 2  # stats.pkl layout: bump to re-run cached evaluations
+STATS_KEYS = ("result_stats", "scenario_stats", "range_stats", "forward_ms", "resample_unit")
+
+
+def selected_checkpoint(run_dir: str):
+    """The epoch inference loads from a run folder: the one ``selected.yaml`` names (checkpoint selection by
+    validation) when the trainer wrote it, else the last checkpoint."""
+    try:
+        from opencood_radar.training.selection import selected_epoch
+    except ImportError:
+        return train_utils.find_last_checkpoint(run_dir)
+    try:
+        ep = selected_epoch(run_dir)
+    except Exception:  # noqa: BLE001 - an unreadable selection: fall back, inference will say more
+        ep = None
+    return ep if ep is not None else train_utils.find_last_checkpoint(run_dir)
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -78,21 +96,28 @@ class Preset:
     # fog MOR (m) of the fog / fog_rain sets; None = the converter's default (moderate advection fog,
     # ~160 m). A small-range preset needs a denser fog for the fog to reach into its detection range.
     fog_visibility: Optional[float] = None
+    # edges (m) of the AP-by-range bands; None = 0 / 30 / 50 / 100 m (protocol.DEFAULT_RANGE_EDGES)
+    range_edges: Optional[Tuple[float, ...]] = None
 
+
+# the tiny models see x +-32 m, y +-16 m (at most ~36 m): bands that split that range, the last one where a 30 m
+# fog has removed nearly every LiDAR return
+TINY_RANGES = (0.0, 10.0, 20.0, 40.0)
 
 PRESETS: Dict[str, Preset] = {
     # plumbing check (seconds to minutes): every file is produced, the numbers mean nothing
     "tiny": Preset("hypes_yaml/tiny",
                    {"train": SimSpec(1, 1, 3, 2), "validate": SimSpec(1, 0, 2, 2), "test": SimSpec(1, 1, 2, 2)},
                    SimSpec(1, 1, 2, 2), 1, (0.0, 0.6), (0.0, 300.0),
-                   note="tiny preset: 1 epoch on 6 frames; a plumbing check, not a result"),
+                   note="tiny preset: 1 epoch on 6 frames; a plumbing check, not a result", range_edges=TINY_RANGES),
     # what runs on a 2-core CPU in about 15-30 min
     # every variant of the paper at the tiny geometry: 24 epochs on 48 frames (the demo's learning recipe,
     # scaled to fit ~30 CPU-min for all eight variants); fog at 30 m visibility for the same reason as the demo
     "small": Preset("hypes_yaml/tiny",
                     {"train": SimSpec(3, 3, 8, 2), "validate": SimSpec(1, 1, 2, 2), "test": SimSpec(2, 2, 5, 2)},
                     SimSpec(2, 2, 5, 2), 24, (0.0, 0.3, 0.6), (0.0, 300.0, 600.0),
-                    note="small preset: tiny CPU models, 24 epochs on 48 synthetic frames", fog_visibility=30.0),
+                    note="small preset: tiny CPU models, 24 epochs on 48 synthetic frames", fog_visibility=30.0,
+                    range_edges=TINY_RANGES),
     # the demo's two models (where2comm_l / where2comm_lra), more data per model. Epochs and frames were chosen
     # on a separately simulated validate set (never the test sets): on 48 frames the validate AP@0.5 of the
     # LiDAR-only model stopped rising after ~30 epochs while the models still overfit, so the demo trains on
@@ -103,7 +128,8 @@ PRESETS: Dict[str, Preset] = {
     "demo": Preset("hypes_yaml/tiny",
                    {"train": SimSpec(5, 5, 8, 2), "validate": SimSpec(1, 1, 2, 2), "test": SimSpec(2, 2, 5, 2)},
                    SimSpec(2, 2, 5, 2), 36, (0.0, 0.6), (0.0, 600.0),
-                   note="demo preset: tiny CPU models, 36 epochs on 80 synthetic frames", fog_visibility=30.0),
+                   note="demo preset: tiny CPU models, 36 epochs on 80 synthetic frames", fog_visibility=30.0,
+                   range_edges=TINY_RANGES),
     # the paper's settings (real OPV2V-R / Adver-City-R, a GPU); not run on a CPU
     "paper": Preset("hypes_yaml/opv2v_r", None, None, None, (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6),
                     (0.0, 100.0, 200.0, 300.0, 400.0, 500.0, 600.0), note="paper preset"),
@@ -284,6 +310,12 @@ class Plan:
     figures: bool = True
     progress: bool = True
     title: str = ""
+    seeds: int = 1  # training seeds per variant: seed, seed + 1, ...
+    bootstrap: int = 1000  # bootstrap replicates of every interval (0 = none)
+    bootstrap_seed: int = 0
+    range_edges: Optional[List[float]] = None  # None: the preset's
+    split_map: Optional[str] = None  # YAML {scenario: {density, weather}} overriding labels / data_protocol.yaml
+    camera_weather: str = "auto"  # auto | on | off: degrade camera images when synthesising weather
 
 
 class Reproduction:
@@ -296,8 +328,18 @@ class Reproduction:
         badw = [w for w in plan.weathers if w not in WEATHERS]
         if badw:
             raise ValueError(f"--weathers: unknown {badw}; known: {', '.join(WEATHERS)}")
+        if plan.seeds < 1:
+            raise ValueError(f"--seeds: expected a count >= 1, got {plan.seeds}")
+        if plan.bootstrap < 0:
+            raise ValueError(f"--bootstrap: expected a count >= 0, got {plan.bootstrap}")
+        if plan.camera_weather not in ("auto", "on", "off"):
+            raise ValueError(f"--camera_weather: expected auto, on or off, got {plan.camera_weather!r}")
         self.plan, self.log = plan, log
         self.preset = PRESETS[plan.preset]
+        self.seeds = [plan.seed + k for k in range(plan.seeds)]
+        self.range_edges = list(plan.range_edges) if plan.range_edges else (
+            list(self.preset.range_edges) if self.preset.range_edges else None)
+        protocol.range_bands(self.range_edges)  # validate early
         if self.preset.sim is None and not plan.data_dir:
             raise ValueError(f"--preset {plan.preset} runs on the real datasets: give --data_dir (OPV2V-R root)")
         self.hypes_dir = self.preset.hypes_dir if os.path.isabs(self.preset.hypes_dir) else \
@@ -306,7 +348,9 @@ class Reproduction:
         self.device = train_utils.resolve_device(plan.device)
         self.hypes = {v: variant_hypes(v, self.hypes_dir) for v in plan.variants}
         self._models: Dict[str, Any] = {}
+        self._stats: Dict[str, dict] = {}
         self.timing: Dict[str, float] = {}
+        self.routes: List[str] = []  # how the weather sets were obtained (run log and table notes)
 
     # ---------------------------------------------------------------- data
     def data(self) -> Tuple[str, str]:
@@ -378,18 +422,23 @@ class Reproduction:
         return out
 
     # ---------------------------------------------------------------- train / eval
-    def train(self, variant: str, opv2v: str) -> str:
+    def suffix(self, seed: int) -> str:
+        """Step-name suffix of a training seed: '' for the first (the cache of a one-seed run), else _seed<s>."""
+        return "" if seed == self.seeds[0] else f"_seed{seed}"
+
+    def train(self, variant: str, opv2v: str, seed: Optional[int] = None) -> str:
+        seed = self.seeds[0] if seed is None else seed
         h = train_utils.override_data_dirs(self.hypes[variant], opv2v)
         epochs = self.plan.epochs or self.preset.epochs
-        name = f"train_{variant}"
+        name = f"train_{variant}{self.suffix(seed)}"
         run_dir = os.path.join(self.steps.dir(name), "run")
-        cfg = {"hypes": train_utils._plain(h), "epochs": epochs, "seed": self.plan.seed, "device": self.device.type,
+        cfg = {"hypes": train_utils._plain(h), "epochs": epochs, "seed": seed, "device": self.device.type,
                "data_key": self.steps.keys.get("data_opv2v_r")}
 
         def fn(sd, fresh):
             os.makedirs(run_dir, exist_ok=True)
             t0 = time.time()
-            train_utils.train(h, model_dir=run_dir, epochs=epochs, seed=self.plan.seed, device=str(self.device),
+            train_utils.train(h, model_dir=run_dir, epochs=epochs, seed=seed, device=str(self.device),
                               progress=self.plan.progress, log=self.log)
             return {"run_dir": run_dir, "epochs": train_utils.find_last_checkpoint(run_dir),
                     "train_seconds": time.time() - t0}
@@ -399,32 +448,36 @@ class Reproduction:
         return run_dir
 
     def model(self, variant: str, run_dir: str):
-        if variant not in self._models:
+        if run_dir not in self._models:
             from opencood_radar.tools.inference import load_trained
 
             hypes, model, ep = load_trained(run_dir, self.device)
-            self._models[variant] = (hypes, model)
-        return self._models[variant]
+            self._models[run_dir] = (hypes, model)
+        return self._models[run_dir]
 
     def evaluate(self, variant: str, run_dir: str, set_name: str, split_dir: str,
-                 wild: Optional[dict] = None, step_name: Optional[str] = None) -> dict:
-        """Cached evaluation; the result holds the eval record, the raw stats live in ``stats.pkl``."""
-        name = step_name or f"eval_{variant}_{set_name}"
-        cfg = {"run": run_dir, "train_key": self.steps.keys.get(f"train_{variant}"),
-               "ckpt": train_utils.find_last_checkpoint(run_dir), "split": os.path.abspath(split_dir),
+                 wild: Optional[dict] = None, step_name: Optional[str] = None, seed: Optional[int] = None) -> dict:
+        """Cached evaluation; the result holds the eval record, the raw stats (overall, per scenario, per
+        range band, forward times) live in ``stats.pkl``."""
+        seed = self.seeds[0] if seed is None else seed
+        name = (step_name or f"eval_{variant}_{set_name}") + self.suffix(seed)
+        cfg = {"run": run_dir, "train_key": self.steps.keys.get(f"train_{variant}{self.suffix(seed)}"),
+               "ckpt": selected_checkpoint(run_dir), "split": os.path.abspath(split_dir),
                "data_keys": [self.steps.keys.get(k) for k in ("data_opv2v_r", "data_adver_src")] +
                [self.steps.keys.get(f"weather_{set_name[6:]}") if set_name.startswith("adver_") else None],
-               "wild": wild or {}, "max_frames": self.preset.max_eval_frames}
+               "wild": wild or {}, "max_frames": self.preset.max_eval_frames, "eval_version": EVAL_VERSION,
+               "range_edges": self.range_edges, "bootstrap": [self.plan.bootstrap, self.plan.bootstrap_seed]}
 
         def fn(sd, fresh):
             hypes, model = self.model(variant, run_dir)
             h = protocol.apply_wild(hypes, wild or {})
             res = protocol.evaluate_split(model, h, split_dir, self.device, progress=self.plan.progress,
-                                          max_frames=self.preset.max_eval_frames)
+                                          max_frames=self.preset.max_eval_frames, range_edges=self.range_edges)
             with atomic_path(os.path.join(sd, "stats.pkl")) as tmp:
                 with open(tmp, "wb") as fh:
-                    pickle.dump(res["result_stats"], fh)
-            rec = protocol.eval_record(res, variant=variant, set=set_name, wild=wild or {})
+                    pickle.dump({k: res[k] for k in STATS_KEYS}, fh)
+            rec = protocol.eval_record(res, bootstrap=self.plan.bootstrap, bootstrap_seed=self.plan.bootstrap_seed,
+                                       variant=variant, set=set_name, wild=wild or {}, seed=seed)
             protocol.write_eval_yaml(os.path.join(sd, "eval.yaml"), rec)
             return rec
 
@@ -432,6 +485,48 @@ class Reproduction:
         rec = dict(rec)
         rec["_stats"] = os.path.join(self.steps.dir(name), "stats.pkl")
         return rec
+
+    def stats(self, rec: dict) -> dict:
+        """The raw stats of an evaluation record (cached in memory)."""
+        path = rec["_stats"]
+        if path not in self._stats:
+            with open(path, "rb") as fh:
+                self._stats[path] = pickle.load(fh)
+        return self._stats[path]
+
+    # ---------------------------------------------------------------- intervals
+    def arm(self, recs: List[dict], tag: str = "C", band: Optional[str] = None) -> Optional[List[dict]]:
+        """Per-seed scenario stats of split ``tag`` (optionally of one range band) of these records (one per
+        seed); None when a record lacks that split."""
+        out = []
+        for rec in recs:
+            st = self.stats(rec)
+            if band is None:
+                d = st["scenario_stats"].get(tag)
+            else:
+                d = (st["range_stats"].get(tag) or {}).get(band)
+            if d is None:
+                return None
+            out.append(d)
+        return out
+
+    def pooled_arm(self, per_weather: Dict[str, List[dict]], tag: str = "C") -> Optional[List[dict]]:
+        """Per seed: every weather set's scenario stats together (a source scenario's copies in several
+        weathers stay one resampling cluster)."""
+        from opencood_radar.eval.bootstrap import merge_scenario_stats
+
+        arms = [self.arm(recs, tag) for recs in per_weather.values()]
+        if not arms or any(a is None for a in arms):
+            return None
+        return [merge_scenario_stats(*[a[k] for a in arms]) for k in range(len(self.seeds))]
+
+    def cell(self, arm: Optional[List[dict]], iou: float = 0.5) -> Optional[dict]:
+        """An interval cell (``{value, lo, hi[, std]}``) of an arm, or None."""
+        from opencood_radar.eval.bootstrap import bootstrap_ap
+
+        if not arm or not any(arm):
+            return None
+        return bootstrap_ap(arm, iou, n=self.plan.bootstrap, seed=self.plan.bootstrap_seed)
 
     # ---------------------------------------------------------------- everything
     def run(self) -> Dict[str, Any]:
@@ -442,80 +537,173 @@ class Reproduction:
         os.makedirs(fig_dir, exist_ok=True)
         opv2v, adver_src = self.data()
         wsets = self.weather_sets(adver_src)
-        runs = {v: self.train(v, opv2v) for v in p.variants}
-        clear = {v: self.evaluate(v, runs[v], "opv2v_test", os.path.join(opv2v, "test")) for v in p.variants}
-        zero = {v: {w: self.evaluate(v, runs[v], f"adver_{w}", wsets[w]) for w in p.weathers} for v in p.variants}
+        for line in self.routes:
+            self.log(f"[weather] {line}")
+        runs = {v: {s: self.train(v, opv2v, s) for s in self.seeds} for v in p.variants}
+        first = {v: runs[v][self.seeds[0]] for v in p.variants}
+        clear_all = {v: [self.evaluate(v, runs[v][s], "opv2v_test", os.path.join(opv2v, "test"), seed=s)
+                         for s in self.seeds] for v in p.variants}
+        zero_all = {v: {w: [self.evaluate(v, runs[v][s], f"adver_{w}", wsets[w], seed=s) for s in self.seeds]
+                        for w in p.weathers if w in wsets} for v in p.variants}
+        clear = {v: clear_all[v][0] for v in p.variants}
+        zero = {v: {w: recs[0] for w, recs in zero_all[v].items()} for v in p.variants}
+        weathers = [w for w in p.weathers if w in wsets]
+
+        # ---- interval cells
+        ious = dict(zip(protocol.AP_KEYS, protocol.IOU_THRESHOLDS))
+        t1_cells = {v: {k: self.cell(self.arm(clear_all[v]), thr) for k, thr in ious.items()} for v in p.variants}
+        zs_cells = {v: {w: {t: self.cell(self.arm(zero_all[v][w], t)) for t in ("S", "D", "C")} for w in weathers}
+                    for v in p.variants}
+        pooled_arms = {v: self.pooled_arm(zero_all[v]) for v in p.variants}
+        pooled = {}
+        for v in p.variants:
+            lats = [r.get("latency_ms") for recs in zero_all[v].values() for r in recs if r.get("latency_ms") is not None]
+            pooled[v] = {"ap_50": self.cell(pooled_arms[v], 0.5), "ap_70": self.cell(pooled_arms[v], 0.7),
+                         "latency_ms": sum(lats) / len(lats) if lats else None}
+        bands = [protocol.band_label(b) for b in protocol.range_bands(self.range_edges)]
+        range_cells = {v: {w: {b: self.cell(self.arm(zero_all[v][w], "C", b)) for b in bands} for w in weathers}
+                       for v in p.variants}
 
         # ---- tables
         paper_vars = [v for v in PAPER_VARIANTS if v in p.variants]
         note1 = self.preset.note + (" (synthetic stand-in data)" if not p.data_dir else "")
-        note = note1 + ("; " + self.weather_note() if self.weather_note() else "")
-        t1 = protocol.table1({v: clear[v] for v in paper_vars}, paper_vars, note1)
-        t3_res = {v: {w: {t: zero[v][w]["splits"].get(t, {}).get("ap_50") for t in ("S", "D")} for w in p.weathers}
-                  for v in paper_vars}
-        t3 = protocol.table3(t3_res, paper_vars, p.weathers, note)
-        pooled = {v: self.pooled(zero[v]) for v in p.variants}
+        note1 += "; " + self.interval_note()
+        note = note1 + ("; " + self.weather_note() if self.weather_note() else "") + \
+            ("; " + self.route_note() if self.route_note() else "")
+        t1 = protocol.table1({v: t1_cells[v] for v in paper_vars}, paper_vars, note1)
+        t3_res = {v: {w: {t: zs_cells[v][w][t] for t in ("S", "D")} for w in weathers} for v in paper_vars}
+        t3 = protocol.table3(t3_res, paper_vars, weathers, note + self.density_note(wsets))
+        t3r = protocol.table_ranges(range_cells, list(p.variants), weathers, bands, note)
         t4 = protocol.table4(pooled, paper_vars, note + "; pooled = every weather set's S and D frames together; "
                                                       "latency = mean model forward on this machine")
         t5_res = {v: pooled[v]["ap_50"] for v in p.variants}
         flags = {v: module_flags(self.hypes[v]) for v in p.variants}
         t5 = protocol.table5(t5_res, note + "; Vel / A / Temp marks of the rows trained here are read from their "
                              "configs (velocity MLP, attention section, radar.history_frames > 0)", flags=flags)
-        tables = {"table1": t1, "table3": t3, "table4": t4, "table5": t5}
+        tables = {"table1": t1, "table3": t3, "table3_ranges": t3r, "table4": t4, "table5": t5}
         files = []
-        for k, t in tables.items():
-            files += t.write(os.path.join(tables_dir, k))
-        # ---- sweeps + figures
-        sweep = {}
+        # ---- sweeps
+        sweep, sweep_arms = {}, {}
         if p.sweeps and SWEEP_SET in wsets:
             sv = [v for v in SWEEP_VARIANTS if v in p.variants] or p.variants[:2]
             for kind, values in (("pose", self.preset.pose_errors), ("latency", self.preset.latencies_ms)):
-                sweep[kind] = {}
+                sweep[kind], sweep_arms[kind] = {}, {}
                 for v in sv:
-                    curve = {}
+                    curve, arms = {}, {}
                     for val, wild in sweep_settings(kind, values).items():
-                        rec = self.evaluate(v, runs[v], f"adver_{SWEEP_SET}", wsets[SWEEP_SET], wild,
-                                            step_name=f"sweep_{v}_{kind}_{val:g}")
-                        curve[val] = rec["ap_50"]
+                        recs = [self.evaluate(v, runs[v][s], f"adver_{SWEEP_SET}", wsets[SWEEP_SET], wild,
+                                              step_name=f"sweep_{v}_{kind}_{val:g}", seed=s) for s in self.seeds]
+                        arms[val] = self.arm(recs)
+                        curve[val] = self.cell(arms[val])
                     sweep[kind][v] = curve
+                    sweep_arms[kind][v] = arms
             st = self.sweep_table(sweep)
-            files += st.write(os.path.join(tables_dir, "fig6_sweeps"))
             tables["fig6_sweeps"] = st
+        # ---- fog - clear per variant (paired over the source scenarios)
+        fog_effect = {}
+        fog_name = "fog" if "fog" in weathers else ("fog_rain" if "fog_rain" in weathers else None)
+        if fog_name and "clear" in weathers:
+            from opencood_radar.eval.bootstrap import bootstrap_effect
+
+            for v in p.variants:
+                a, b = self.arm(zero_all[v]["clear"]), self.arm(zero_all[v][fog_name])
+                if a and b:
+                    fog_effect[v] = bootstrap_effect(a, b, "diff", n=p.bootstrap, seed=p.bootstrap_seed)
+        # ---- claims
+        claim_rows = self.claims(zero_all, pooled_arms, sweep_arms, clear_all, weathers)
+        tables["claims"] = claims_mod.claims_table(claim_rows)
+        if len(self.seeds) > 1:
+            tables["seeds"] = self.seeds_table(clear_all, zero_all, weathers)
+        for k, t in tables.items():
+            files += t.write(os.path.join(tables_dir, k))
         if p.figures:
-            files += self.figures(fig_dir, opv2v, wsets, runs, sweep, t3_res)
+            pts = {v: {w: {t: protocol.cell_value(c) for t, c in d.items()} for w, d in ws.items()}
+                   for v, ws in t3_res.items()}
+            curves = {k: {v: {x: protocol.cell_value(c) for x, c in cv.items()} for v, cv in d.items()}
+                      for k, d in sweep.items()}
+            files += self.figures(fig_dir, opv2v, wsets, first, curves, pts)
         all_md = "\n".join(t.markdown() for t in tables.values())
         atomic_write_text(os.path.join(tables_dir, "all_tables.md"), all_md)
         wall = time.time() - t_start
         summary = {"tables": tables, "files": files, "wall_seconds": wall, "steps_ran": list(self.steps.ran),
                    "steps_cached": list(self.steps.cached), "clear": clear, "zero_shot": zero, "pooled": pooled,
-                   "sweeps": sweep, "markdown": all_md}
+                   "sweeps": sweep, "markdown": all_md, "cells": {"table1": t1_cells, "zero_shot": zs_cells,
+                                                                  "ranges": range_cells},
+                   "claims": claim_rows, "routes": list(self.routes), "seeds": list(self.seeds),
+                   "fog_effect": fog_effect, "interval_note": self.interval_note()}
         return summary
 
-    @staticmethod
-    def _flagstr(f):
-        return "".join(n for n, b in zip(("Vel", "A", "Temp"), f) if b) or "none"
+    def interval_note(self) -> str:
+        n = self.plan.bootstrap
+        seeds = f"{len(self.seeds)} training seeds ({', '.join(map(str, self.seeds))})"
+        if not n:
+            return f"no intervals (--bootstrap 0); {seeds}"
+        txt = (f"AP [95 % interval]: percentile bootstrap, {n} replicates resampling scenarios (seed "
+               f"{self.plan.bootstrap_seed})")
+        if len(self.seeds) > 1:
+            txt += f"; mean +- std over {seeds}, the interval pools scenarios and seeds"
+        else:
+            txt += f"; one training seed ({self.seeds[0]}), so training-seed variation is not in the interval"
+        return txt
 
-    def pooled(self, per_weather: Dict[str, dict]) -> Dict[str, float]:
-        """AP of the combined split pooled over the weather sets (frames concatenated) + mean latency."""
-        stats = []
-        lats = []
-        for w, rec in per_weather.items():
-            with open(rec["_stats"], "rb") as fh:
-                stats.append(pickle.load(fh)["C"])
-            if rec.get("latency_ms") is not None:
-                lats.append(rec["latency_ms"])
-        aps = protocol.final_aps(protocol.merge_result_stats(*stats))
-        aps["latency_ms"] = sum(lats) / len(lats) if lats else None
-        return aps
+    def density_note(self, wsets: Dict[str, str]) -> str:
+        """Scenarios of the weather sets without a known density (listed, never silently dropped)."""
+        unknown = set()
+        for w, d in wsets.items():
+            for scen, dens in protocol.scenario_densities(d).items():
+                if dens is None:
+                    unknown.add(scen)
+        if not unknown:
+            return ""
+        names = sorted(unknown)
+        return (f"; {len(names)} scenario(s) without a known density (in C only, not in S or D): "
+                f"{', '.join(names[:12])}{' ...' if len(names) > 12 else ''}")
+
+    def route_note(self) -> str:
+        return "; ".join(self.routes)
+
+    def claims(self, zero_all, pooled_arms, sweep_arms, clear_all, weathers) -> list:
+        def stats(v, set_name):
+            if v not in self.plan.variants:
+                return None
+            if set_name == "pooled":
+                return pooled_arms.get(v)
+            recs = zero_all[v].get(set_name)
+            return self.arm(recs) if recs else None
+
+        def fwd(v):
+            if v not in clear_all:
+                return None
+            return [t for r in clear_all[v] for t in self.stats(r).get("forward_ms", [])] or None
+
+        fog = "fog" if "fog" in weathers else "fog_rain"
+        return claims_mod.compute_claims(stats, weathers, protocol.label, sweeps=sweep_arms, forward_ms=fwd, fog=fog,
+                                         n=self.plan.bootstrap or 0, seed=self.plan.bootstrap_seed)
+
+    def seeds_table(self, clear_all, zero_all, weathers) -> protocol.Table:
+        """Per seed AP@0.5 (combined split) on the clear test split and every weather set."""
+        import numpy as np
+
+        rows = []
+        for v in self.plan.variants:
+            sets = [("clear test", clear_all[v])] + [(protocol.WEATHER_LABELS.get(w, w), zero_all[v][w]) for w in weathers]
+            for name, recs in sets:
+                per = [float(r["ap_50"]) for r in recs]
+                rows.append([protocol.label(v), name] + [protocol.fmt_ap(x) for x in per] +
+                            [f"{100 * np.mean(per):.2f} +- {100 * np.std(per, ddof=1):.2f}"])
+        return protocol.Table("Seeds: AP@0.5 (combined split) of every training seed",
+                              ["Model", "Set"] + [f"seed {s}" for s in self.seeds] + ["mean +- std"], rows,
+                              "std: sample standard deviation over the seeds")
 
     def sweep_table(self, sweep: dict) -> protocol.Table:
         rows = []
         for kind, unit in (("pose", "deg/m"), ("latency", "ms")):
             for v, curve in sweep.get(kind, {}).items():
                 for val in sorted(curve):
-                    rows.append([protocol.label(v), kind, f"{val:g} {unit}", protocol.fmt_ap(curve[val])])
+                    rows.append([protocol.label(v), kind, f"{val:g} {unit}", protocol.fmt_cell(curve[val])])
         return protocol.Table(f"Fig. 6 data: AP@0.5 on the {SWEEP_SET} set (combined split)",
-                              ["Model", "sweep", "setting", "AP@0.5"], rows, self.preset.note)
+                              ["Model", "sweep", "setting", "AP@0.5"], rows,
+                              self.preset.note + "; " + self.interval_note())
 
     def figures(self, fig_dir, opv2v, wsets, runs, sweep, t3_res) -> List[str]:
         from opencood_radar.eval import figures as F
@@ -623,13 +811,35 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no_sweeps", action="store_true", help="skip the Fig. 6 robustness sweeps")
     parser.add_argument("--no_figures", action="store_true")
     parser.add_argument("--no_progress", action="store_true")
+    parser.add_argument("--seeds", type=int, default=1, metavar="K",
+                        help="train K seeds per variant (seed, seed + 1, ...); tables report mean +- std and the "
+                             "interval pooled over scenarios and seeds (default: %(default)s)")
+    parser.add_argument("--bootstrap", type=int, default=1000, metavar="N",
+                        help="bootstrap replicates of every 95%% interval, resampling scenarios (0 = none; "
+                             "default: %(default)s)")
+    parser.add_argument("--bootstrap_seed", type=int, default=0, help="seed of the bootstrap (default: %(default)s)")
+    parser.add_argument("--range_bins", type=float, nargs="+", default=None, metavar="M",
+                        help="edges (m) of the AP-by-range bands (default: the preset's; 0 30 50 100 for paper)")
+    add_data_arguments(parser)
+
+
+def add_data_arguments(parser) -> None:
+    parser.add_argument("--split_map", default=None, metavar="FILE",
+                        help="YAML {scenario: {density: sparse|dense, weather: NAME}} overriding the scenario labels "
+                             "and data_protocol.yaml")
+    parser.add_argument("--camera_weather", default="auto", choices=("auto", "on", "off"),
+                        help="when weather must be synthesised: degrade the cameras (on), leave them clear (off), or "
+                             "auto: on, with depth from the simulator's depth maps or else from the LiDAR projected "
+                             "into the image (default: %(default)s)")
 
 
 def plan_from_args(args) -> Plan:
     return Plan(preset=args.preset, out=args.out, variants=list(dict.fromkeys(args.variants)),
                 weathers=list(dict.fromkeys(args.weathers)), data_dir=args.data_dir, adver_dir=args.adver_dir,
                 seed=args.seed, device=args.device, epochs=args.epochs, sweeps=not args.no_sweeps,
-                figures=not args.no_figures, progress=not args.no_progress)
+                figures=not args.no_figures, progress=not args.no_progress, seeds=args.seeds,
+                bootstrap=args.bootstrap, bootstrap_seed=args.bootstrap_seed, range_edges=args.range_bins,
+                split_map=args.split_map, camera_weather=args.camera_weather)
 
 
 def run(args) -> int:
@@ -643,6 +853,8 @@ def run(args) -> int:
         return 2
     summary = rep.run()
     print(summary["markdown"])
+    for line in summary.get("routes", []):
+        print(f"weather route: {line}")
     print(f"files: {len(summary['files'])} under {args.out}/tables and {args.out}/figures; steps run "
           f"{len(summary['steps_ran'])}, cached {len(summary['steps_cached'])}; wall time {time.time() - t0:.1f} s")
     return 0

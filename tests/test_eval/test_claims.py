@@ -60,8 +60,18 @@ def test_compute_claims_clear_holds_fails_and_overlap():
     one = by("bm2cp_rca_vs_bm2cp_rc@clear", "clear")
     assert one.value > 0 and one.lo <= 0 < one.hi and one.verdict == "inconclusive"  # interval contains 0
     assert by("ladder_bm2cp_rc", "pooled").verdict == "not run"
-    md = C.claims_table(list(res.values())).markdown()
+    t = C.claims_table(list(res.values()))
+    md = t.markdown()
     assert "| LiDAR-only AP falls in fog |" in md and "holds" in md and "fails" in md
+    assert all(r[-1] != "not run" for r in t.rows) and "not checkable in this run" in md and "ladder_bm2cp_rc" in md
+
+
+def test_too_few_scenarios_give_no_verdict():
+    good, bad = scen_set(2, seed=1, quality=0.9), scen_set(2, seed=1, quality=0.2)
+    (r,) = [x for x in C.compute_claims(lambda v, s: [{"clear": good, "fog": bad}[s]] if v == "where2comm_l" else None,
+                                        ["clear", "fog"], n=100) if x.key == "lidar_fog"]
+    assert r.value < 0 and r.hi < 0  # the degenerate interval is clear ...
+    assert r.verdict == "inconclusive" and "2 scenarios: too few" in r.measured  # ... but says nothing
 
 
 def test_sweep_and_latency_claims():
