@@ -65,6 +65,20 @@ def forward_loss(model, criterion, batch: dict, device: torch.device, amp: bool 
     return criterion(outputs_to_float(out), batch["ego"]["label_dict"])
 
 
+def optimizer_step(loss: torch.Tensor, optimizer, scaler=None) -> bool:
+    """Backward and optimiser step; False when the step was skipped. With an AMP ``GradScaler`` an inf / NaN
+    gradient (fp16 overflow) makes the scaler skip the step and lower its scale, no error raised."""
+    if scaler is None:
+        loss.backward()
+        optimizer.step()
+        return True
+    before = scaler.get_scale()
+    scaler.scale(loss).backward()
+    scaler.step(optimizer)
+    scaler.update()
+    return not scaler.get_scale() < before
+
+
 def _is_tagged(item) -> bool:
     return isinstance(item, tuple) and len(item) == 3 and isinstance(item[1], list) and (
         item[0] is None or isinstance(item[0], dict))
@@ -297,15 +311,7 @@ def train(hypes: dict, model_dir: Optional[str] = None, logs_dir: str = DEFAULT_
                     nonfinite_run = 0
                 if show and hasattr(criterion, "logging"):
                     criterion.logging(epoch, i, len(loader), writer, pbar=pbar)
-                if scaler is not None:
-                    before = scaler.get_scale()
-                    scaler.scale(loss).backward()
-                    scaler.step(optimizer)  # skips the step when a gradient is inf / NaN
-                    scaler.update()
-                    skipped += int(scaler.get_scale() < before)
-                else:
-                    loss.backward()
-                    optimizer.step()
+                skipped += int(not optimizer_step(loss, optimizer, scaler))
                 scheduler.step_iter()
                 if finite:
                     losses.append(float(loss.detach()))
