@@ -99,7 +99,7 @@ class Registry:
 
 
 MODELS = Registry("model", ["opencood_radar.models"])
-LOSSES = Registry("loss", ["opencood_radar.loss"])
+LOSSES = Registry("loss", ["opencood_radar.loss", "opencood_radar.models.bm2cp.depth_loss"])
 DATASETS = Registry("dataset", ["opencood_radar.data", "opencood_radar.data.truckscenes_dataset"])
 PREPROCESSORS = Registry("preprocessor", ["opencood_radar.data"])
 POSTPROCESSORS = Registry("postprocessor", ["opencood_radar.postprocess"])

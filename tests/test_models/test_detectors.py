@@ -47,7 +47,7 @@ def test_tiny_yaml_builds_and_trains_one_step(name):
     A = h["postprocess"]["anchor_args"]["num"]
     assert out["psm"].shape == (2, A, H, W) and out["rm"].shape == (2, 7 * A, H, W)
     assert out["comm_rate"].dim() == 0 and 0.0 <= float(out["comm_rate"]) <= 1.0
-    assert ("doppler_mask" in out) == bool(h["modality"]["radar"])
+    assert ("doppler_mask" in out) == (h["model"]["args"].get("doppler_mask") is not None)
     if "doppler_mask" in out:
         rng, vox = h["preprocess"]["cav_lidar_range"], h["preprocess"]["args"]["voxel_size"]
         assert out["doppler_mask"].shape == (2, 1, round((rng[4] - rng[1]) / vox[1]), round((rng[3] - rng[0]) / vox[0]))
@@ -65,7 +65,7 @@ def test_tiny_yaml_builds_and_trains_one_step(name):
             assert gate.gamma_raw.grad is not None  # the gains learn from g = 0 (straight-through gain)
 
 
-@pytest.mark.parametrize("name", ["where2comm_lr", "bm2cp_rc"])
+@pytest.mark.parametrize("name", ["where2comm_lr"])  # BM2CP: adaptive threshold map, tests/test_models/test_bm2cp.py
 def test_comm_rate_falls_as_threshold_rises(name):
     torch.manual_seed(0)
     h = hypes(name)
@@ -92,6 +92,7 @@ def test_gated_variant_at_zero_gain_equals_plain_variant_with_same_weights(plain
         vfe = hp["model"]["args"]["pc_params"]["pillar_vfe"]
         vfe["use_velocity_mlp"] = True
         hp["radar"]["history_frames"] = hg["radar"]["history_frames"]
+    hp["model"]["args"].setdefault("doppler_mask", hg["model"]["args"]["doppler_mask"])  # BM2CP: the mask is part of A
     mp, mg = create_model(hp).eval(), create_model(hg).eval()
     missing, unexpected = mg.load_state_dict(mp.state_dict(), strict=False)
     assert not unexpected

@@ -94,17 +94,22 @@ def test_paper_scale_where2comm_uses_the_resnet_backbone(var):
 
 @pytest.mark.parametrize("geo", GEOS)
 def test_bm2cp_family_differs_only_in_variant_keys(geo):
+    """LC -> RC: radar replaces the LiDAR branch (modality, pillar VFE, the point cloud guiding the camera depth);
+    RC -> RCA: the Doppler mask and the mask-guided attention stages (A), plus Vel and Temp, since RCA is the
+    paper's full model (Table 5). Nothing else may differ (backbone, fusion, optimiser, schedule...)."""
     lc, rc, rca = (raw(geo, "bm2cp", v) for v in FAMILIES["bm2cp"])
     vfe = _under(leaves(lc), "model.args.pc_params.pillar_vfe") | _under(leaves(rc), "model.args.pc_params.pillar_vfe")
-    dop = _under(leaves(rc), "model.args.doppler_mask")
     # the two VFEs share use_norm and num_filters: only the keys that differ are listed
     vfe_diff = {p for p in vfe if leaves(lc).get(p, "<absent>") != leaves(rc).get(p, "<absent>")}
-    assert "model.args.pc_params.pillar_vfe.velocity_scale" in vfe_diff
+    assert {"model.args.pc_params.pillar_vfe.velocity_scale", "model.args.pc_params.pillar_vfe.use_velocity_mlp"} <= vfe_diff
+    assert not {p for p in vfe_diff if p.endswith(("num_filters", "use_norm"))}
     assert differing(lc, rc) == {"name", "modality.lidar", "modality.radar", "camera.depth_source",
-                                 "model.args.pillar_modality"} | vfe_diff | dop
+                                 "model.args.pillar_modality"} | vfe_diff
     att = _under(leaves(rca), "model.args.attention")
+    dop = _under(leaves(rca), "model.args.doppler_mask")
     full = {"radar.history_frames", "model.args.pc_params.pillar_vfe.use_velocity_mlp"}
-    assert att and differing(rc, rca) == {"name"} | att | full
+    assert att and dop and differing(rc, rca) == {"name"} | dop | att | full
+    assert rc["model"]["args"].get("doppler_mask") is None and rc["model"]["args"].get("attention") is None
 
 
 @pytest.mark.parametrize("geo", GEOS)
@@ -143,7 +148,27 @@ def test_paper_settings(name):
     a = h["postprocess"]["anchor_args"]
     assert (a["l"], a["w"], a["h"], a["r"]) == (3.9, 1.6, 1.56, [0, 90])
     m = h["model"]["args"]
-    assert m["fusion_args"]["communication"]["thre"] == 0.01
     if name.startswith("bm2cp"):
         assert m["img_params"]["grid_conf"]["ddiscr"] == [2.0, 50.0, 48] and m["img_params"]["grid_conf"]["mode"] == "LID"
         assert m["img_params"]["grid_conf"]["xbound"][:2] == [-140.0, 140.0]
+        # BM2CP's official OPV2V recipe (opv2v_bm2cp.yaml)
+        assert h["train_params"]["batch_size"] == 1 and h["train_params"]["epoches"] == 50
+        assert m["img_params"]["img_downsample"] == 8 and m["img_params"]["bev_dim"] == 64
+        assert h["optimizer"]["core_method"] == "Adam" and h["optimizer"]["lr"] == 0.002
+        assert h["optimizer"]["args"]["weight_decay"] == 1.0e-2
+        assert h["lr_scheduler"] == {"core_method": "multistep", "gamma": 0.2, "step_size": [10, 20]}
+        bb = m["modality_fusion"]["bev_backbone"]
+        assert (bb["layer_nums"], bb["layer_strides"], bb["num_filters"]) == ([3, 4, 5], [2, 2, 2], [64, 128, 256])
+        assert (bb["upsample_strides"], bb["num_upsample_filter"]) == ([1, 2, 4], [128, 128, 128])
+        assert m["modality_fusion"]["shrink_header"]["dim"] == [256]
+        assert m["collaborative_fusion"]["communication"] == {}  # adaptive threshold map, no fixed threshold
+        assert m["img_params"]["image_encoder"]["name"] == "resnet18"
+    else:
+        assert m["fusion_args"]["communication"]["thre"] == 0.01
+
+
+def test_tiny_bm2cp_recipes_use_a_schedule_that_decays_within_a_short_run():
+    """The tiny runs last a few epochs: multistep [10, 20] would never decay; cosine ends at lr_min."""
+    for v in FAMILIES["bm2cp"]:
+        s = raw("tiny", "bm2cp", v)["lr_scheduler"]
+        assert s["core_method"] == "cosineannealwarm" and s["lr_min"] < raw("tiny", "bm2cp", v)["optimizer"]["lr"]

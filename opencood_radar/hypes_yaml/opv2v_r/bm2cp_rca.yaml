@@ -1,6 +1,7 @@
-# BM2CP-RCA (radar-camera + Doppler-guided attention)
-# paper geometry (§4.1): range [-140, 140] x [-40, 40] x [-4, 4] m, voxel 0.4 x 0.4 x 4 m (nz = 2). Complete OpenCOOD-schema file (no inheritance); variants of the family differ only in the keys
-# their variant changes (tests/models/test_yaml_variants.py).
+# BM2CP-RCA (RC + Doppler mask and mask-guided attention; the paper's full model: + Vel + Temp, Table 5)
+# paper geometry (§4.1): range [-140, 140] x [-40, 40] x [-4, 4] m, voxel 0.4 x 0.4 x 4 m (nz = 2); BM2CP's official
+# OPV2V hyper-parameters (batch 1, img_downsample 8, Adam lr 0.002, weight decay 1e-2, multistep [10, 20] x 0.2, 50 epochs).
+# Complete OpenCOOD-schema file (no inheritance); LC -> RC -> RCA differ only in the keys the paper's variant changes.
 name: opv2v_r_bm2cp_rca
 root_dir: data/OPV2V-R/train
 validate_dir: data/OPV2V-R/validate
@@ -8,7 +9,7 @@ test_dir: data/OPV2V-R/test
 yaml_parser: load_radar_point_pillar_params
 
 train_params:
-  batch_size: 2
+  batch_size: 1
   epoches: 50
   eval_freq: 2
   save_freq: 2
@@ -35,7 +36,7 @@ radar:
   ego_velocity: poses
 
 camera:
-  depth_source: radar
+  depth_source: radar   # the point cloud whose projection guides (replaces) the predicted camera depth
   cams: [0, 1, 2, 3]
   final_dim: &final_dim [300, 400]
 
@@ -91,18 +92,45 @@ model:
         num_features: 64
         grid_size: null   # filled by load_radar_point_pillar_params (nx, ny, nz)
     img_params:
-      grid_conf:
+      grid_conf:   # the camera voxel grid equals the point-cloud voxel grid (voxel-level fusion)
         xbound: [-140.0, 140.0, 0.4]
         ybound: [-40.0, 40.0, 0.4]
-        zbound: [-10.0, 10.0, 20.0]
+        zbound: [-4.0, 4.0, 4.0]
         ddiscr: [2.0, 50.0, 48]
         mode: LID
-      img_downsample: 4
+      img_downsample: 8
       bev_dim: 64
-      backbone: small_cnn
-      trunk_channels: 64
+      image_encoder:
+        name: resnet18
+        pretrained: null   # path to a torchvision resnet18 state_dict (.pth); never downloaded
+        base_channels: 64
+        chain_channels: 256
+      depth_supervision: false   # true: also return depth logits / targets; use loss point_pillar_depth_loss
     modality_fusion:
-      out_channels: 64
+      img_mask_threshold: 0.5
+      mask_grad: straight_through
+      bev_backbone:   # ResNet BEV backbone
+        layer_nums: [3, 4, 5]
+        layer_strides: [2, 2, 2]
+        num_filters: [64, 128, 256]
+        upsample_strides: [1, 2, 4]
+        num_upsample_filter: [128, 128, 128]
+      shrink_header:
+        use: true
+        kernal_size: [3]
+        stride: [2]
+        padding: [1]
+        dim: [&out_channels 256]
+        input_dim: 384
+    collaborative_fusion:
+      voxel_size: *voxel_size
+      downsample_rate: 1
+      in_channels: *out_channels
+      multi_scale: true
+      agg_operator:
+        mode: ATTEN
+        feature_dim: *out_channels
+      communication: {}   # adaptive: confidence > the modality fusion's threshold map, per cell
     doppler_mask:
       mode: soft
       tau: 4.0
@@ -119,31 +147,6 @@ model:
         kernel_size: 7
         norm: bn
         init_gamma: 0.0
-    base_bev_backbone:
-      layer_nums: [3, 4, 5]
-      layer_strides: [2, 2, 2]
-      num_filters: [64, 128, 256]
-      upsample_strides: [1, 2, 4]
-      num_upsample_filter: [128, 128, 128]
-    shrink_header:
-      kernal_size: [3]
-      stride: [2]
-      padding: [1]
-      dim: [&out_channels 256]
-      input_dim: 384
-    fusion_args:
-      voxel_size: *voxel_size
-      downsample_rate: 1
-      in_channels: *out_channels
-      multi_scale: true
-      agg_operator:
-        mode: ATTEN
-        feature_dim: *out_channels
-      communication:
-        thre: 0.01
-        gaussian_smooth:
-          k_size: 5
-          c_sigma: 1.0
 
 loss:
   core_method: point_pillar_loss

@@ -1,6 +1,7 @@
 # BM2CP (LiDAR-camera)
-# tiny CPU geometry: range [-32, 32] x [-16, 16] x [-4, 4] m, voxel 0.8 x 0.8 x 4 m (nz = 2), small channels. Complete OpenCOOD-schema file (no inheritance); variants of the family differ only in the keys
-# their variant changes (tests/models/test_yaml_variants.py).
+# tiny CPU geometry: range [-32, 32] x [-16, 16] x [-4, 4] m, voxel 0.8 x 0.8 x 4 m (nz = 2), narrow channels
+# (ResNet-18 layout at 1/8 width); optimiser as the official BM2CP recipe, cosine schedule over the run's own length.
+# Complete OpenCOOD-schema file (no inheritance); LC -> RC -> RCA differ only in the keys the paper's variant changes.
 name: tiny_bm2cp_lc
 root_dir: data/tiny_opv2v_r/train
 validate_dir: data/tiny_opv2v_r/validate
@@ -28,14 +29,14 @@ modality:
 radar:
   format: npy_multi
   num_sensors: 6
-  history_frames: 0   # Temp off: history aggregation (Eq. 2) belongs to the full A variant (paper Table 5)
+  history_frames: 0   # Temp off (paper Table 5: the full RCA model only)
   frame_dt: 0.1
   dynamic_eps: &dynamic_eps 0.5
   history_compensation: true
   ego_velocity: poses
 
 camera:
-  depth_source: lidar
+  depth_source: lidar   # the point cloud whose projection guides (replaces) the predicted camera depth
   cams: [0, 1, 2, 3]
   final_dim: &final_dim [64, 96]
 
@@ -88,31 +89,37 @@ model:
         num_features: 16
         grid_size: null   # filled by load_radar_point_pillar_params (nx, ny, nz)
     img_params:
-      grid_conf:
+      grid_conf:   # the camera voxel grid equals the point-cloud voxel grid (voxel-level fusion)
         xbound: [-32.0, 32.0, 0.8]
         ybound: [-16.0, 16.0, 0.8]
-        zbound: [-10.0, 10.0, 20.0]
+        zbound: [-4.0, 4.0, 4.0]
         ddiscr: [2.0, 50.0, 48]
         mode: LID
       img_downsample: 8
       bev_dim: 16
-      backbone: small_cnn
-      trunk_channels: 16
+      image_encoder:
+        name: resnet18
+        pretrained: null
+        base_channels: 8
+        chain_channels: 32
+      depth_supervision: false   # true: also return depth logits / targets; use loss point_pillar_depth_loss
     modality_fusion:
-      out_channels: 16
-    base_bev_backbone:
-      layer_nums: [1, 1, 1]
-      layer_strides: [2, 2, 2]
-      num_filters: [16, 32, 64]
-      upsample_strides: [1, 2, 4]
-      num_upsample_filter: [32, 32, 32]
-    shrink_header:
-      kernal_size: [3]
-      stride: [2]
-      padding: [1]
-      dim: [&out_channels 32]
-      input_dim: 96
-    fusion_args:
+      img_mask_threshold: 0.5
+      mask_grad: straight_through
+      bev_backbone:   # ResNet BEV backbone
+        layer_nums: [1, 1, 1]
+        layer_strides: [2, 2, 2]
+        num_filters: [16, 32, 64]
+        upsample_strides: [1, 2, 4]
+        num_upsample_filter: [32, 32, 32]
+      shrink_header:
+        use: true
+        kernal_size: [3]
+        stride: [2]
+        padding: [1]
+        dim: [&out_channels 32]
+        input_dim: 96
+    collaborative_fusion:
       voxel_size: *voxel_size
       downsample_rate: 1
       in_channels: *out_channels
@@ -120,11 +127,7 @@ model:
       agg_operator:
         mode: ATTEN
         feature_dim: *out_channels
-      communication:
-        thre: 0.01
-        gaussian_smooth:
-          k_size: 5
-          c_sigma: 1.0
+      communication: {}   # adaptive: confidence > the modality fusion's threshold map, per cell
 
 loss:
   core_method: point_pillar_loss
@@ -139,10 +142,13 @@ optimizer:
     eps: 1.0e-10
     weight_decay: 1.0e-2
 
+# cosine decay over the run's own epoch count (train_params.epoches, or a preset's --epochs), so every short
+# run ends at lr_min (the official multistep [10, 20] never decays in a run of a few epochs)
 lr_scheduler:
-  core_method: multistep
-  gamma: 0.2
-  step_size: [10, 20]
+  core_method: cosineannealwarm
+  warmup_epoches: 1
+  warmup_lr: 2.0e-4
+  lr_min: 2.0e-5
 
 wild_setting:
   seed: 20
