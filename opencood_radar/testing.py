@@ -164,6 +164,8 @@ def check_fuser(cls: Union[type, str], cfg: Optional[dict] = None, *, channels: 
     fuser.train()
     try:
         outg = run(xg, lens, mask, doppler, modality)
+        if not outg.requires_grad:
+            raise ContractError("differentiable", "the output does not depend differentiably on the input features")
         outg.float().sum().backward()
     finally:
         fuser.eval()

@@ -21,9 +21,12 @@ def _warp_to_ego(src, T_ego_to_src, H, W, center, ds=1.0):
 
 
 def test_identity_is_exact():
-    src = torch.randn(2, 3, 8, 16)
+    # exact up to fp32 rounding of the sampling coordinates (1e-7 of a cell x the value gradient)
+    src = torch.randn(2, 3, 8, 16, generator=torch.Generator().manual_seed(0))
     M = normalize_pairwise_tfm(torch.eye(4).repeat(2, 1, 1), 8, 16, VOXEL, 1.0)
-    assert torch.allclose(warp_affine(src, M, (8, 16)), src, atol=1e-6)
+    assert torch.allclose(warp_affine(src, M, (8, 16)), src, atol=1e-5)
+    half = warp_affine(src.half(), M, (8, 16))  # fp16 features: the grid stays fp32, result cast back
+    assert half.dtype == torch.float16 and torch.allclose(half.float(), src.half().float(), atol=1e-3)
     assert is_identity(torch.eye(4).repeat(1, 2, 2, 1, 1))
     assert not is_identity(pose_matrix(1.0, 0, 0)[None])
 
