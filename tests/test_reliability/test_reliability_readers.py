@@ -61,10 +61,12 @@ def test_ascii_pcd_missing_rows_is_refused(tmp_path):
 def test_compressed_pcd_truncated_is_refused(tmp_path):
     from pypcd4 import Encoding, PointCloud
 
-    pts = _lidar(64)
+    pts = np.zeros((64, 4), np.float32)  # compressible (pypcd4 writes plain binary when LZF does not pay)
+    pts[:, 0] = np.arange(64)
     pc = PointCloud.from_points([pts[:, i] for i in range(4)], ("x", "y", "z", "intensity"), (np.float32,) * 4)
     p = tmp_path / "c.pcd"
     pc.save(str(p), encoding=Encoding.BINARY_COMPRESSED)
+    assert b"DATA binary_compressed" in p.read_bytes()[:300]
     np.testing.assert_allclose(read_lidar_pcd(str(p)), pts)  # the intact file reads
     p.write_bytes(p.read_bytes()[:-40])
     with pytest.raises(CorruptFileError, match=r"c\.pcd"):
