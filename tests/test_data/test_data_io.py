@@ -17,7 +17,7 @@ def test_lidar_pcd_rgb_intensity_roundtrip(tmp_path, encoding):
 
 
 def test_rgb_decode_matches_host_fact():
-    # HOST_FACTS §4: 1.7265e-38 is 0xbc0000 -> intensity 188/255
+    # PCL packed colour as OPV2V stores it: 1.7265e-38 is 0xbc0000 -> intensity 188/255
     v = np.array([0xBC0000], np.uint32).view(np.float32)
     assert abs(float(v[0]) - 1.7265e-38) < 1e-41
     np.testing.assert_allclose(decode_pcl_rgb_intensity(v), [188 / 255])
