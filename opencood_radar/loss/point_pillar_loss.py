@@ -76,7 +76,12 @@ class PointPillarLoss(nn.Module):
         for k in ("pos_equal_one", "targets"):
             if k not in label_dict:
                 raise KeyError(f"PointPillarLoss: label_dict has no {k!r} (keys: {sorted(label_dict)})")
-        psm, rm = output_dict["psm"], output_dict["rm"]
+        # always fp32 (also under AMP autocast): fp16 labels, box targets and sin/cos of yaw differences
+        # lose precision, and the focal term under- / overflows
+        with torch.autocast(device_type=output_dict["psm"].device.type, enabled=False):
+            return self._forward_fp32(output_dict["psm"].float(), output_dict["rm"].float(), label_dict)
+
+    def _forward_fp32(self, psm: torch.Tensor, rm: torch.Tensor, label_dict: dict) -> torch.Tensor:
         B, A, H, W = psm.shape
         pos = label_dict["pos_equal_one"]
         targets = label_dict["targets"]
@@ -87,7 +92,7 @@ class PointPillarLoss(nn.Module):
             raise ValueError(
                 f"PointPillarLoss: rm {tuple(rm.shape)} / targets {tuple(targets.shape)} do not match {A} anchors"
             )
-        labels = pos.reshape(B, -1).to(psm.dtype)
+        labels = pos.reshape(B, -1).to(torch.float32)
         positives = labels > 0
         pos_norm = positives.sum(dim=1, keepdim=True).to(psm.dtype).clamp(min=1.0)
         cls_w = torch.ones_like(labels) / pos_norm  # negatives + positives, weight 1 each
@@ -98,7 +103,7 @@ class PointPillarLoss(nn.Module):
         conf_loss = cls_loss * self.cls_weight
 
         box_pred = rm.permute(0, 2, 3, 1).reshape(B, -1, code)
-        box_tgt = targets.reshape(B, -1, code).to(rm.dtype)
+        box_tgt = targets.reshape(B, -1, code).to(torch.float32)
         p_sin, t_sin = add_sin_difference(box_pred, box_tgt)
         reg_loss = (weighted_smooth_l1(p_sin, t_sin, self.beta) * reg_w.unsqueeze(-1)).sum() / B
         reg_loss = reg_loss * self.reg_coe

@@ -28,6 +28,7 @@ import torch
 
 from opencood_radar.registry import POSTPROCESSORS
 from opencood_radar.utils import box_utils
+from opencood_radar.postprocess import torch_geometry as tg
 
 NMS_PRE_MAX = 1000  # OpenCOOD's nms_rotated keeps the 1000 best-scored candidates
 _TINY_IOU = 1e-12  # stands for "IoU below neg_threshold, not computed" in generate_label
@@ -398,40 +399,31 @@ class VoxelPostprocessor:
         d = deltas.permute(0, 2, 3, 1).reshape(B, -1, 7)
         return decode_boxes(d, anchors.reshape(1, -1, 7), self.order)
 
-    def _boxes_for_sample(self, prob: torch.Tensor, rm: torch.Tensor, anchors, T) -> Tuple[torch.Tensor, torch.Tensor]:
-        """One sample, one CAV: prob (H*W*A,), rm (1, 7A, H, W) -> corners (K, 8, 3), scores (K,).
-        Only the anchors over ``score_threshold`` are decoded (same result as decoding all first)."""
+    def _check_shapes(self, rm: torch.Tensor, anchors: torch.Tensor) -> None:
         H, W = rm.shape[2], rm.shape[3]
         if tuple(anchors.shape[:2]) != (H, W) or rm.shape[1] != anchors.shape[2] * 7:
             raise ValueError(
                 f"post_process: rm {tuple(rm.shape)} does not match anchor_box {tuple(anchors.shape)} "
                 "(expected rm (B, 7A, H, W) with anchors (H, W, A, 7))"
             )
-        keep = torch.nonzero(prob > self.score_threshold).reshape(-1)
-        deltas = rm[0].permute(1, 2, 0).reshape(-1, 7)[keep]
-        boxes = decode_boxes(deltas, anchors.reshape(-1, 7)[keep], self.order)
-        scores = prob[keep]
-        if boxes.shape[0] == 0:
-            return boxes.new_zeros((0, 8, 3)), scores
-        corners = torch.as_tensor(
-            box_utils.boxes_to_corners_3d(boxes.detach().cpu().numpy(), self.order), dtype=boxes.dtype
-        ).to(boxes.device)
-        if T is not None:
-            corners = box_utils.project_box3d(corners, T)
-        return corners, scores
 
-    def _finish(self, corners: torch.Tensor, scores: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        """OpenCOOD's tail: drop large / abnormal-z boxes, rotated NMS, keep boxes inside range."""
-        if corners.shape[0] == 0:
-            return corners, scores
-        keep = box_utils.remove_large_pred_bbx(corners) & box_utils.remove_bbx_abnormal_z(corners)
-        corners, scores = corners[keep], scores[keep]
-        if corners.shape[0] == 0:
-            return corners, scores
-        idx = box_utils.rotated_nms(corners, scores, self.nms_thresh, pre_max=NMS_PRE_MAX)
-        corners, scores = corners[idx], scores[idx]
-        inside = box_utils.mask_corners_within_range(corners, self.gt_range)
-        return corners[inside], scores[inside]
+    def _nms(self, corners: torch.Tensor, scores: torch.Tensor, bidx: torch.Tensor):
+        """Batched rotated NMS -> (kept indices, their sample index), sample-major, best first.
+
+        On CUDA the all-pairs torch NMS (:func:`.torch_geometry.batched_rotated_nms`, no per-box loop, no host
+        round trip); on the CPU the numpy NMS per sample, which computes the exact IoU lazily for dense clusters
+        (~4x less CPU time there). Both give the same indices (tested)."""
+        if corners.device.type != "cpu":
+            return tg.batched_rotated_nms(corners, scores, bidx, self.nms_thresh, pre_max=NMS_PRE_MAX)
+        if bidx.numel() == 0:
+            return bidx.clone(), bidx.clone()
+        idx_l, b_l = [], []
+        for b in torch.unique(bidx).tolist():
+            sel = torch.nonzero(bidx == b).reshape(-1)
+            k = box_utils.rotated_nms(corners[sel], scores[sel], self.nms_thresh, pre_max=NMS_PRE_MAX)
+            idx_l.append(sel[k])
+            b_l.append(torch.full((k.numel(),), b, dtype=bidx.dtype))
+        return torch.cat(idx_l), torch.cat(b_l)
 
     def post_process_batch(self, data_dict: dict, output_dict: dict) -> Tuple[List[torch.Tensor], List[torch.Tensor]]:
         """Per-sample detections for a batch of B: lists of corners (K_b, 8, 3) and scores (K_b,).
@@ -439,9 +431,14 @@ class VoxelPostprocessor:
         Reads per CAV key of ``data_dict``: ``anchor_box`` (H, W, A, 7), ``transformation_matrix``
         (4, 4) or (B, 4, 4) (to the ego frame); ``output_dict[cav]``: ``psm`` (B, A, H, W) logits,
         ``rm`` (B, 7A, H, W). Boxes of all CAVs of one sample are merged before NMS (late fusion).
+
+        Everything runs in torch on the outputs' device, batched over samples and CAVs (one decode, one
+        filter, one batched rotated NMS, :mod:`.torch_geometry`; see :meth:`_nms` for the CPU case); outputs of
+        any float dtype (AMP fp16/bf16) are decoded in fp32. Only the anchors over ``score_threshold`` are decoded.
         """
-        per_sample_c: List[List[torch.Tensor]] = []
-        per_sample_s: List[List[torch.Tensor]] = []
+        corners_l, scores_l, batch_l = [], [], []
+        B_all = 0
+        device = None
         for cav_id, cav in data_dict.items():
             if cav_id not in output_dict:
                 raise KeyError(f"post_process: output_dict has no entry for CAV {cav_id!r}; has {sorted(output_dict)}")
@@ -449,32 +446,43 @@ class VoxelPostprocessor:
             for key in ("psm", "rm"):
                 if key not in out:
                     raise KeyError(f"post_process: output_dict[{cav_id!r}] lacks {key!r}")
-            psm, rm = out["psm"], out["rm"]
+            psm, rm = out["psm"].float(), out["rm"].float()
             if psm.dim() != 4 or rm.dim() != 4 or psm.shape[0] != rm.shape[0]:
                 raise ValueError(f"post_process: expected psm (B, A, H, W) and rm (B, 7A, H, W), got {tuple(psm.shape)}, {tuple(rm.shape)}")
             if "anchor_box" not in cav:
                 raise KeyError(f"post_process: data_dict[{cav_id!r}] lacks 'anchor_box'")
-            anchors = torch.as_tensor(cav["anchor_box"], device=rm.device)
-            T = cav.get("transformation_matrix")
+            device = rm.device
+            anchors = torch.as_tensor(cav["anchor_box"], device=device)
+            self._check_shapes(rm, anchors)
             B = psm.shape[0]
+            B_all = max(B_all, B)
             prob = torch.sigmoid(psm.permute(0, 2, 3, 1)).reshape(B, -1)
-            while len(per_sample_c) < B:
-                per_sample_c.append([])
-                per_sample_s.append([])
-            for b in range(B):
-                Tb = None
-                if T is not None:
-                    Tt = torch.as_tensor(T)
-                    Tb = Tt[b] if Tt.dim() == 3 else Tt
-                c, s = self._boxes_for_sample(prob[b], rm[b : b + 1], anchors, Tb)
-                per_sample_c[b].append(c)
-                per_sample_s[b].append(s)
-        corners_out, scores_out = [], []
-        for cs, ss in zip(per_sample_c, per_sample_s):
-            c, s = self._finish(torch.cat(cs, 0), torch.cat(ss, 0))
-            corners_out.append(c)
-            scores_out.append(s)
-        return corners_out, scores_out
+            bi, ai = torch.nonzero(prob > self.score_threshold, as_tuple=True)
+            deltas = rm.permute(0, 2, 3, 1).reshape(B, -1, 7)[bi, ai]
+            boxes = decode_boxes(deltas, anchors.reshape(-1, 7).to(torch.float32)[ai], self.order)
+            # float32 corners as the numpy path made them (float64 maths, float32 result), then the transform
+            corners = tg.boxes_to_corners_3d(boxes, self.order).to(torch.float32)
+            T = cav.get("transformation_matrix")
+            if T is not None and corners.shape[0]:
+                Tt = torch.as_tensor(T, device=device, dtype=torch.float32)
+                corners = tg.project_corners(corners, Tt[bi] if Tt.dim() == 3 else Tt)
+            corners_l.append(corners)
+            scores_l.append(prob[bi, ai])
+            batch_l.append(bi)
+        if device is None:
+            return [], []
+        corners = torch.cat(corners_l, 0)
+        scores = torch.cat(scores_l, 0)
+        bidx = torch.cat(batch_l, 0)
+        # OpenCOOD's tail: drop large / abnormal-z boxes, rotated NMS per sample, keep boxes inside range
+        keep = tg.box_filter_mask(corners)
+        corners, scores, bidx = corners[keep], scores[keep], bidx[keep]
+        idx, bidx = self._nms(corners, scores, bidx)
+        corners, scores = corners[idx], scores[idx]
+        inside = tg.corners_within_range(corners, self.gt_range)
+        corners, scores, bidx = corners[inside], scores[inside], bidx[inside]
+        counts = torch.bincount(bidx, minlength=B_all).tolist() if bidx.numel() else [0] * B_all
+        return list(torch.split(corners, counts)), list(torch.split(scores, counts))
 
     def post_process(self, data_dict: dict, output_dict: dict):
         """Detections in the ego frame: sigmoid -> score threshold -> decode -> corners -> OpenCOOD
