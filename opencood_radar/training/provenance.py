@@ -110,7 +110,7 @@ def environment() -> Dict[str, Any]:
     return {
         "opencood_radar": __version__,
         "git_commit": _git_commit(),
-        "torch": torch.__version__,
+        "torch": str(torch.__version__),
         "spconv": _dist_version("spconv"),
         "python": platform.python_version(),
     }

@@ -147,7 +147,7 @@ class EngineToyLoss(torch.nn.Module):
 
 
 def hypes(root, epochs=3, **tp_over):
-    tp = {"batch_size": 4, "epoches": epochs, "eval_freq": 1, "save_freq": 1, "seed": 3}
+    tp = {"batch_size": 4, "epoches": epochs, "eval_freq": 1, "save_freq": 1, "seed": 3, "max_cav": 1}
     tp.update(tp_over)
     return {
         "name": "engine_toy",
@@ -159,6 +159,14 @@ def hypes(root, epochs=3, **tp_over):
         "model": {"core_method": "engine_toy_net", "args": {"channels": 6}},
         "loss": {"core_method": "engine_toy_loss", "args": {"pos_weight": 30.0}},
         "optimizer": {"core_method": "Adam", "lr": 0.01, "args": {"eps": 1e-8}},
+        # not read by the toy; present so that the run folder's config.yaml passes the hypes schema
+        "preprocess": {"core_method": "SpVoxelPreprocessor", "cav_lidar_range": [-6, -6, -3, 6, 6, 1],
+                       "args": {"voxel_size": [1, 1, 4], "max_points_per_voxel": 4, "max_voxel_train": 200,
+                                "max_voxel_test": 200}},
+        "postprocess": {"core_method": "VoxelPostprocessor", "order": "hwl", "max_num": 10, "nms_thresh": 0.15,
+                        "anchor_args": {"cav_lidar_range": [-6, -6, -3, 6, 6, 1], "l": 4.0, "w": 2.0, "h": 1.6,
+                                        "r": [0, 90], "feature_stride": 1, "num": 2},
+                        "target_args": {"pos_threshold": 0.6, "neg_threshold": 0.45, "score_threshold": 0.3}},
         "lr_scheduler": {"core_method": "multistep", "gamma": 0.5, "step_size": [2]},
     }
 
