@@ -249,16 +249,30 @@ class SAdaFusionFuser(Fuser):
 LEGACY_AGG_MODES = {"ATTEN": "where2comm", "MAX": "fcooper"}
 
 
+def import_fuser_module(module: str, where: str = "fusion_args.fuser.module") -> None:
+    """Import a user's module whose ``@FUSERS.register`` decorators add fusers (``fuser.module`` in a YAML)."""
+    import importlib
+
+    try:
+        importlib.import_module(module)
+    except ImportError as e:
+        raise ModelConfigError(f"{where}: cannot import {module!r} ({e}); is it installed or on PYTHONPATH?") from None
+
+
 def fuser_spec_from_config(fusion_args: dict, where: str) -> Tuple[str, dict]:
-    """``(name, args)`` from ``fusion_args.fuser: {core_method, args}`` or the old ``agg_operator: {mode}``.
+    """``(name, args)`` from ``fusion_args.fuser: {core_method, args, module}`` or the old ``agg_operator: {mode}``.
+
+    ``module`` (optional) is imported first: a user's package that registers its fuser.
 
     Both may be given only if they agree. Unknown names raise :class:`RegistryError` listing the fusers.
     """
     new, old = fusion_args.get("fuser"), fusion_args.get("agg_operator")
     name = args = None
     if new is not None:
-        f = check_keys(new, f"{where}.fuser", ["core_method", "args"], ["core_method"])
+        f = check_keys(new, f"{where}.fuser", ["core_method", "args", "module"], ["core_method"])
         name, args = str(f["core_method"]), dict(f.get("args") or {})
+        if f.get("module"):
+            import_fuser_module(str(f["module"]), f"{where}.fuser.module")
     if old is not None:
         o = check_keys(old, f"{where}.agg_operator", ["mode", "feature_dim"], ["mode"])
         mode = o["mode"]
