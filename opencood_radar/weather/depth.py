@@ -19,24 +19,25 @@ DEFAULT_FILL_PX = 8
 DEFAULT_SKY_DEPTH = 200.0   # m: LISA's rmax, the LiDAR's reach
 
 
-def project_lidar_depth(points: np.ndarray, extrinsic_body_to_lidar, intrinsic, height: int, width: int) -> np.ndarray:
-    """Sparse depth (H, W) float64 in metres along the optical axis; 0 where no LiDAR point projects.
+def project_depth_optical(points: np.ndarray, extrinsic_optical_to_lidar, intrinsic, height: int,
+                          width: int) -> np.ndarray:
+    """Sparse depth (H, W) float64 in metres along the optical axis; 0 where no point projects.
 
-    points: (N, >=3) LiDAR-frame xyz; the nearest point wins a pixel (pixel index = floor of the projection).
+    points: (N, >=3) LiDAR-frame xyz; ``extrinsic_optical_to_lidar``: 4x4 optical camera frame (x right, y down,
+    z forward) -> LiDAR; the nearest point wins a pixel (pixel index = floor of the projection).
     """
     d = np.zeros((height, width), np.float64)
     pts = np.asarray(points, np.float64)
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise ValueError(f"points: expected an (N, >=3) array, got shape {pts.shape}")
-    if pts.shape[0] == 0:
-        return d
-    E = np.asarray(extrinsic_body_to_lidar, np.float64)
+    E = np.asarray(extrinsic_optical_to_lidar, np.float64)
     K = np.asarray(intrinsic, np.float64)
     if E.shape != (4, 4) or K.shape != (3, 3) or not (np.all(np.isfinite(E)) and np.all(np.isfinite(K))):
         raise ValueError(f"camera calibration: expected a finite 4x4 extrinsic and 3x3 intrinsic, got {E.shape} / {K.shape}")
+    if pts.shape[0] == 0:
+        return d
     Ei = np.linalg.inv(E)
-    body = pts[:, :3] @ Ei[:3, :3].T + Ei[:3, 3]
-    opt = body @ R_OPT_FROM_BODY.T
+    opt = pts[:, :3] @ Ei[:3, :3].T + Ei[:3, 3]
     z = opt[:, 2]
     ok = z > 0.1
     opt, z = opt[ok], z[ok]
@@ -48,6 +49,16 @@ def project_lidar_depth(points: np.ndarray, extrinsic_body_to_lidar, intrinsic, 
     order = np.argsort(-z, kind="stable")    # far first: the nearest is written last
     d[v[order], u[order]] = z[order]
     return d
+
+
+def project_lidar_depth(points: np.ndarray, extrinsic_body_to_lidar, intrinsic, height: int, width: int) -> np.ndarray:
+    """:func:`project_depth_optical` for an OPV2V ``camera{i}.extrinsic`` (camera *body* frame -> LiDAR)."""
+    E = np.asarray(extrinsic_body_to_lidar, np.float64)
+    if E.shape != (4, 4):
+        raise ValueError(f"camera calibration: expected a 4x4 extrinsic, got {E.shape}")
+    B = np.eye(4)
+    B[:3, :3] = R_OPT_FROM_BODY.T       # optical -> body
+    return project_depth_optical(points, E @ B, intrinsic, height, width)
 
 
 def densify_depth(sparse: np.ndarray, fill_px: int = DEFAULT_FILL_PX, sky_depth: float = DEFAULT_SKY_DEPTH) -> np.ndarray:
