@@ -7,6 +7,8 @@ from typing import Sequence
 
 import torch
 
+from opencood_radar.data.schema import radar_columns
+
 
 def _voxels(n_cav: int, grid, n_pillars: int, P: int, C: int, voxel, rng, g: torch.Generator, radar: bool):
     nx, ny, nz = grid
@@ -23,10 +25,12 @@ def _voxels(n_cav: int, grid, n_pillars: int, P: int, C: int, voxel, rng, g: tor
         pts = centre[:, None, :] + (torch.rand(n_pillars, P, 3, generator=g) - 0.5) * torch.tensor(voxel[:3])
         f[..., :3] = pts
         if radar:
-            v = torch.randn(n_pillars, P, 1, generator=g) * 5.0
-            f[..., 3:4] = v
-            f[..., 4:5] = v + torch.randn(n_pillars, P, 1, generator=g)
-            f[..., 5:7] = f[..., 4:5] * 0.7
+            rc = radar_columns()
+            v = torch.randn(n_pillars, P, generator=g) * 5.0
+            f[..., rc["v_rel"]] = v
+            f[..., rc["v_r"]] = v + torch.randn(n_pillars, P, generator=g)
+            f[..., rc["v_rx"]] = f[..., rc["v_r"]] * 0.7
+            f[..., rc["v_ry"]] = f[..., rc["v_r"]] * 0.7
         else:
             f[..., 3] = torch.rand(n_pillars, P, generator=g)
         mask = torch.arange(P)[None, :] < num[:, None]
@@ -61,7 +65,7 @@ def make_batch(hypes: dict, record_len: Sequence[int] = (2,), n_pillars: int = 6
     if mod.get("lidar"):
         batch["processed_lidar"] = _voxels(N, grid, n_pillars, P, 4, voxel, rng, g, radar=False)
     if mod.get("radar"):
-        batch["processed_radar"] = _voxels(N, grid, n_pillars // 2, P, 8, voxel, rng, g, radar=True)
+        batch["processed_radar"] = _voxels(N, grid, n_pillars // 2, P, radar_columns().dim, voxel, rng, g, radar=True)
     pw = torch.eye(4).repeat(B, L, L, 1, 1)
     if not proj_first:
         for b, n in enumerate(record_len):

@@ -19,6 +19,8 @@ from typing import Dict, Optional, Sequence
 
 import numpy as np
 
+from opencood_radar.data.schema import radar_columns
+
 from opencood_radar.utils.atomic import atomic_path
 
 
@@ -115,8 +117,8 @@ def fig_radar_history(hypes: dict, split_dir: str, path: str, history_frames: in
         ti = min(len(s.timestamps) - 1, history_frames + 1)
         f = ds.radar_features(s, s.cavs[0], ti)
         if f is None:
-            f = np.zeros((0, 8), np.float32)
-        sc = ax.scatter(f[:, 0], f[:, 1], s=4, c=f[:, 7], cmap="plasma", vmin=0, vmax=history_frames * ds.frame_dt)
+            f = np.zeros((0, radar_columns().dim), np.float32)
+        sc = ax.scatter(f[:, 0], f[:, 1], s=4, c=f[:, radar_columns()["dt"]], cmap="plasma", vmin=0, vmax=history_frames * ds.frame_dt)
         _bev_axes(ax, rng, ("with" if comp else "without") + f" Doppler compensation (Eq. 2): {len(f)} points")
     fig.colorbar(sc, ax=axes.tolist(), shrink=0.85, label="time lag (s)")
     fig.suptitle(f"Radar history aggregation, {history_frames} earlier scans (colour: time lag)")
@@ -176,7 +178,8 @@ def fig_doppler_attention(model, hypes: dict, split_dir: str, path: str, device=
     rng = hypes.get("preprocess", {}).get("cav_lidar_range", [-40, -20, -4, 40, 20, 4])
     i = 0
     for title, pts in panels:
-        sc = axes[i].scatter(pts[:, 0], pts[:, 1], s=4, c=pts[:, 4] if pts.shape[1] > 4 else None, cmap="coolwarm",
+        iv = radar_columns()["v_r"]
+        sc = axes[i].scatter(pts[:, 0], pts[:, 1], s=4, c=pts[:, iv] if pts.shape[1] > iv else None, cmap="coolwarm",
                              vmin=-15, vmax=15)
         _bev_axes(axes[i], rng, title)
         fig.colorbar(sc, ax=axes[i], shrink=0.8)
