@@ -98,7 +98,8 @@ class Communication(nn.Module):
         ego = torch.as_tensor([sum(lens[:b]) for b in range(len(lens))], dtype=torch.long, device=conf.device)
         if self.training and self.train_random_k:
             # Where2comm's training rule: top-K per agent with K = U(0, 1) * H * W drawn per sample
-            ks = [int(H * W * float(torch.rand(()))) for _ in lens]
+            # drawn on the CPU explicitly (no device tensor, no host sync; the global CPU RNG as before)
+            ks = [int(H * W * u) for u in torch.rand(len(lens), device="cpu").tolist()]
             flat = conf.reshape(N, H * W)
             m = torch.zeros_like(flat)
             k_max = max(ks) if ks else 0
