@@ -183,20 +183,16 @@ def _skew(w) -> np.ndarray:
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
-def twist_between_poses(pose_from, pose_to, dt: float) -> Tuple[np.ndarray, np.ndarray]:
-    """Constant body twist carrying the frame at ``pose_from`` to the frame at ``pose_to`` in ``dt`` seconds.
-
-    Poses are ``[x, y, z, roll, yaw, pitch]`` (m, deg, world). The SE(3) logarithm of the relative transform
-    ``T_from^-1 T_to`` divided by ``dt`` gives ``(v, w)``: the linear velocity of the frame's origin and the
-    angular velocity, both in the moving frame (the same at every instant of a constant-twist motion, so
-    they are the velocity *at* ``pose_to`` for a backward difference). Exact for motion at constant speed
-    and yaw rate (a vehicle on an arc); for straight motion ``v = R^T (p_to - p_from) / dt``, ``w = 0``.
-    """
-    from opencood_radar.utils.transforms import x_to_world
-
+def twist_between_transforms(T_from, T_to, dt: float) -> Tuple[np.ndarray, np.ndarray]:
+    """Constant body twist ``(v, w)`` carrying the 4x4 frame ``T_from`` (frame -> world) to ``T_to`` in ``dt``
+    seconds: the SE(3) logarithm of ``T_from^-1 T_to`` divided by ``dt``. ``v`` is the linear velocity of the
+    frame's origin and ``w`` the angular velocity, both in the moving frame (the same at every instant of a
+    constant-twist motion, so they are the velocity *at* ``T_to`` for a backward difference). Exact for
+    motion at constant speed and yaw rate (a vehicle on an arc); for straight motion
+    ``v = R^T (p_to - p_from) / dt``, ``w = 0``. This gives the ``v_ego`` that Eq. (1) needs from poses."""
     if not dt > 0:
-        raise ValueError(f"twist_between_poses: dt must be > 0, got {dt}")
-    T = np.linalg.inv(x_to_world(pose_from)) @ x_to_world(pose_to)
+        raise ValueError(f"twist_between_transforms: dt must be > 0, got {dt}")
+    T = np.linalg.inv(np.asarray(T_from, np.float64)) @ np.asarray(T_to, np.float64)
     phi = rotation_vector(T[:3, :3])
     theta = float(np.linalg.norm(phi))
     t = T[:3, 3]
@@ -208,6 +204,15 @@ def twist_between_poses(pose_from, pose_to, dt: float) -> Tuple[np.ndarray, np.n
         Vinv = np.eye(3) - 0.5 * K + (1.0 - theta * np.sin(theta) / (2.0 * (1.0 - np.cos(theta)))) / theta ** 2 * (K @ K)
         rho = Vinv @ t
     return rho / dt, phi / dt
+
+
+def twist_between_poses(pose_from, pose_to, dt: float) -> Tuple[np.ndarray, np.ndarray]:
+    """:func:`twist_between_transforms` for poses ``[x, y, z, roll, yaw, pitch]`` (m, deg, world)."""
+    from opencood_radar.utils.transforms import x_to_world
+
+    if not dt > 0:
+        raise ValueError(f"twist_between_poses: dt must be > 0, got {dt}")
+    return twist_between_transforms(x_to_world(pose_from), x_to_world(pose_to), dt)
 
 
 def ego_motion_from_poses(pose_cur, pose_prev=None, pose_next=None, dt: float = 0.1, mode: str = "backward"

@@ -17,14 +17,14 @@ import inspect
 import os
 import warnings
 from collections import OrderedDict
-from typing import Dict, List, Optional, Tuple
+from typing import Dict, Optional, Tuple
 
 import numpy as np
-import torch
 
 from opencood_radar.data import doppler
 from opencood_radar.data import io as _io
-from opencood_radar.data.collate import collate_voxels
+from opencood_radar.data.base_dataset import (LIDAR_FEATURES, PAPER_RANGE, PAPER_VOXEL, RadarDatasetBase,  # noqa: F401
+                                              check_keys as _check_keys, mask_points_by_range)
 from opencood_radar.data.frame_yaml import read_frame_yaml
 from opencood_radar.data.io import (DataIssues, MissingRadar, RadarScan, build_radar_reader, read_lidar_pcd)
 from opencood_radar.data.layout import index_split
@@ -32,13 +32,10 @@ from opencood_radar.data.schema import radar_columns, radar_feature_dim, scan_co
 from opencood_radar.errors import ConfigError, DataError
 from opencood_radar.data import voxelize as _voxelize  # noqa: F401  (registers RadarVoxelPreprocessor)
 from opencood_radar.data.wild import WildSetting
-from opencood_radar.registry import DATASETS, build_preprocessor
+from opencood_radar.registry import DATASETS
 from opencood_radar.utils.box_utils import boxes_to_corners_3d, corners_to_boxes
 from opencood_radar.utils.transforms import x1_to_x2, x_to_world
 
-PAPER_RANGE = [-140.0, -40.0, -4.0, 140.0, 40.0, 4.0]
-PAPER_VOXEL = [0.4, 0.4, 4.0]
-LIDAR_FEATURES = ("x", "y", "z", "intensity")
 
 _MODALITY_KEYS = {"lidar", "radar", "camera"}
 _RADAR_KEYS = {"format", "points_frame", "velocity_field", "dynamic_eps", "history_frames", "frame_dt",
@@ -56,17 +53,6 @@ _FUSION_ARGS = {"proj_first", "comm_range", "cur_ego_pose_flag", "clip_pc"}
 _R_OPT_FROM_BODY = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 
 
-def _check_keys(sec: dict, allowed: set, where: str) -> dict:
-    if sec is None:
-        return {}
-    if not isinstance(sec, dict):
-        raise ValueError(f"{where}: expected a mapping, got {sec!r}")
-    bad = set(sec) - allowed
-    if bad:
-        raise ValueError(f"{where}: unknown key(s) {sorted(bad)}; expected a subset of {sorted(allowed)}")
-    return dict(sec)
-
-
 class _LRU:
     def __init__(self, size: int):
         self.size, self.d = size, OrderedDict()
@@ -80,14 +66,6 @@ class _LRU:
         if len(self.d) > self.size:
             self.d.popitem(last=False)
         return val
-
-
-def mask_points_by_range(points: np.ndarray, lidar_range) -> np.ndarray:
-    """Keep points with ``range_min < xyz < range_max`` (OpenCOOD ``mask_points_by_range``, x/y/z)."""
-    r = lidar_range
-    x, y, z = points[:, 0], points[:, 1], points[:, 2]
-    m = (x > r[0]) & (x < r[3]) & (y > r[1]) & (y < r[4]) & (z > r[2]) & (z < r[5])
-    return np.compress(m, points, axis=0)  # == points[m], several times faster
 
 
 def mask_ego_points(points: np.ndarray) -> np.ndarray:
@@ -184,7 +162,7 @@ def project_world_objects(vehicles: dict, target_pose, gt_range, order: str = "h
 
 
 @DATASETS.register()
-class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
+class RadarIntermediateFusionDataset(RadarDatasetBase):
     """Intermediate-fusion dataset with LiDAR / 4D radar / camera switches (see module docstring).
 
     Args:
@@ -202,16 +180,7 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
         self.visualize = bool(visualize)
         self.train = bool(train)
         src = params.get("__file__", "hypes")
-        if split_dir is None:
-            key = "root_dir" if train else "validate_dir"
-            if key not in params:
-                raise ValueError(f"{src}: {key}: missing; expected the path of the {'train' if train else 'validation'} split")
-            split_dir = params[key]
-        elif split_dir in ("root_dir", "validate_dir", "test_dir"):
-            if split_dir not in params:
-                raise ValueError(f"{src}: {split_dir}: missing; expected the path of that split")
-            split_dir = params[split_dir]
-        self.split_dir = str(split_dir)
+        self.split_dir = self.resolve_split_dir(params, train, split_dir)
 
         mod = _check_keys(params.get("modality"), _MODALITY_KEYS, "modality")
         self.use_lidar = bool(mod.get("lidar", True))
@@ -263,24 +232,7 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
             pre = {"core_method": "RadarVoxelPreprocessor", "cav_lidar_range": PAPER_RANGE,
                    "args": {"voxel_size": PAPER_VOXEL, "max_points_per_voxel": 32, "max_voxel_train": 32000,
                             "max_voxel_test": 70000}}
-        self.lidar_range = [float(v) for v in pre.get("cav_lidar_range", PAPER_RANGE)]
-        self.pre_processor = build_preprocessor(pre, train)
-        rpre = params.get("radar_preprocess")
-        if rpre is not None:
-            rpre = dict(rpre)
-            rpre.setdefault("cav_lidar_range", self.lidar_range)
-            self.radar_pre_processor = build_preprocessor(rpre, train)
-        else:
-            self.radar_pre_processor = self.pre_processor
-
-        post = params.get("postprocess") or {}
-        self.order = str(post.get("order", "hwl"))
-        if self.order != "hwl":
-            raise ValueError(f"postprocess.order: this dataset produces 'hwl' boxes, got {self.order!r}")
-        self.max_num = int(post.get("max_num", 100))
-        self.gt_range = [float(v) for v in post.get("gt_range", (post.get("anchor_args") or {}).get(
-            "cav_lidar_range", self.lidar_range))]
-        self._post_processor = post_processor
+        self._setup_processors(pre, params.get("radar_preprocess"), params.get("postprocess"), train, post_processor)
         self.wild = WildSetting(params.get("wild_setting"), self.frame_dt)
 
         self.issues = DataIssues()
@@ -289,9 +241,6 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
         self._yaml_cache = _LRU(64)
         self._slim_cache: Dict[str, dict] = {}
         self._eq1_cache = _LRU(512)
-        self._anchors = None
-        self.augment_seed = int((params.get("train_params") or {}).get("seed", 0))
-        self.epoch = 0
 
     @staticmethod
     def _ego_velocity_key(value, src: str = "hypes") -> str:
@@ -317,41 +266,6 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
         self._eq1_cache.d.clear()
         self._slim_cache.clear()
         frame_yaml.clear_yaml_memo()
-
-    # ------------------------------------------------------------------ feature sizes
-    @property
-    def lidar_feature_dim(self) -> int:
-        return len(LIDAR_FEATURES)
-
-    @property
-    def radar_feature_dim(self) -> int:
-        return radar_feature_dim()
-
-    @property
-    def grid_size(self) -> np.ndarray:
-        return self.pre_processor.grid_size
-
-    @property
-    def post_processor(self):
-        if self._post_processor is None:
-            from opencood_radar.registry import build_postprocessor
-
-            post = dict(self.params.get("postprocess") or {})
-            anchor = dict(post.get("anchor_args") or {})
-            if "W" not in anchor or "H" not in anchor:  # fill grid-derived keys like load_point_pillar_params
-                grid = self.pre_processor.grid_size
-                stride = int(anchor.get("feature_stride", 1))
-                vs = self.pre_processor.voxel_size
-                anchor.update(vw=vs[0], vh=vs[1], vd=vs[2], W=int(grid[0]) // stride, H=int(grid[1]) // stride,
-                              D=int(grid[2]))
-                post["anchor_args"] = anchor
-            self._post_processor = build_postprocessor(post, self.train)
-        return self._post_processor
-
-    def anchor_box(self) -> np.ndarray:
-        if self._anchors is None:
-            self._anchors = np.asarray(self.post_processor.generate_anchor_box())
-        return self._anchors
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -577,38 +491,6 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
         return d
 
 
-    # ------------------------------------------------------------------ augmentation hook
-    def set_epoch(self, epoch: int) -> None:
-        """Epoch number mixed into :meth:`_augment_rng` (call it at the start of every epoch so that
-        augmentations differ between epochs yet stay reproducible on resume)."""
-        self.epoch = int(epoch)
-
-    def _augment_rng(self, idx: int) -> np.random.Generator:
-        """The generator handed to :meth:`_augment`: ``default_rng([train_params.seed, epoch, idx])``,
-        independent of the order in which samples are read and of the global RNGs."""
-        return np.random.default_rng([self.augment_seed, self.epoch, int(idx)])
-
-    def _augment(self, sample: dict, rng: np.random.Generator) -> None:
-        """Augmentation hook, called once per sample in :meth:`__getitem__` after every chosen CAV's data is
-        loaded and the GT is projected, before projection (``proj_first``), range filtering, voxelisation
-        and label generation. This base version does nothing; augmentations edit ``sample`` in place.
-
-        ``sample`` holds:
-            ``sample_idx`` (int), ``scenario`` (str), ``timestamp`` (str, current frame);
-            ``ego_pose`` (6,) float64 ``[x, y, z, roll, yaw, pitch]`` (world, m / deg);
-            ``object_bbx_center`` (max_num, 7) float32 GT boxes ``x, y, z, h, w, l, yaw`` in the ego LiDAR
-            frame, ``object_bbx_mask`` (max_num,) float32, ``object_ids`` (list of int);
-            ``cavs``: one dict per chosen CAV, ego first, with ``cav_id`` (str), ``rank`` (int), ``is_ego``
-            (bool), ``timestamp`` (str, the CAV's frame, earlier when delayed), ``lidar_pose`` (6,) float64
-            (possibly noised), ``lidar`` ((N, 4) float32 ``x, y, z, intensity`` in the CAV's LiDAR frame,
-            ego-body points removed, or None when LiDAR is not read), ``radar`` ((M, F) float32
-            :data:`~opencood_radar.data.doppler.RADAR_FEATURES` in the CAV's LiDAR frame, or None) and
-            ``camera`` (the dict of ``imgs``, ``intrins``, ``extrinsics``, ``depth_map``, or None).
-        ``rng`` is :meth:`_augment_rng` of this sample. Boxes, poses and points edited here are what the
-        rest of the pipeline uses (pairwise transforms are computed from the edited ``lidar_pose``).
-        """
-        return None
-
     # ------------------------------------------------------------------ one sample
     def __getitem__(self, idx: int) -> dict:
         si, ti = self.samples[idx]
@@ -645,11 +527,7 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
                 if oid not in objects:
                     objects[oid] = box
         ids = list(objects)[: self.max_num]
-        bbx = np.zeros((self.max_num, 7), np.float32)
-        mask = np.zeros(self.max_num, np.float32)
-        if ids:
-            bbx[: len(ids)] = np.stack([objects[i] for i in ids])
-            mask[: len(ids)] = 1.0
+        bbx, mask = self.pad_boxes([objects[i] for i in ids])
 
         # --- per-CAV raw data, each in its own LiDAR frame (delayed CAVs: their delayed frame)
         need_lidar = self.use_lidar or self.visualize or (self.use_camera and self.depth_source == "lidar")
@@ -746,50 +624,3 @@ class RadarIntermediateFusionDataset(torch.utils.data.Dataset):
         if self.visualize:
             ego["origin_lidar"] = np.concatenate(origin_lidar, 0) if origin_lidar else np.zeros((0, 4), np.float32)
         return {"ego": ego}
-
-    # ------------------------------------------------------------------ batching
-    def collate_batch_train(self, batch_list: List[dict]) -> dict:
-        """List of samples -> ``{'ego': batch dict}`` (docs/design.md), any batch size >= 1."""
-        if not batch_list:
-            raise ValueError("collate_batch_train: empty batch")
-        eg = [b["ego"] for b in batch_list]
-        out = {"object_bbx_center": torch.from_numpy(np.stack([e["object_bbx_center"] for e in eg])),
-               "object_bbx_mask": torch.from_numpy(np.stack([e["object_bbx_mask"] for e in eg])),
-               "object_ids": [e["object_ids"] for e in eg],
-               "record_len": torch.tensor([e["cav_num"] for e in eg], dtype=torch.long),
-               "pairwise_t_matrix": torch.from_numpy(np.stack([e["pairwise_t_matrix"] for e in eg])).float(),
-               "lidar_pose": torch.from_numpy(np.concatenate([e["lidar_pose"] for e in eg], 0)).float(),
-               "anchor_box": torch.from_numpy(np.asarray(eg[0]["anchor_box"], np.float32)),
-               "label_dict": self.post_processor.collate_batch([e["label_dict"] for e in eg]),
-               "transformation_matrix": torch.eye(4, dtype=torch.float32)}
-        if self.use_lidar:
-            out["processed_lidar"] = collate_voxels([v for e in eg for v in e["processed_lidar"]])
-        if self.use_radar:
-            vox = [v for e in eg for v in e["processed_radar"]]
-            if any("voxel_dynamic" in v for v in vox):  # flag-encoded radar somewhere in the batch
-                vr = radar_columns()["v_r"]
-                vox = [v if "voxel_dynamic" in v else dict(v, voxel_dynamic=np.abs(
-                    np.asarray(v["voxel_features"])[..., vr]) > self.dynamic_eps) for v in vox]
-                out["radar_velocity_available"] = torch.from_numpy(np.concatenate([
-                    e.get("radar_velocity_available", np.ones(e["cav_num"], bool)) for e in eg]))
-            out["processed_radar"] = collate_voxels(vox)
-        if self.use_camera:
-            cams = [c for e in eg for c in e["image_inputs"]]
-            out["image_inputs"] = {k: torch.from_numpy(np.stack([c[k] for c in cams])).float()
-                                   for k in ("imgs", "intrins", "extrinsics", "depth_map")}
-        if self.visualize:
-            out["origin_lidar"] = [torch.from_numpy(e["origin_lidar"]) for e in eg]
-        return {"ego": out}
-
-    def collate_batch_test(self, batch_list: List[dict]) -> dict:
-        """Test-time collate (OpenCOOD: batch size 1), same keys as :meth:`collate_batch_train`."""
-        if len(batch_list) != 1:
-            raise ValueError(f"collate_batch_test: expected a batch of 1 sample (OpenCOOD test semantics), got {len(batch_list)}")
-        return self.collate_batch_train(batch_list)
-
-    def post_process(self, data_dict: dict, output_dict: dict):
-        """Delegate to the postprocessor: ``(pred_box_tensor, pred_score, gt_box_tensor)`` like OpenCOOD."""
-        pp = self.post_processor
-        pred_box, pred_score = pp.post_process(data_dict, output_dict)
-        gt = pp.generate_gt_bbx(data_dict) if hasattr(pp, "generate_gt_bbx") else None
-        return pred_box, pred_score, gt

@@ -15,8 +15,9 @@ lazily, a clear ImportError names the package when it is missing). Per key frame
   ``sample_data.prev`` pointers (within the scene). Per sweep: ``v_rel = vrel . u`` with u the unit line of
   sight from the radar origin (:func:`radial_velocity`); the sweep is moved into the ego frame of its own
   time, where the radar's velocity is ``v_ego + omega x r_mount`` (:func:`sensor_velocity`; ego velocity
-  and yaw rate from the ego poses of the neighbouring sweeps, ``ego_velocity: poses``, or from
-  ``ego_motion_chassis``); then :func:`opencood_radar.data.doppler.radar_frame_features` applies Eq. (1),
+  and angular velocity by default causal, the SE(3) twist from the previous sweep's ego pose,
+  ``ego_velocity: backward``; ``central`` differences the previous and next sweeps (offline); ``chassis``
+  reads ``ego_motion_chassis``); then :func:`opencood_radar.data.doppler.radar_frame_features` applies Eq. (1),
   Eq. (2) (history sweeps, time gap = sample time - sweep time from the timestamps), the transform into the
   reference frame and Eq. (3)-(4); the last channel is the time lag (0 for the key-frame sweep).
 * **GT**: annotations whose category is a key of ``categories`` (default ``{vehicle.car: car}``), hit by at
@@ -47,12 +48,11 @@ import zlib
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-import torch
 
 from opencood_radar.data import doppler
-from opencood_radar.data.radar_fusion_dataset import (RadarIntermediateFusionDataset, _check_keys,
-                                                      mask_points_by_range)
-from opencood_radar.registry import DATASETS, build_preprocessor
+from opencood_radar.data.base_dataset import RadarDatasetBase, check_keys as _check_keys, mask_points_by_range
+from opencood_radar.data.schema import radar_columns, radar_feature_dim
+from opencood_radar.registry import DATASETS
 from opencood_radar.utils.atomic import atomic_write_text
 from opencood_radar.utils.box_utils import boxes_to_corners_3d
 
@@ -157,11 +157,12 @@ def radial_velocity(xyz_sensor: np.ndarray, vrel_sensor: np.ndarray) -> np.ndarr
     return (np.asarray(vrel_sensor, np.float64) * doppler.line_of_sight(np.asarray(xyz_sensor, np.float64))).sum(1)
 
 
-def sensor_velocity(v_ego: np.ndarray, yaw_rate: float, mount: np.ndarray) -> np.ndarray:
-    """Velocity (m/s) of a sensor mounted at ``mount`` (ego frame, m): ``v_ego + omega x r`` with
-    omega = (0, 0, yaw_rate) (rad/s); all in the ego frame of that time. This is the ``v_ego`` of Eq. (1)
-    for that radar (the lever-arm term matters on a truck: radars sit metres from the ego origin)."""
-    return np.asarray(v_ego, np.float64) + np.cross(np.array([0.0, 0.0, float(yaw_rate)]), np.asarray(mount, np.float64))
+def sensor_velocity(v_ego: np.ndarray, yaw_rate, mount: np.ndarray) -> np.ndarray:
+    """Velocity (m/s) of a sensor mounted at ``mount`` (ego frame, m): ``v_ego + omega x r`` with omega a
+    yaw rate (rad/s, about z) or a 3-vector; all in the ego frame of that time. This is the ``v_ego`` of
+    Eq. (1) for that radar (the lever-arm term matters on a truck: radars sit metres from the ego origin).
+    Same as :func:`opencood_radar.data.doppler.sensor_velocity`."""
+    return doppler.sensor_velocity(v_ego, yaw_rate, mount)
 
 
 def read_pcd_fields(path: str, fields: Sequence[str]) -> np.ndarray:
@@ -302,9 +303,15 @@ class TruckScenesConfig:
             raise TruckScenesError(f"{where}.hit_source: expected 'annotation' or 'points', got {self.hit_source!r}")
         self.lidar_channels = sec.get("lidar_channels")
         self.radar_channels = sec.get("radar_channels")
-        self.ego_velocity = str(sec.get("ego_velocity", "poses"))
-        if self.ego_velocity not in ("poses", "chassis"):
-            raise TruckScenesError(f"{where}.ego_velocity: expected 'poses' or 'chassis', got {self.ego_velocity!r}")
+        self.ego_velocity = str(sec.get("ego_velocity", "backward"))
+        if self.ego_velocity == "poses":
+            warnings.warn(f"{where}.ego_velocity: 'poses' is deprecated, read as 'backward' (causal; 'poses' used "
+                          f"to difference the previous and next sweeps: write 'central' for that offline variant)",
+                          DeprecationWarning, stacklevel=2)
+            self.ego_velocity = "backward"
+        if self.ego_velocity not in ("backward", "central", "chassis"):
+            raise TruckScenesError(f"{where}.ego_velocity: expected 'backward', 'central' or 'chassis', got "
+                                   f"{self.ego_velocity!r}")
         self.lever_arm = bool(sec.get("lever_arm", True))
         self.intensity_scale = float(sec.get("intensity_scale", 1.0))
         self.frame_height = float(sec.get("frame_height", NUSCENES_LIDAR_HEIGHT))
@@ -393,7 +400,7 @@ def prepare_split_folders(out_dir: str, dataroot: str, version: str, truckscenes
 
 # ---------------------------------------------------------------------------------------------- dataset
 @DATASETS.register()
-class TruckScenesDataset(torch.utils.data.Dataset):
+class TruckScenesDataset(RadarDatasetBase):
     """MAN TruckScenes single-vehicle dataset (module docstring); batch dict as
     :class:`RadarIntermediateFusionDataset` with one CAV per sample (``record_len`` ones).
 
@@ -405,12 +412,7 @@ class TruckScenesDataset(torch.utils.data.Dataset):
         post_processor: an object with the VoxelPostprocessor interface (default: from ``postprocess``).
     """
 
-    # the batch layout, collate, anchors and post-processing are exactly the radar fusion dataset's
-    collate_batch_train = RadarIntermediateFusionDataset.collate_batch_train
-    collate_batch_test = RadarIntermediateFusionDataset.collate_batch_test
-    post_process = RadarIntermediateFusionDataset.post_process
-    post_processor = RadarIntermediateFusionDataset.post_processor
-    anchor_box = RadarIntermediateFusionDataset.anchor_box
+    # the batch layout, collate, anchors, post-processing and feature sizes come from RadarDatasetBase
 
     def __init__(self, params: dict, visualize: bool = False, train: bool = True, split_dir: Optional[str] = None,
                  post_processor=None):
@@ -448,23 +450,10 @@ class TruckScenesDataset(torch.utils.data.Dataset):
         pre = params.get("preprocess")
         if not isinstance(pre, dict):
             raise TruckScenesError(f"{src}: preprocess: missing; expected the voxel pre-processor section")
-        self.pre_processor = build_preprocessor(pre, train)  # validates cav_lidar_range
-        self.lidar_range = [float(v) for v in pre["cav_lidar_range"]]
-        rpre = params.get("radar_preprocess")
-        if rpre is not None:
-            rpre = dict(rpre)
-            rpre.setdefault("cav_lidar_range", self.lidar_range)
-            self.radar_pre_processor = build_preprocessor(rpre, train)
-        else:
-            self.radar_pre_processor = self.pre_processor
-        post = params.get("postprocess") or {}
-        if str(post.get("order", "hwl")) != "hwl":
-            raise TruckScenesError(f"{src}: postprocess.order: this dataset produces 'hwl' boxes, got {post.get('order')!r}")
-        self.max_num = int(post.get("max_num", 100))
-        self.gt_range = [float(v) for v in post.get("gt_range", (post.get("anchor_args") or {}).get(
-            "cav_lidar_range", self.lidar_range))]
-        self._post_processor = post_processor
-        self._anchors = None
+        if "cav_lidar_range" not in pre:
+            raise TruckScenesError(f"{src}: preprocess.cav_lidar_range: missing; expected [x0, y0, z0, x1, y1, z1]")
+        self._setup_processors(pre, params.get("radar_preprocess"), params.get("postprocess"), train,
+                               post_processor, TruckScenesError)
 
         self.dataroot, self.version, self.split_name, self.sample_tokens = self._resolve_split()
         self.ts = open_truckscenes(self.dataroot, self.version)
@@ -501,19 +490,6 @@ class TruckScenesDataset(torch.utils.data.Dataset):
         sub, part = parse_split_name(name, list(self.cfg.subsets), self.cfg.fog_eval)
         ts = open_truckscenes(dataroot, self.cfg.version)
         return dataroot, ts.version, name, split_samples(ts, self.cfg)[sub][part]
-
-    # ------------------------------------------------------------------ feature sizes
-    @property
-    def lidar_feature_dim(self) -> int:
-        return len(LIDAR_FEATURES)
-
-    @property
-    def radar_feature_dim(self) -> int:
-        return doppler.RADAR_FEATURE_DIM
-
-    @property
-    def grid_size(self) -> np.ndarray:
-        return self.pre_processor.grid_size
 
     def __len__(self) -> int:
         return len(self.sample_tokens)
@@ -556,9 +532,21 @@ class TruckScenesDataset(torch.utils.data.Dataset):
         T[2, 3] -= self.cfg.frame_height
         return T
 
-    def _ego_state(self, sd: dict) -> Tuple[np.ndarray, float]:
-        """(ego velocity (3,) m/s in the ego frame at ``sd``'s time, yaw rate rad/s)."""
-        if self.cfg.ego_velocity == "poses":
+    def _ego_state(self, sd: dict) -> Tuple[np.ndarray, np.ndarray]:
+        """(ego velocity (3,) m/s, angular velocity (3,) rad/s), both in the ego frame at ``sd``'s time.
+
+        ``backward`` (default, causal): the SE(3) twist from the previous sweep's ego pose to this one
+        (:func:`doppler.twist_between_transforms`); ``central`` (offline: reads the next sweep): position
+        difference of the neighbouring sweeps and their yaw difference; ``chassis`` (and the first sweep of a
+        scene under ``backward``): the ``ego_motion_chassis`` record closest in time."""
+        if self.cfg.ego_velocity == "backward" and sd["prev"]:
+            a = self.ts.get("sample_data", sd["prev"])
+            dt = (sd["timestamp"] - a["timestamp"]) * 1e-6
+            if dt > 0:
+                Ta = pose_matrix(self.ts.get("ego_pose", a["ego_pose_token"]))
+                Tb = pose_matrix(self.ts.get("ego_pose", sd["ego_pose_token"]))
+                return doppler.twist_between_transforms(Ta, Tb, dt)
+        if self.cfg.ego_velocity == "central":
             nb = [self.ts.get("sample_data", t) for t in (sd["prev"], sd["next"]) if t]
             if nb:
                 a = nb[0] if sd["prev"] else sd
@@ -571,9 +559,10 @@ class TruckScenesDataset(torch.utils.data.Dataset):
                     R = quat_to_matrix(self.ts.get("ego_pose", sd["ego_pose_token"])["rotation"])
                     v_world = (np.asarray(pb["translation"]) - np.asarray(pa["translation"])) / dt
                     dyaw = (_yaw_of(Rb) - _yaw_of(Ra) + np.pi) % (2 * np.pi) - np.pi
-                    return R.T @ v_world, float(dyaw / dt)
+                    return R.T @ v_world, np.array([0.0, 0.0, float(dyaw / dt)])
         rec = self.closest("ego_motion_chassis", sd["timestamp"])
-        return np.array([rec["vx"], rec["vy"], rec["vz"]], np.float64), float(rec.get("yaw_rate", 0.0))
+        return (np.array([rec["vx"], rec["vy"], rec["vz"]], np.float64),
+                np.array([0.0, 0.0, float(rec.get("yaw_rate", 0.0))]))
 
     def _sweep_to_ref(self, sd: dict, T_ref: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """(sensor -> ego(t_sweep) 4x4, ego(t_sweep) -> reference 4x4)."""
@@ -604,13 +593,13 @@ class TruckScenesDataset(torch.utils.data.Dataset):
         raw = read_pcd_fields(os.path.join(self.dataroot, sd["filename"]),
                               ("x", "y", "z", "vrel_x", "vrel_y", "vrel_z", "rcs"))
         if len(raw) == 0:
-            return np.zeros((0, doppler.RADAR_FEATURE_DIM), np.float32)
+            return np.zeros((0, radar_feature_dim()), np.float32)
         S, E = self._sweep_to_ref(sd, T_ref)
         v_rel = radial_velocity(raw[:, :3], raw[:, 3:6])
         xyz_e = raw[:, :3] @ S[:3, :3].T + S[:3, 3]  # ego frame at the sweep time
         mount = S[:3, 3]
-        v_ego, yaw_rate = self._ego_state(sd)
-        v_s = sensor_velocity(v_ego, yaw_rate if self.cfg.lever_arm else 0.0, mount)
+        v_ego, omega = self._ego_state(sd)
+        v_s = doppler.sensor_velocity(v_ego, omega if self.cfg.lever_arm else 0.0, mount)
         pts4 = np.concatenate([xyz_e, v_rel[:, None]], 1)
         return doppler.radar_frame_features(pts4, np.broadcast_to(mount, xyz_e.shape), v_s, dt, E,
                                             self.dynamic_eps, self.history_compensation)
@@ -627,7 +616,7 @@ class TruckScenesDataset(torch.utils.data.Dataset):
                 if not sd["prev"]:
                     break
                 sd = self.ts.get("sample_data", sd["prev"])
-        return np.concatenate(feats, 0).astype(np.float32) if feats else np.zeros((0, doppler.RADAR_FEATURE_DIM), np.float32)
+        return np.concatenate(feats, 0).astype(np.float32) if feats else np.zeros((0, radar_feature_dim()), np.float32)
 
     def gt_boxes(self, sample: dict, T_ref: np.ndarray, points: Optional[np.ndarray] = None
                  ) -> Tuple[np.ndarray, List[str]]:
@@ -669,14 +658,12 @@ class TruckScenesDataset(torch.utils.data.Dataset):
         radar = self.radar_features(sample, T_ref) if (self.use_radar or self.cfg.hit_source == "points") else None
         hit_pts = None
         if self.cfg.hit_source == "points":
-            cur = radar[radar[:, 7] == 0.0, :3] if radar is not None else np.zeros((0, 3))
+            c = radar_columns()
+            cur = radar[radar[:, c["dt"]] == 0.0][:, c.xyz] if radar is not None else np.zeros((0, 3))
             hit_pts = np.concatenate([lidar[:, :3], cur], 0)
         boxes, ids = self.gt_boxes(sample, T_ref, hit_pts)
         boxes, ids = boxes[: self.max_num], ids[: self.max_num]
-        bbx = np.zeros((self.max_num, 7), np.float32)
-        mask = np.zeros(self.max_num, np.float32)
-        bbx[: len(ids)] = boxes
-        mask[: len(ids)] = 1.0
+        bbx, mask = self.pad_boxes(boxes)
         anchors = self.anchor_box()
         label = self.post_processor.generate_label(gt_box_center=bbx, anchors=anchors, mask=mask)
         scene = self.ts.get("scene", sample["scene_token"])
@@ -704,9 +691,10 @@ def doppler_sanity(dataset: "TruckScenesDataset", samples: int = 20) -> Dict[str
     for tok in dataset.sample_tokens[:samples]:
         s = dataset.ts.get("sample", tok)
         f = dataset.radar_features(s, dataset.reference_pose(s))
-        f = f[f[:, 7] == 0.0]
-        v_rel.append(np.abs(f[:, 3]))
-        v_r.append(np.abs(f[:, 4]))
+        c = radar_columns()
+        f = f[f[:, c["dt"]] == 0.0]
+        v_rel.append(np.abs(f[:, c["v_rel"]]))
+        v_r.append(np.abs(f[:, c["v_r"]]))
     a, b = np.concatenate(v_rel) if v_rel else np.zeros(0), np.concatenate(v_r) if v_r else np.zeros(0)
     return {"points": int(len(a)), "median_abs_v_rel": float(np.median(a)) if len(a) else float("nan"),
             "median_abs_v_r": float(np.median(b)) if len(b) else float("nan")}

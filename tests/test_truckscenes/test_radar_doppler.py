@@ -38,10 +38,12 @@ def _per_sweep(ds, sample, T_ref):
     return out
 
 
-@pytest.mark.parametrize("scene_index,ego_velocity", [(0, "poses"), (1, "poses"), (3, "poses"), (1, "chassis")])
+@pytest.mark.parametrize("scene_index,ego_velocity", [(0, "backward"), (1, "backward"), (3, "backward"),
+                                                      (1, "central"), (1, "chassis")])
 def test_static_returns_compensate_to_zero_and_movers_to_their_radial_speed(ts_hypes, ts_db, scene_index,
                                                                             ego_velocity):
-    """Scenes: straight; turning left (0.12 rad/s); turning right; ego velocity from poses or ego_motion_chassis."""
+    """Scenes: straight; turning left (0.12 rad/s); turning right; ego velocity from the poses (causal backward
+    twist, the default, or the offline central difference) or from ego_motion_chassis."""
     ds = build_dataset(ts_hypes("pp_lr", split_by="sample", ego_velocity=ego_velocity), train=True)
     spec = make_scene_spec(scene_index, 0)
     scene = next(s for s in ts_db.scene if s["name"] == spec.name)
@@ -66,6 +68,13 @@ def test_static_returns_compensate_to_zero_and_movers_to_their_radial_speed(ts_h
             else:
                 n_moving += int(on.sum())
     assert n_static > 5 and n_moving > 5
+
+
+def test_old_poses_name_is_the_causal_default(ts_hypes):
+    with pytest.warns(DeprecationWarning, match="central"):
+        ds = build_dataset(ts_hypes("pp_lr", split_by="sample", ego_velocity="poses"), train=True)
+    assert ds.cfg.ego_velocity == "backward"
+    assert build_dataset(ts_hypes("pp_lr", split_by="sample"), train=True).cfg.ego_velocity == "backward"
 
 
 def test_lever_arm_matters_when_the_truck_turns(ts_hypes, ts_db):

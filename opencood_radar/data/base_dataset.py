@@ -1,0 +1,242 @@
+"""What every dataset of the package shares: the batch dict, the pre/post-processor setup, anchors, collate,
+post-processing, feature sizes and the augmentation hook.
+
+:class:`RadarDatasetBase` is the base of :class:`~opencood_radar.data.radar_fusion_dataset.RadarIntermediateFusionDataset`
+(OPV2V-R, V2X-R, Adver-City(-R): cooperative, several agents per sample) and
+:class:`~opencood_radar.data.truckscenes_dataset.TruckScenesDataset` (MAN TruckScenes: one vehicle per sample).
+A subclass reads its own files in ``__init__`` / ``__getitem__`` and returns ``{'ego': {...}}`` with the keys
+of docs/design.md's batch dict; it calls :meth:`_setup_processors` with the hypes' ``preprocess`` /
+``radar_preprocess`` / ``postprocess`` sections, and gets from here:
+
+* ``lidar_feature_dim`` / ``radar_feature_dim`` / ``grid_size``;
+* ``post_processor`` (built from ``postprocess`` on first use, the anchor grid keys filled from the voxel
+  grid as OpenCOOD's ``load_point_pillar_params`` does) and ``anchor_box()``;
+* :meth:`pad_boxes` (GT boxes -> ``object_bbx_center`` / ``object_bbx_mask`` padded to ``max_num``);
+* ``collate_batch_train`` (any batch size), ``collate_batch_test`` (batch of 1) and ``post_process``;
+* the augmentation hook :meth:`_augment` with its generator :meth:`_augment_rng` and :meth:`set_epoch`.
+"""
+from __future__ import annotations
+
+from typing import List, Optional, Sequence, Tuple, Type
+
+import numpy as np
+import torch
+
+from opencood_radar.data.collate import collate_voxels
+from opencood_radar.data.schema import radar_columns, radar_feature_dim
+from opencood_radar.errors import ConfigError
+from opencood_radar.registry import build_preprocessor
+
+PAPER_RANGE = [-140.0, -40.0, -4.0, 140.0, 40.0, 4.0]
+PAPER_VOXEL = [0.4, 0.4, 4.0]
+LIDAR_FEATURES = ("x", "y", "z", "intensity")
+
+
+def check_keys(sec: dict, allowed: set, where: str) -> dict:
+    """A config section (None -> ``{}``) checked for stray keys: an unknown key is a ``ValueError`` naming it
+    and the allowed set."""
+    if sec is None:
+        return {}
+    if not isinstance(sec, dict):
+        raise ValueError(f"{where}: expected a mapping, got {sec!r}")
+    bad = set(sec) - allowed
+    if bad:
+        raise ValueError(f"{where}: unknown key(s) {sorted(bad)}; expected a subset of {sorted(allowed)}")
+    return dict(sec)
+
+
+def mask_points_by_range(points: np.ndarray, lidar_range) -> np.ndarray:
+    """Keep points with ``range_min < xyz < range_max`` (OpenCOOD ``mask_points_by_range``, x/y/z)."""
+    r = lidar_range
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    m = (x > r[0]) & (x < r[3]) & (y > r[1]) & (y < r[4]) & (z > r[2]) & (z < r[5])
+    return np.compress(m, points, axis=0)  # == points[m], several times faster
+
+
+class RadarDatasetBase(torch.utils.data.Dataset):
+    """Shared parts of the package's datasets (module docstring). Subclasses set ``params``, ``train``,
+    ``visualize``, ``use_lidar``, ``use_radar``, ``use_camera``, ``dynamic_eps`` and call
+    :meth:`_setup_processors`."""
+
+    params: dict
+    train: bool
+    visualize: bool
+    use_lidar: bool
+    use_radar: bool
+    use_camera: bool = False
+    dynamic_eps: float = 0.5
+
+    # ------------------------------------------------------------------ setup
+    @staticmethod
+    def resolve_split_dir(params: dict, train: bool, split_dir: Optional[str], error: Type[Exception] = ConfigError,
+                          keys: Sequence[str] = ("root_dir", "validate_dir", "test_dir")) -> str:
+        """The split folder: ``split_dir`` itself, or the hypes key it names (``'test_dir'``), or
+        ``root_dir`` (train) / ``validate_dir`` (not train); a missing key raises ``error`` naming it."""
+        src = params.get("__file__", "hypes")
+        if split_dir is None:
+            key = "root_dir" if train else "validate_dir"
+            if not params.get(key):
+                raise error(f"{src}: {key}: missing; expected the path of the {'train' if train else 'validation'} split")
+            return str(params[key])
+        if split_dir in keys:
+            if not params.get(split_dir):
+                raise error(f"{src}: {split_dir}: missing; expected the path of that split")
+            return str(params[split_dir])
+        return str(split_dir)
+
+    def _setup_processors(self, pre: dict, rpre: Optional[dict], post: Optional[dict], train: bool,
+                          post_processor=None, error: Type[Exception] = ConfigError) -> None:
+        """Voxel pre-processors (``preprocess``, optional ``radar_preprocess`` whose range defaults to
+        ``preprocess``'s), GT range, ``max_num`` and the post-processor (given, or built on first use)."""
+        self.lidar_range = [float(v) for v in pre.get("cav_lidar_range", PAPER_RANGE)]
+        self.pre_processor = build_preprocessor(pre, train)
+        if rpre is not None:
+            rpre = dict(rpre)
+            rpre.setdefault("cav_lidar_range", self.lidar_range)
+            self.radar_pre_processor = build_preprocessor(rpre, train)
+        else:
+            self.radar_pre_processor = self.pre_processor
+        post = post or {}
+        self.order = str(post.get("order", "hwl"))
+        if self.order != "hwl":
+            src = self.params.get("__file__", "hypes")
+            raise error(f"{src}: postprocess.order: this dataset produces 'hwl' boxes, got {self.order!r}")
+        self.max_num = int(post.get("max_num", 100))
+        self.gt_range = [float(v) for v in post.get("gt_range", (post.get("anchor_args") or {}).get(
+            "cav_lidar_range", self.lidar_range))]
+        self._post_processor = post_processor
+        self._anchors = None
+        self.augment_seed = int((self.params.get("train_params") or {}).get("seed", 0))
+        self.epoch = 0
+
+    # ------------------------------------------------------------------ feature sizes
+    @property
+    def lidar_feature_dim(self) -> int:
+        return len(LIDAR_FEATURES)
+
+    @property
+    def radar_feature_dim(self) -> int:
+        return radar_feature_dim()
+
+    @property
+    def grid_size(self) -> np.ndarray:
+        return self.pre_processor.grid_size
+
+    # ------------------------------------------------------------------ post-processing
+    @property
+    def post_processor(self):
+        if self._post_processor is None:
+            from opencood_radar.registry import build_postprocessor
+
+            post = dict(self.params.get("postprocess") or {})
+            anchor = dict(post.get("anchor_args") or {})
+            if "W" not in anchor or "H" not in anchor:  # fill grid-derived keys like load_point_pillar_params
+                grid = self.pre_processor.grid_size
+                stride = int(anchor.get("feature_stride", 1))
+                vs = self.pre_processor.voxel_size
+                anchor.update(vw=vs[0], vh=vs[1], vd=vs[2], W=int(grid[0]) // stride, H=int(grid[1]) // stride,
+                              D=int(grid[2]))
+                post["anchor_args"] = anchor
+            self._post_processor = build_postprocessor(post, self.train)
+        return self._post_processor
+
+    def anchor_box(self) -> np.ndarray:
+        if self._anchors is None:
+            self._anchors = np.asarray(self.post_processor.generate_anchor_box())
+        return self._anchors
+
+    def pad_boxes(self, boxes) -> Tuple[np.ndarray, np.ndarray]:
+        """(G, 7) boxes (a list of (7,) or an array; the first ``max_num`` kept) -> ``object_bbx_center``
+        (max_num, 7) float32 and ``object_bbx_mask`` (max_num,) float32."""
+        bbx = np.zeros((self.max_num, 7), np.float32)
+        mask = np.zeros(self.max_num, np.float32)
+        boxes = list(boxes)[: self.max_num]
+        if boxes:
+            bbx[: len(boxes)] = np.stack(boxes)
+            mask[: len(boxes)] = 1.0
+        return bbx, mask
+
+    def post_process(self, data_dict: dict, output_dict: dict):
+        """Delegate to the postprocessor: ``(pred_box_tensor, pred_score, gt_box_tensor)`` like OpenCOOD."""
+        pp = self.post_processor
+        pred_box, pred_score = pp.post_process(data_dict, output_dict)
+        gt = pp.generate_gt_bbx(data_dict) if hasattr(pp, "generate_gt_bbx") else None
+        return pred_box, pred_score, gt
+
+    # ------------------------------------------------------------------ augmentation hook
+    def set_epoch(self, epoch: int) -> None:
+        """Epoch number mixed into :meth:`_augment_rng` (call it at the start of every epoch so that
+        augmentations differ between epochs yet stay reproducible on resume)."""
+        self.epoch = int(epoch)
+
+    def _augment_rng(self, idx: int) -> np.random.Generator:
+        """The generator handed to :meth:`_augment`: ``default_rng([train_params.seed, epoch, idx])``,
+        independent of the order in which samples are read and of the global RNGs."""
+        return np.random.default_rng([getattr(self, "augment_seed", 0), getattr(self, "epoch", 0), int(idx)])
+
+    def _augment(self, sample: dict, rng: np.random.Generator) -> None:
+        """Augmentation hook, called once per sample in ``__getitem__`` after every chosen agent's data is
+        loaded and the GT is projected, before projection (``proj_first``), range filtering, voxelisation
+        and label generation. This base version does nothing; augmentations edit ``sample`` in place.
+
+        ``sample`` holds:
+            ``sample_idx`` (int), ``scenario`` (str), ``timestamp`` (str, current frame);
+            ``ego_pose`` (6,) float64 ``[x, y, z, roll, yaw, pitch]`` (world, m / deg);
+            ``object_bbx_center`` (max_num, 7) float32 GT boxes ``x, y, z, h, w, l, yaw`` in the ego LiDAR
+            frame, ``object_bbx_mask`` (max_num,) float32, ``object_ids`` (list of int);
+            ``cavs``: one dict per chosen agent, ego first, with ``cav_id`` (str), ``rank`` (int), ``is_ego``
+            (bool), ``timestamp`` (str, the agent's frame, earlier when delayed), ``lidar_pose`` (6,) float64
+            (possibly noised), ``lidar`` ((N, 4) float32 ``x, y, z, intensity`` in the agent's LiDAR frame,
+            ego-body points removed, or None when LiDAR is not read), ``radar`` ((M, F) float32
+            :data:`~opencood_radar.data.schema.RADAR_FEATURES` in the agent's LiDAR frame, or None),
+            ``radar_dynamic`` ((M,) bool dynamic flag of flag-encoded radar, else None; keep it row-aligned
+            with ``radar``) and ``camera`` (the dict of ``imgs``, ``intrins``, ``extrinsics``, ``depth_map``,
+            or None).
+        ``rng`` is :meth:`_augment_rng` of this sample. Boxes, poses and points edited here are what the
+        rest of the pipeline uses (pairwise transforms are computed from the edited ``lidar_pose``).
+        """
+        return None
+
+    # ------------------------------------------------------------------ batching
+    def collate_batch_train(self, batch_list: List[dict]) -> dict:
+        """List of samples -> ``{'ego': batch dict}`` (docs/design.md), any batch size >= 1.
+
+        Flag-encoded radar (docs/data.md) anywhere in the batch adds ``processed_radar.voxel_dynamic``
+        (M, P) bool for every agent (the flag, or ``|v_r| > dynamic_eps`` for speed data) and
+        ``radar_velocity_available`` (sum(record_len),) bool."""
+        if not batch_list:
+            raise ValueError("collate_batch_train: empty batch")
+        eg = [b["ego"] for b in batch_list]
+        out = {"object_bbx_center": torch.from_numpy(np.stack([e["object_bbx_center"] for e in eg])),
+               "object_bbx_mask": torch.from_numpy(np.stack([e["object_bbx_mask"] for e in eg])),
+               "object_ids": [e["object_ids"] for e in eg],
+               "record_len": torch.tensor([e["cav_num"] for e in eg], dtype=torch.long),
+               "pairwise_t_matrix": torch.from_numpy(np.stack([e["pairwise_t_matrix"] for e in eg])).float(),
+               "lidar_pose": torch.from_numpy(np.concatenate([e["lidar_pose"] for e in eg], 0)).float(),
+               "anchor_box": torch.from_numpy(np.asarray(eg[0]["anchor_box"], np.float32)),
+               "label_dict": self.post_processor.collate_batch([e["label_dict"] for e in eg]),
+               "transformation_matrix": torch.eye(4, dtype=torch.float32)}
+        if self.use_lidar:
+            out["processed_lidar"] = collate_voxels([v for e in eg for v in e["processed_lidar"]])
+        if self.use_radar:
+            vox = [v for e in eg for v in e["processed_radar"]]
+            if any("voxel_dynamic" in v for v in vox):  # flag-encoded radar somewhere in the batch
+                vr = radar_columns()["v_r"]
+                vox = [v if "voxel_dynamic" in v else dict(v, voxel_dynamic=np.abs(
+                    np.asarray(v["voxel_features"])[..., vr]) > self.dynamic_eps) for v in vox]
+                out["radar_velocity_available"] = torch.from_numpy(np.concatenate([
+                    e.get("radar_velocity_available", np.ones(e["cav_num"], bool)) for e in eg]))
+            out["processed_radar"] = collate_voxels(vox)
+        if self.use_camera:
+            cams = [c for e in eg for c in e["image_inputs"]]
+            out["image_inputs"] = {k: torch.from_numpy(np.stack([c[k] for c in cams])).float()
+                                   for k in ("imgs", "intrins", "extrinsics", "depth_map")}
+        if self.visualize:
+            out["origin_lidar"] = [torch.from_numpy(e["origin_lidar"]) for e in eg]
+        return {"ego": out}
+
+    def collate_batch_test(self, batch_list: List[dict]) -> dict:
+        """Test-time collate (OpenCOOD: batch size 1), same keys as :meth:`collate_batch_train`."""
+        if len(batch_list) != 1:
+            raise ValueError(f"collate_batch_test: expected a batch of 1 sample (OpenCOOD test semantics), got {len(batch_list)}")
+        return self.collate_batch_train(batch_list)
