@@ -316,3 +316,27 @@ class Augmentor:
 def build_augmentor(config, train: bool = True, context: Optional[dict] = None) -> Augmentor:
     """:class:`Augmentor` of a hypes ``data_augment`` list (ConfigError naming the entry on bad input)."""
     return Augmentor(config, train, context)
+
+
+# ------------------------------------------------------------------------------------------------ dataset wiring
+def dataset_augmentor(dataset) -> Augmentor:
+    """The :class:`Augmentor` of a dataset's hypes ``data_augment`` list, built once and cached on the dataset
+    (call it in the dataset's ``__init__`` so that a bad list fails there). Training datasets only
+    (``dataset.train``); the context comes from the dataset's settings."""
+    aug = getattr(dataset, "_augmentor", None)
+    if aug is None:
+        params = getattr(dataset, "params", {}) or {}
+        ctx = {"depth_source": getattr(dataset, "depth_source", "lidar"),
+               "dynamic_eps": getattr(dataset, "dynamic_eps", 0.5),
+               "history_compensation": getattr(dataset, "history_compensation", True),
+               "gt_range": getattr(dataset, "gt_range", None),
+               "img_mean": getattr(dataset, "img_mean", (0.485, 0.456, 0.406)),
+               "img_std": getattr(dataset, "img_std", (0.229, 0.224, 0.225))}
+        aug = Augmentor(params.get("data_augment"), bool(getattr(dataset, "train", True)), ctx)
+        dataset._augmentor = aug
+    return aug
+
+
+def augment_sample(dataset, sample: dict, rng: np.random.Generator) -> dict:
+    """The body of the dataset's ``_augment(sample, rng)`` hook: apply the hypes ``data_augment`` list."""
+    return dataset_augmentor(dataset)(sample, rng)
