@@ -95,12 +95,16 @@ def parse_hypes(hypes: dict, source: str = "<hypes>", *, validate: bool = True, 
     return hypes
 
 
-def dump_hypes(hypes: dict) -> str:
-    """YAML text of ``hypes`` without private keys, with numpy values made plain (for config.yaml)."""
+def dump_hypes(hypes: dict, path: Optional[str] = None) -> str:
+    """YAML text of ``hypes`` without private ``__x`` keys, numpy values made plain (a run folder's config.yaml).
+
+    The package's one hypes writer: with ``path`` the text is also written there atomically
+    (``training.run_folder.dump_hypes(hypes, path)`` is an alias).
+    """
 
     def plain(v):
         if isinstance(v, dict):
-            return {k: plain(x) for k, x in v.items() if not (isinstance(k, str) and k.startswith("__"))}
+            return {str(k): plain(x) for k, x in v.items() if not (isinstance(k, str) and k.startswith("__"))}
         if isinstance(v, (list, tuple)):
             return [plain(x) for x in v]
         if isinstance(v, np.ndarray):
@@ -109,7 +113,11 @@ def dump_hypes(hypes: dict) -> str:
             return v.item()
         return v
 
-    return yaml.safe_dump(plain(hypes), sort_keys=False)
+    text = yaml.safe_dump(plain(hypes), sort_keys=False)
+    if path is not None:
+        from .utils.atomic import atomic_write_text
+        atomic_write_text(path, text)
+    return text
 
 
 # --------------------------------------------------------------------------------------------
@@ -364,9 +372,22 @@ def validate_hypes(hypes: dict, source: str = "<hypes>") -> None:
 # yaml_parser hooks
 # --------------------------------------------------------------------------------------------
 def compute_grid_size(lidar_range, voxel_size) -> np.ndarray:
-    """Voxel grid (nx, ny, nz) = round((range_max - range_min) / voxel_size), as OpenCOOD."""
-    rng = np.asarray(lidar_range, dtype=np.float64)
-    return np.round((rng[3:6] - rng[0:3]) / np.asarray(voxel_size, dtype=np.float64)).astype(np.int64)
+    """The voxel grid ``(nx, ny, nz) = round((range[3:6] - range[0:3]) / voxel_size)`` (int64), as OpenCOOD's
+    ``load_point_pillar_params``. The package's one grid-size function: argument order (range, voxel) as every
+    OpenCOOD call; ``data.voxelize.grid_size_of`` and the models' ``grid_size_from_range`` call it.
+
+    Raises :class:`ConfigError` unless the range has 6 and the voxel 3 numbers and the grid has >= 1 cell per axis.
+    """
+    rng = np.asarray(lidar_range, dtype=np.float64).reshape(-1)
+    vox = np.asarray(voxel_size, dtype=np.float64).reshape(-1)
+    if rng.shape != (6,) or vox.shape != (3,) or np.any(vox <= 0):
+        raise ConfigError(f"grid size: expected a range of 6 numbers and 3 positive voxel sizes, "
+                          f"got {rng.tolist()} and {vox.tolist()}")
+    grid = np.round((rng[3:6] - rng[0:3]) / vox).astype(np.int64)
+    if np.any(grid < 1):
+        raise ConfigError(f"grid size: range {rng.tolist()} and voxel size {vox.tolist()} give an empty grid "
+                          f"{grid.tolist()}")
+    return grid
 
 
 def _fill_grid(node: Any, grid: list, voxel: list, rng: list) -> None:

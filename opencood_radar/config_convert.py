@@ -57,21 +57,26 @@ _SOURCE_ROLES = {
         "collab": "model.args.collaborative_fusion", "img": "model.args.img_params",
     },
 }
-# ... and where it lives in ours, by target family
+# ... and where it may live in ours: the first of these paths our template has (so a re-organised template is
+# followed without a change here); None when the template has none (e.g. no camera branch in Where2comm)
 _TARGET_ROLES = {
-    "where2comm": {
-        "vfe": "model.args.lidar_pillar.pillar_vfe", "scatter": "model.args.lidar_pillar.point_pillar_scatter",
-        "backbone": "model.args.base_bev_backbone", "shrink": "model.args.shrink_header",
-        "collab": "model.args.fusion_args", "img": None,
-    },
-    "bm2cp": {
-        "vfe": "model.args.pc_params.pillar_vfe", "scatter": "model.args.pc_params.point_pillar_scatter",
-        "backbone": "model.args.base_bev_backbone", "shrink": "model.args.shrink_header",
-        "collab": "model.args.fusion_args", "img": "model.args.img_params",
-    },
+    "vfe": ["model.args.lidar_pillar.pillar_vfe", "model.args.pc_params.pillar_vfe"],
+    "scatter": ["model.args.lidar_pillar.point_pillar_scatter", "model.args.pc_params.point_pillar_scatter"],
+    "backbone": ["model.args.base_bev_backbone", "model.args.modality_fusion.bev_backbone"],
+    "shrink": ["model.args.shrink_header", "model.args.modality_fusion.shrink_header"],
+    "collab": ["model.args.fusion_args", "model.args.collaborative_fusion"],
+    "img": ["model.args.img_params"],
 }
 
-# source keys (glob over the dotted path) dropped on purpose, with the reason; checked before any mapping
+
+def target_roles(template: dict) -> Dict[str, Optional[str]]:
+    """role -> the path of that part in ``template`` (None where it has none)."""
+    leaves = _leaves(template)
+    return {role: next((p for p in cands if any(k == p or k.startswith(p + ".") for k in leaves)), None)
+            for role, cands in _TARGET_ROLES.items()}
+
+
+# why a source key is not carried when our template has no key for it (glob over the dotted source path)
 _DROPS: List[Tuple[str, str]] = [
     ("data_dir", "DAIR-V2X dataset root; our dataset reads root_dir / validate_dir / test_dir only"),
     ("device", "BM2CP's YAML-anchor variable; our device is chosen with `train --device`"),
@@ -87,6 +92,9 @@ _DROPS: List[Tuple[str, str]] = [
     ("model.args.proj_first", "BM2CP's copy; ours reads fusion.args.proj_first (kept there)"),
     ("model.args.supervise_single", "per-agent auxiliary supervision; ours supervises the fused output only"),
     ("model.args.dcn*", "deformable-convolution neck; ours has none"),
+    ("model.args.pc_params.sample_freq", "DAIR-V2X frame rate of BM2CP; ours: radar.frame_dt"),
+    ("model.args.collaborative_fusion.freq", "DAIR-V2X frame rate of BM2CP; ours: radar.frame_dt"),
+    ("loss.args.flow_weight", "weight of BM2CP's flow loss; ours has no flow head"),
     ("model.args.pc_params.voxel_size", "BM2CP's copy of preprocess.args.voxel_size (ours: model.args.voxel_size)"),
     ("model.args.pc_params.lidar_range", "BM2CP's copy of preprocess.cav_lidar_range (ours: model.args.lidar_range)"),
     ("model.args.modality_fusion.compression", "feature compression (0 = none in the source); ours has none"),
@@ -105,7 +113,7 @@ _DROPS: List[Tuple[str, str]] = [
 ]
 # known source keys whose counterpart our template may lack (dropped with this reason when it does)
 _NO_TARGET = [("model.args.*base_bev_backbone.resnet", "Where2comm's ResNet-block backbone switch")]
-# inside the collaborative-fusion section (relative keys)
+# ... the same inside the collaborative-fusion section (keys relative to it)
 _COLLAB_DROPS = [
     ("n_head", "multi-head attention of Where2comm's fusion; our ATTEN fusion is single-head per location"),
     ("dropout_rate", "attention dropout of Where2comm's fusion; ours has none"),
@@ -113,8 +121,8 @@ _COLLAB_DROPS = [
     ("layer_nums", "a copy of the backbone's layer_nums; ours reads base_bev_backbone"),
     ("num_filters", "a copy of the backbone's num_filters; ours reads base_bev_backbone"),
     ("communication.round", "ours runs one communication round"),
-    ("communication.threshold", None),  # renamed, handled below
-    ("fully", None),  # handled below
+    ("communication.*", "our template's communication section has no such key (see its comment)"),
+    ("freq", "DAIR-V2X frame rate of BM2CP; ours: radar.frame_dt"),
 ]
 # camera augmentation keys of BM2CP's data_aug_conf that ours has no counterpart for
 _CAM_DROPS = {
@@ -140,11 +148,11 @@ _ADDED_REASONS = [
     ("model.args.pc_params.pillar_vfe.*", "radar pillar VFE options (Eq. (5))"),
     ("model.args.img_params.*", "our camera trunk"),
     ("preprocess.args.backend", "our voxeliser's backend"),
-    ("model.args.fusion_args.communication.*", "our confidence-map communication (Where2comm)"),
+    ("model.args.*.communication*", "our confidence-map communication"),
 ]
 # copies of the range / voxel / counts that always follow the user's values (reported as derived)
 _COPY_SUFFIXES = ("model.args.voxel_size", "model.args.lidar_range", "model.args.max_cav", "model.args.anchor_number",
-                  "fusion_args.voxel_size", "anchor_args.cav_lidar_range", "postprocess.gt_range")
+                  "fusion_args.voxel_size", "collaborative_fusion.voxel_size", "anchor_args.cav_lidar_range", "postprocess.gt_range")
 # keys our code reads although the templates leave them out (so the source value is carried)
 _EXTRA_TARGETS = {"fusion.args.cur_ego_pose_flag"}
 
@@ -308,7 +316,10 @@ def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: st
 
     def put(our: str, src_key: str, value: Any, status: str, reason: str = "") -> None:
         if not target_ok(our):
-            known = next((r for pat, r in _NO_TARGET if _match(src_key, pat)), None)
+            known = next((r for pat, r in _DROPS + _NO_TARGET if _match(src_key, pat)), None)
+            if known is None and roles_in.get("collab") and src_key.startswith(roles_in["collab"] + "."):
+                rel = src_key[len(roles_in["collab"]) + 1:]
+                known = next((r for pat, r in _COLLAB_DROPS if _match(rel, pat)), None)
             if known:
                 changes.append(Change("dropped", src_key, src_key, value,
                                       f"{known}; our {os.path.basename(tpath)} has no {our}"))
@@ -326,7 +337,7 @@ def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: st
         put(our, src_key, value, status, reason)
 
     roles_in = _SOURCE_ROLES[fam_in]
-    roles_out = _TARGET_ROLES[fam_out]
+    roles_out = target_roles(tmpl)
     radar_pc = fam_out == "bm2cp" and variant in ("RC", "RCA")
 
     sleaves = _leaves(src)
@@ -346,12 +357,7 @@ def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: st
     for key, value in sleaves.items():
         if ".data_aug_conf." in f".{key}." and key.split(".data_aug_conf")[0] in ("fusion.args", "model.args.img_params"):
             continue  # camera settings: handled below
-        # 1. deliberate drops
-        reason = next((r for pat, r in _DROPS if _match(key, pat)), None)
-        if reason is not None:
-            changes.append(Change("dropped", key, key, value, reason))
-            continue
-        # 2. detector parts, by role
+        # 1. detector parts, by role (a key our template lacks is dropped with its reason in put())
         role = next((r for r, p in roles_in.items() if key == p or key.startswith(p + ".")), None)
         if role is not None:
             rel = key[len(roles_in[role]) + 1:]
@@ -360,10 +366,21 @@ def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: st
                 changes.append(Change("dropped", key, key, value, f"the {variant} variant has no camera branch"))
                 continue
             if role == "collab":
-                hit = next(((p, r) for p, r in _COLLAB_DROPS if rel == p), None)
-                if hit and hit[1]:
-                    changes.append(Change("dropped", key, key, value, hit[1]))
-                    continue
+                if rel.startswith("agg_operator.") and not target_ok(f"{tgt}.{rel}") and target_ok(f"{tgt}.fuser"):
+                    if rel == "agg_operator.mode":  # ours names the fusion by a registered fuser
+                        from opencood_radar.models.fusion.fusers import LEGACY_AGG_MODES
+                        name = LEGACY_AGG_MODES.get(str(value).upper())
+                        if name is None:
+                            changes.append(Change("unknown", key, key, value,
+                                                  f"aggregation mode not one of {', '.join(LEGACY_AGG_MODES)}; "
+                                                  "not carried over"))
+                        else:
+                            put(f"{tgt}.fuser.core_method", key, name, "changed",
+                                f"ours names the fusion by a registered fuser ({value} = {name})")
+                        continue
+                    if rel == "agg_operator.feature_dim":
+                        changes.append(Change("dropped", key, key, value, "ours sizes the fuser from in_channels"))
+                        continue
                 if rel == "communication.threshold":
                     put(f"{tgt}.communication.thre", key, value, "moved", "ours names the threshold `thre`")
                     continue
@@ -372,12 +389,13 @@ def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: st
                         _delete(out, f"{tgt}.communication")
                         changes.append(Change("changed", f"{tgt}.communication", key, None,
                                               "fully: true sends every feature: ours does that when "
-                                              "fusion_args.communication is absent (removed)"))
+                                              "its communication section is absent (removed)"))
                     else:
                         changes.append(Change("dropped", key, key, value,
                                               "ours sends the confidence-selected features, as fully: false"))
                     continue
-            if role == "vfe" and radar_pc and rel in ("with_distance", "use_absolute_xyz"):
+            if role == "vfe" and radar_pc and rel in ("with_distance", "use_absolute_xyz") and not target_ok(
+                    f"{tgt}.{rel}"):
                 changes.append(Change("dropped", key, key, value,
                                       f"{variant} feeds radar pillars into pc_params; our radar VFE has no {rel}"))
                 continue
@@ -387,7 +405,7 @@ def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: st
             why = "radar pillars take the LiDAR VFE's width" if role in ("vfe", "scatter") and radar_pc else ""
             carry(f"{tgt}.{rel}", key, value, why)
             continue
-        # 3. the rest of the file, key by key
+        # 2. the rest of the file, key by key
         if key == "name":
             put("name", key, f"{value}_{variant.lower()}", "changed", "variant appended (run folder name)")
         elif key == "yaml_parser":
@@ -426,16 +444,15 @@ def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: st
             changes.append(Change("kept", key, key, value))
         elif key.split(".")[0] in ("train_params", "preprocess", "postprocess", "wild_setting", "optimizer",
                                    "loss", "fusion", "model", "root_dir", "validate_dir", "test_dir"):
-            if target_ok(key):
-                carry(key, key, value)
-                if key in ("root_dir", "validate_dir", "test_dir") and str(value).endswith(".json"):
-                    warnings.append(f"{key} {value!r} is a split file; our dataset reads an OPV2V-R split folder")
-            else:
-                changes.append(Change("unknown", key, key, value,
-                                      f"not understood (our {os.path.basename(tpath)} has no such key); "
-                                      "not carried over"))
+            carry(key, key, value)  # dropped with its reason (or reported unknown) when our template lacks it
+            if key in ("root_dir", "validate_dir", "test_dir") and str(value).endswith(".json"):
+                warnings.append(f"{key} {value!r} is a split file; our dataset reads an OPV2V-R split folder")
         else:
-            changes.append(Change("unknown", key, key, value, "not understood by the converter; not carried over"))
+            reason = next((r for pat, r in _DROPS if _match(key, pat)), None)
+            if reason is not None:
+                changes.append(Change("dropped", key, key, value, reason))
+            else:
+                changes.append(Change("unknown", key, key, value, "not understood by the converter; not carried over"))
 
     # camera settings from BM2CP's data_aug_conf (the model's copy, else the dataset's)
     copies = [w for w in ("model.args.img_params.data_aug_conf", "fusion.args.data_aug_conf")
@@ -464,7 +481,7 @@ def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: st
             else:
                 changes.append(Change("unknown", sk, sk, v, "not understood by the converter; not carried over"))
 
-    _derive(out, src, fed, changes, fam_out)
+    _derive(out, src, fed, changes, fam_out, roles_out, tmpl)
 
     # every leaf of ours not fed by the source: added from the template
     for key, value in _leaves(out).items():
@@ -481,7 +498,8 @@ def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: st
                       warnings)
 
 
-def _derive(out: dict, src: dict, fed: Dict[str, str], changes: List[Change], fam_out: str) -> None:
+def _derive(out: dict, src: dict, fed: Dict[str, str], changes: List[Change], fam_out: str,
+            roles: Dict[str, Optional[str]], template: dict) -> None:
     """Keys of ours that must agree with the user's values (copies of the range / voxel / widths)."""
 
     def derive(path: str, value: Any, reason: str, force: bool = False) -> None:
@@ -498,10 +516,11 @@ def _derive(out: dict, src: dict, fed: Dict[str, str], changes: List[Change], fa
         fed[path] = "(derived)"
         changes.append(Change("derived", path, old_src or "", value, reason))
 
+    C, S, B = roles["collab"] or "-", roles["shrink"] or "-", roles["backbone"] or "-"
     rng = _get(out, "preprocess.cav_lidar_range")
     vox = _get(out, "preprocess.args.voxel_size")
     derive("model.args.voxel_size", vox, "= preprocess.args.voxel_size", force=True)
-    derive("model.args.fusion_args.voxel_size", vox, "= preprocess.args.voxel_size", force=True)
+    derive(f"{C}.voxel_size", vox, "= preprocess.args.voxel_size", force=True)
     derive("model.args.lidar_range", rng, "= preprocess.cav_lidar_range", force=True)
     derive("postprocess.anchor_args.cav_lidar_range", rng, "= preprocess.cav_lidar_range")
     derive("postprocess.gt_range", rng, "= preprocess.cav_lidar_range")
@@ -509,24 +528,36 @@ def _derive(out: dict, src: dict, fed: Dict[str, str], changes: List[Change], fa
     derive("model.args.anchor_number", _get(out, "postprocess.anchor_args.num"), "= postprocess.anchor_args.num",
            force=True)
     fs = _get(out, "postprocess.anchor_args.feature_stride")
-    if _get(out, "model.args.fusion_args.multi_scale"):
-        derive("model.args.fusion_args.downsample_rate", 1,
+    if _get(out, f"{C}.multi_scale"):
+        derive(f"{C}.downsample_rate", 1,
                "ours: multi-scale fusion reads the full-resolution pillar map", force=True)
     elif fs is not None:
-        derive("model.args.fusion_args.downsample_rate", fs,
+        derive(f"{C}.downsample_rate", fs,
                "= postprocess.anchor_args.feature_stride (single-scale fusion reads the head's map)", force=True)
-    dim = _get(out, "model.args.shrink_header.dim")
+    dim = _get(out, f"{S}.dim")
     if isinstance(dim, list) and dim:
-        derive("model.args.fusion_args.in_channels", dim[0], "= shrink_header.dim[0]")
-        derive("model.args.fusion_args.agg_operator.feature_dim", _get(out, "model.args.fusion_args.in_channels"),
+        derive(f"{C}.in_channels", dim[0], "= shrink_header.dim[0]")
+        derive(f"{C}.agg_operator.feature_dim", _get(out, f"{C}.in_channels"),
                "= fusion_args.in_channels", force=True)
-    up = _get(out, "model.args.base_bev_backbone.num_upsample_filter")
-    if isinstance(up, list) and _has(out, "model.args.shrink_header.input_dim"):
-        derive("model.args.shrink_header.input_dim", int(sum(up)), "= sum(base_bev_backbone.num_upsample_filter)")
+    up = _get(out, f"{B}.num_upsample_filter")
+    if isinstance(up, list) and _has(out, f"{S}.input_dim"):
+        derive(f"{S}.input_dim", int(sum(up)), "= sum(base_bev_backbone.num_upsample_filter)")
     for branch in ("model.args.lidar_pillar", "model.args.radar_pillar", "model.args.pc_params"):
         nf = _get(out, f"{branch}.pillar_vfe.num_filters")
         if isinstance(nf, list) and nf and f"{branch}.pillar_vfe.num_filters" in fed:
             derive(f"{branch}.point_pillar_scatter.num_features", nf[-1], "= pillar_vfe.num_filters[-1]", force=True)
+    # ties our template keeps (voxel-level camera fusion): keep them with the user's values
+    tm = template
+    pc_nf = "model.args.pc_params.point_pillar_scatter.num_features"
+    if _has(tm, "model.args.img_params.bev_dim") and _get(tm, "model.args.img_params.bev_dim") == _get(tm, pc_nf):
+        derive("model.args.img_params.bev_dim", _get(out, pc_nf), "= pc_params.point_pillar_scatter.num_features "
+               "(ours fuses camera and point voxels cell by cell)", force=True)
+    tr, tv, tz = _get(tm, "preprocess.cav_lidar_range"), _get(tm, "preprocess.args.voxel_size"), \
+        _get(tm, "model.args.img_params.grid_conf.zbound")
+    if isinstance(tz, list) and tr and tv and [float(x) for x in tz] == [float(tr[2]), float(tr[5]), float(tv[2])]:
+        derive("model.args.img_params.grid_conf.zbound", [float(rng[2]), float(rng[5]), float(vox[2])],
+               "= the point-cloud z range and voxel height (ours fuses camera and point voxels cell by cell)",
+               force=True)
     if fam_out == "bm2cp" and rng is not None and vox is not None:
         for axis, lo, hi, step in (("xbound", rng[0], rng[3], vox[0]), ("ybound", rng[1], rng[4], vox[1])):
             p = f"model.args.img_params.grid_conf.{axis}"

@@ -22,10 +22,9 @@ from opencood_radar.registry import PREPROCESSORS
 
 
 def grid_size_of(lidar_range: Sequence[float], voxel_size: Sequence[float]) -> np.ndarray:
-    """(nx, ny, nz) = round((range[3:6] - range[0:3]) / voxel_size) (design.md)."""
-    r = np.asarray(lidar_range, np.float64)
-    v = np.asarray(voxel_size, np.float64)
-    return np.round((r[3:6] - r[0:3]) / v).astype(np.int64)
+    """(nx, ny, nz): alias of :func:`opencood_radar.config.compute_grid_size` (the one grid-size function)."""
+    from opencood_radar.config import compute_grid_size
+    return compute_grid_size(lidar_range, voxel_size)
 
 
 def _row_view(a: np.ndarray) -> np.ndarray:

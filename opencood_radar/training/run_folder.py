@@ -45,7 +45,9 @@ def plain(obj):
 
 
 def dump_hypes(hypes: dict, path: str) -> None:
-    atomic_write_text(path, yaml.safe_dump(plain(hypes), sort_keys=False))
+    """Write ``hypes`` to ``path`` atomically: alias of :func:`opencood_radar.config.dump_hypes` (the one writer)."""
+    from opencood_radar.config import dump_hypes as _dump
+    _dump(hypes, path)
 
 
 def create_run_dir(hypes: dict, logs_dir: str = DEFAULT_LOGS_DIR) -> str:

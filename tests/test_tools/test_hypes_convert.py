@@ -10,7 +10,7 @@ import torch
 import yaml
 
 from opencood_radar.config import load_hypes, parse_hypes, read_yaml
-from opencood_radar.config_convert import _TARGET_ROLES, VARIANTS, _leaves, convert_file, convert_hypes
+from opencood_radar.config_convert import VARIANTS, _get, target_roles, _leaves, convert_file, convert_hypes
 from opencood_radar.errors import ConfigError
 from opencood_radar.hypes import shipped_hypes
 from opencood_radar.bench.synthetic_batch import make_batch
@@ -104,12 +104,13 @@ def test_training_parameters_ranges_anchors_and_fusion_kept(src, variant):
         assert h["postprocess"][k] == raw["postprocess"][k]
     assert h["optimizer"] == raw["optimizer"] and h["lr_scheduler"] == raw["lr_scheduler"]
     assert h["loss"]["args"] == raw["loss"]["args"]
+    roles = target_roles(h)  # where our template keeps each part
     collab = raw["model"]["args"].get("fusion_args") or raw["model"]["args"]["collaborative_fusion"]
-    assert h["model"]["args"]["fusion_args"]["in_channels"] == collab["in_channels"]
-    assert h["model"]["args"]["fusion_args"]["multi_scale"] == collab["multi_scale"]
+    ours = _get(h, roles["collab"])
+    assert ours["in_channels"] == collab["in_channels"] and ours["multi_scale"] == collab["multi_scale"]
     backbone = raw["model"]["args"].get("base_bev_backbone") or raw["model"]["args"]["modality_fusion"]["bev_backbone"]
     for k in ("layer_nums", "layer_strides", "num_filters", "upsample_strides", "num_upsample_filter"):
-        assert h["model"]["args"]["base_bev_backbone"][k] == backbone[k]
+        assert _get(h, roles["backbone"])[k] == backbone[k]
     assert h["data_augment"] == []
 
 
@@ -124,20 +125,21 @@ def test_bm2cp_camera_and_noise_mapping():
     assert w["wild_setting"]["xyz_std"] == 0.1 and w["wild_setting"]["ryp_std"] == 0.3
     assert w["fusion"]["args"]["comm_range"] == 90
     c = convert_file(BM2CP_W2C, "LR", "tiny").hypes
-    assert c["model"]["args"]["fusion_args"]["communication"]["thre"] == 0.02
-    assert c["model"]["args"]["fusion_args"]["downsample_rate"] == 1  # ours: 1 for multi-scale (source: 4)
+    fa = _get(c, target_roles(c)["collab"])
+    assert fa["communication"]["thre"] == 0.02
+    assert fa["downsample_rate"] == 1  # ours: 1 for multi-scale (source: 4)
 
 
 def test_unknown_key_reported_not_carried(tmp_path, capsys):
     raw = read_yaml(W2C_DAIR)
-    raw["model"]["args"]["fusion_args"]["my_gate"] = 3
+    raw["model"]["args"]["base_bev_backbone"]["my_gate"] = 3
     raw["my_top_level"] = {"x": 1}
     conv = convert_hypes(raw, "LR", "tiny")
     unknown = {c.key for c in conv.by_status("unknown")}
-    assert unknown == {"model.args.fusion_args.my_gate", "my_top_level.x"}
-    assert "my_gate" not in conv.hypes["model"]["args"]["fusion_args"] and "my_top_level" not in conv.hypes
+    assert unknown == {"model.args.base_bev_backbone.my_gate", "my_top_level.x"}
+    assert "my_gate" not in str(conv.hypes) and "my_top_level" not in conv.hypes
     table = conv.table()
-    assert "| unknown | model.args.fusion_args.my_gate |" in table and "unknown 2" in table
+    assert "| unknown | model.args.base_bev_backbone.my_gate |" in table and "unknown 2" in table
     p = tmp_path / "src.yaml"
     p.write_text(yaml.safe_dump(raw))
     assert main(["hypes", "convert", "--src", str(p), "--variant", "LR", "--template", "tiny",
@@ -164,13 +166,13 @@ def test_stdout_mode_prints_yaml_and_table(capsys):
 
 @pytest.mark.parametrize("group", ["tiny", "opv2v_r"])
 @pytest.mark.parametrize("variant", list(VARIANTS))
-def test_mapping_targets_exist_in_our_templates(group, variant):
-    """The converter writes only keys our shipped YAMLs have: a renamed key there shows up here."""
+def test_every_detector_part_found_in_our_templates(group, variant):
+    """Each part of the source detector has a home in our template (found by path, so a re-organised
+    template is followed); only the Where2comm variants have no camera branch."""
     fam, stem = VARIANTS[variant]
-    t = _leaves(read_yaml(shipped_hypes(group)[stem]))
-    for role, path in _TARGET_ROLES[fam].items():
-        if path is not None:
-            assert any(k.startswith(path + ".") for k in t), f"{stem}.yaml has no {path} (role {role})"
+    roles = target_roles(read_yaml(shipped_hypes(group)[stem]))
+    missing = {r for r, p in roles.items() if p is None}
+    assert missing == (set() if fam == "bm2cp" else {"img"}), roles
 
 
 def test_paper_geometry_template_builds():

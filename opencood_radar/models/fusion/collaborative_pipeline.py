@@ -33,12 +33,15 @@ ATTENTION_RENAMES = {"pre_fusion": "pre_fusion_gate", "channel": "channel_gate",
 
 
 def grid_size_from_range(voxel_size: Sequence[float], lidar_range: Sequence[float], where: str) -> list:
-    """(nx, ny, nz) = round((range[3:6] - range[0:3]) / voxel_size) (docs/design.md)."""
+    """(nx, ny, nz) by :func:`opencood_radar.config.compute_grid_size` (the one grid-size function; note the
+    (voxel, range) argument order of this alias), errors naming ``where``."""
+    from opencood_radar.config import ConfigError, compute_grid_size
     v = as_float_list(voxel_size, f"{where}.voxel_size", 3)
     r = as_float_list(lidar_range, f"{where}.lidar_range", 6)
-    g = [int(round((r[i + 3] - r[i]) / v[i])) for i in range(3)]
-    if min(g) < 1:
-        raise ModelConfigError(f"{where}: lidar_range {r} and voxel_size {v} give an empty grid {g}")
+    try:
+        g = [int(x) for x in compute_grid_size(r, v)]
+    except ConfigError as exc:
+        raise ModelConfigError(f"{where}: lidar_range {r} and voxel_size {v}: {exc}") from exc
     return g
 
 
