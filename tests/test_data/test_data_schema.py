@@ -111,9 +111,9 @@ def test_bad_layouts_are_refused(names, msg):
 
 
 def test_no_radar_layout_literals_outside_the_schema():
-    """The feature tuple, a hard-coded radar width or a literal v_r column live nowhere but schema.py."""
+    """A copy of the feature tuple, a hard-coded radar width or a literal v_r column live nowhere but schema.py."""
     pkg = os.path.dirname(opencood_radar.__file__)
-    pats = [re.compile(r"""\(\s*["']x["'],\s*["']y["'],\s*["']z["'],\s*["']v_rel["']"""),
+    pats = [re.compile(r"RADAR_FEATURES\s*=\s*\("),
             re.compile(r"RADAR_POINT_FEATURES\s*=\s*\d"),
             re.compile(r"v_r_index\s*(:\s*int)?\s*=\s*\d")]
     bad = []
