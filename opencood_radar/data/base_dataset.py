@@ -194,8 +194,11 @@ class RadarDatasetBase(torch.utils.data.Dataset):
             or None).
         ``rng`` is :meth:`_augment_rng` of this sample. Boxes, poses and points edited here are what the
         rest of the pipeline uses (pairwise transforms are computed from the edited ``lidar_pose``).
+
+        Applies the hypes ``data_augment`` list (:mod:`opencood_radar.data.augment`; training datasets only).
         """
-        return None
+        from opencood_radar.data.augment import augment_sample
+        augment_sample(self, sample, rng)
 
     # ------------------------------------------------------------------ batching
     def collate_batch_train(self, batch_list: List[dict]) -> dict:

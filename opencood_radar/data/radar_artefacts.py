@@ -23,6 +23,10 @@ densified) with one condition per sample drawn from the YAML's list; radar is le
       GHOST_WALL_Y: 4.0        # m, lateral distance of the mirror wall (mirror geometry only)
       ALIAS_SPEED: 0.0         # m/s, unambiguous radial speed v_u: v_rel wraps into [-v_u, v_u) (0 = off)
 
+Flag-encoded radar (a ``radar_dynamic`` 0/1 flag instead of a measured speed, e.g. V2X-R): there is no speed to
+perturb, so noise and aliasing are skipped; dropout and ghosts keep ``radar_dynamic`` row-aligned (a ghost
+inherits its source's flag).
+
 Consistency: noise and aliasing change the *measured* v_rel; Eq. (1) is re-applied with the point's own ego term
 ``v_ego . u = v_r - v_rel`` (kept exactly), (v_rx, v_ry) = u_xy v_r is recomputed with the point's line of sight
 (exact from the old (v_rx, v_ry) where |v_r| > 1e-6, else from the position seen from the LiDAR origin), and a
@@ -216,17 +220,20 @@ def _fit_ego(u: np.ndarray, ego: np.ndarray) -> np.ndarray:
     return np.linalg.solve(A, u.T @ ego)
 
 
-def ghosts(f: np.ndarray, rng: np.random.Generator, rate: float, geometry: str, wall_y: float) -> np.ndarray:
+def ghosts(f: np.ndarray, rng: np.random.Generator, rate: float, geometry: str, wall_y: float,
+           return_sources: bool = False):
     """Ghost / multipath returns built from the current-frame points (dt == 0) of one scan, Poisson(rate N) of
-    them (see the module docstring for the geometries)."""
+    them (see the module docstring for the geometries). ``return_sources``: also the source row of each."""
     c = radar_cols()
     cur = np.flatnonzero(f[:, c["dt"]] <= 0)
+    none = np.zeros((0, f.shape[1]), np.float32)
     if rate <= 0 or cur.size == 0:
-        return np.zeros((0, f.shape[1]), np.float32)
+        return (none, np.zeros(0, np.int64)) if return_sources else none
     k = int(rng.poisson(rate * cur.size))
     if k == 0:
-        return np.zeros((0, f.shape[1]), np.float32)
-    src = f[rng.choice(cur, size=k, replace=True)].astype(np.float64)
+        return (none, np.zeros(0, np.int64)) if return_sources else none
+    src_idx = rng.choice(cur, size=k, replace=True)
+    src = f[src_idx].astype(np.float64)
     u_all = line_of_sight_estimate(f[cur], c)
     v_ego = _fit_ego(u_all, (f[cur, c["v_r"]] - f[cur, c["v_rel"]]).astype(np.float64))
     xyz = src[:, [c["x"], c["y"], c["z"]]]
@@ -246,7 +253,7 @@ def ghosts(f: np.ndarray, rng: np.random.Generator, rate: float, geometry: str, 
     g[:, c["v_rel"]], g[:, c["v_r"]] = v_rel, v_r
     g[:, c["v_rx"]], g[:, c["v_ry"]] = u[:, 0] * v_r, u[:, 1] * v_r
     g[:, c["dt"]] = 0.0
-    return g.astype(np.float32)
+    return (g.astype(np.float32), src_idx) if return_sources else g.astype(np.float32)
 
 
 @register("radar_artefacts", ("DOPPLER_NOISE_STD", "DROPOUT_PROB", "GHOST_RATE", "GHOST_GEOMETRY", "GHOST_WALL_Y",
@@ -268,18 +275,27 @@ def radar_artefacts(sample: dict, rng: np.random.Generator, cfg: dict, ctx: Opti
         if f is None or len(f) == 0:
             continue
         f = np.asarray(f, np.float32)
-        v_rel = f[:, c["v_rel"]].astype(np.float64)
-        if sigma > 0:
-            v_rel = v_rel + rng.normal(0.0, sigma, len(v_rel))
-        if v_u > 0:
-            v_rel = alias(v_rel, v_u)
-        if sigma > 0 or v_u > 0:
-            f = remeasure(f, v_rel, eps, comp)
+        flag = e.get("radar_dynamic")            # flag-encoded radar: no measured speed, a 0/1 dynamic flag
+        flag = None if flag is None else np.asarray(flag, bool)
+        if flag is None:
+            v_rel = f[:, c["v_rel"]].astype(np.float64)
+            if sigma > 0:
+                v_rel = v_rel + rng.normal(0.0, sigma, len(v_rel))
+            if v_u > 0:
+                v_rel = alias(v_rel, v_u)
+            if sigma > 0 or v_u > 0:
+                f = remeasure(f, v_rel, eps, comp)
         if p_drop > 0:
-            f = f[rng.random(len(f)) >= p_drop]
+            keep = rng.random(len(f)) >= p_drop
+            f = f[keep]
+            flag = None if flag is None else flag[keep]
         if rate > 0 and len(f):
-            f = np.concatenate([f, ghosts(f, rng, rate, geometry, wall)], axis=0)
+            g, src = ghosts(f, rng, rate, geometry, wall, return_sources=True)
+            f = np.concatenate([f, g], axis=0)
+            flag = None if flag is None else np.concatenate([flag, flag[src]])
         e["radar"] = np.ascontiguousarray(f, np.float32)
+        if flag is not None:
+            e["radar_dynamic"] = flag
     return sample
 
 

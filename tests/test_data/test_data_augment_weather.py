@@ -148,3 +148,19 @@ def test_noise_std_dropout_share_aliasing_and_ghost_geometry():
     assert len(gm) > 0
     wall = (gm[:, 1][:, None] + f[f[:, 7] <= 0][:, 1][None, :]) / 2       # some source sits at 2 wall - y
     assert np.all(np.min(np.minimum(np.abs(wall - 5.0), np.abs(wall + 5.0)), axis=1) < 1e-3)
+
+
+def test_flag_encoded_radar_keeps_its_flags_row_aligned():
+    f = _features(_raw_scans(seed=31))
+    flag = np.abs(f[:, 4]) > EPS
+    smp = {"cavs": [{"radar": f.copy(), "radar_dynamic": flag.copy(), "is_ego": True}],
+           "object_bbx_center": np.zeros((1, 7), np.float32), "object_bbx_mask": np.zeros(1, np.float32),
+           "object_ids": [], "ego_pose": np.zeros(6)}
+    build_augmentor([{"NAME": "radar_artefacts", "DOPPLER_NOISE_STD": 0.3, "DROPOUT_PROB": 0.2, "GHOST_RATE": 0.1,
+                      "ALIAS_SPEED": 3.0}])(smp, np.random.default_rng(0))
+    out, fl = smp["cavs"][0]["radar"], smp["cavs"][0]["radar_dynamic"]
+    assert len(out) == len(fl) and len(out) != len(f)
+    rows = {tuple(r): d for r, d in zip(np.round(f, 5), flag)}
+    real = [tuple(r) in rows for r in np.round(out, 5)]
+    assert sum(real) > 0.7 * len(f) and sum(real) < len(out)        # real rows kept unchanged, ghosts appended
+    assert all(rows[tuple(r)] == d for r, d, ok in zip(np.round(out, 5), fl, real) if ok)   # speeds untouched, flags aligned
