@@ -1,9 +1,10 @@
 # Tiny CPU version of the single-vehicle PointPillars family (hypes_yaml/truckscenes/pp_*.yaml), run on synthetic OPV2V-R with max_cav 1.
 # Variant: PP-L (LiDAR only).
 # The five files pp_l / pp_lr / pp_lr_a / pp_lr_a_vel / pp_lr_a_vel_temp differ only in the keys the
-# variant changes (checked by tests/models/parts/test_parts_pp_family.py): name, modality.radar,
-# model.args.radar_pillar_vfe / doppler_mask (radar), model.args.attention (+A),
-# radar_pillar_vfe.use_velocity_mlp (+Vel), radar.history_frames and radar_pillar_vfe.use_time_lag (+Temp).
+# variant changes (checked by tests/test_models/test_parts/test_parts_pp_family.py): name, modality.radar,
+# model.args.radar_pillar / doppler_mask (radar), model.args.attention (+A),
+# radar_pillar.pillar_vfe.use_velocity + use_velocity_mlp (+Vel), radar.history_frames and
+# radar_pillar.pillar_vfe.use_time_lag (+Temp) (docs/reproduce.md, "Ablation ladder").
 name: tiny_pp_l
 root_dir: data/tiny/train
 validate_dir: data/tiny/validate
@@ -69,14 +70,15 @@ model:
     lidar_range: *cav_lidar
     anchor_number: *anchor_num
     modality: *modality
-    pillar_vfe:
-      use_norm: true
-      with_distance: false
-      use_absolute_xyz: true
-      num_filters: [16]
-    radar_pillar_vfe: null
-    point_pillar_scatter:
-      num_features: 16   # grid_size written by the yaml_parser
+    lidar_pillar:
+      pillar_vfe:
+        use_norm: true
+        with_distance: false
+        use_absolute_xyz: true
+        num_filters: [16]
+      point_pillar_scatter:
+        num_features: 16   # grid_size written by the yaml_parser
+    radar_pillar: null
     doppler_mask: null
     attention: null
     base_bev_backbone:

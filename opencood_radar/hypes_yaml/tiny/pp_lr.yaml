@@ -1,9 +1,10 @@
 # Tiny CPU version of the single-vehicle PointPillars family (hypes_yaml/truckscenes/pp_*.yaml), run on synthetic OPV2V-R with max_cav 1.
 # Variant: PP-LR (LiDAR + radar pillars, BEV concatenated).
 # The five files pp_l / pp_lr / pp_lr_a / pp_lr_a_vel / pp_lr_a_vel_temp differ only in the keys the
-# variant changes (checked by tests/models/parts/test_parts_pp_family.py): name, modality.radar,
-# model.args.radar_pillar_vfe / doppler_mask (radar), model.args.attention (+A),
-# radar_pillar_vfe.use_velocity_mlp (+Vel), radar.history_frames and radar_pillar_vfe.use_time_lag (+Temp).
+# variant changes (checked by tests/test_models/test_parts/test_parts_pp_family.py): name, modality.radar,
+# model.args.radar_pillar / doppler_mask (radar), model.args.attention (+A),
+# radar_pillar.pillar_vfe.use_velocity + use_velocity_mlp (+Vel), radar.history_frames and
+# radar_pillar.pillar_vfe.use_time_lag (+Temp) (docs/reproduce.md, "Ablation ladder").
 name: tiny_pp_lr
 root_dir: data/tiny/train
 validate_dir: data/tiny/validate
@@ -69,21 +70,26 @@ model:
     lidar_range: *cav_lidar
     anchor_number: *anchor_num
     modality: *modality
-    pillar_vfe:
-      use_norm: true
-      with_distance: false
-      use_absolute_xyz: true
-      num_filters: [16]
-    radar_pillar_vfe:
-      use_norm: true
-      num_filters: [16]
-      velocity_scale: 10.0   # m/s, fixed sign-preserving normalisation of v (Sec. 3.2)
-      use_velocity_mlp: false
-      velocity_hidden_dim: 8
-      velocity_embed_dim: 8
-      use_time_lag: false
-    point_pillar_scatter:
-      num_features: 16   # grid_size written by the yaml_parser
+    lidar_pillar:
+      pillar_vfe:
+        use_norm: true
+        with_distance: false
+        use_absolute_xyz: true
+        num_filters: [16]
+      point_pillar_scatter:
+        num_features: 16   # grid_size written by the yaml_parser
+    radar_pillar:
+      pillar_vfe:
+        use_norm: true
+        num_filters: [16]
+        velocity_scale: 10.0   # m/s, fixed sign-preserving normalisation of v (Sec. 3.2)
+        use_velocity: false   # Vel: velocity channels in the PFN input (docs/reproduce.md, Ablation ladder)
+        use_velocity_mlp: false
+        velocity_hidden_dim: 8
+        velocity_embed_dim: 8
+        use_time_lag: false
+      point_pillar_scatter:
+        num_features: 16   # grid_size written by the yaml_parser
     doppler_mask:
       mode: soft
       tau: 8.0   # s/m, steepness of sigma(tau (|v_r| - eps)): static 0.018, 1 m/s mover 0.98

@@ -112,7 +112,7 @@ class RadarPillarVFE(nn.Module):
     ):
         super().__init__()
         if not bool(use_velocity) and bool(use_velocity_mlp):
-            raise ModelConfigError("radar_pillar_vfe.use_velocity_mlp: true needs use_velocity: true (the MLP "
+            raise ModelConfigError("radar_pillar.pillar_vfe.use_velocity_mlp: true needs use_velocity: true (the MLP "
                                    "reads the velocity channels)")
         self.columns = radar_columns()
         if int(num_point_features) != self.columns.dim:
@@ -145,8 +145,8 @@ class RadarPillarVFE(nn.Module):
 
     @classmethod
     def from_config(cls, cfg: dict, num_point_features: int, voxel_size, point_cloud_range) -> "RadarPillarVFE":
-        """Build from a ``radar_pillar_vfe`` section (keys ``RADAR_PILLAR_VFE_KEYS``); unknown keys raise."""
-        c = check_keys(cfg, "radar_pillar_vfe", RADAR_PILLAR_VFE_KEYS)
+        """Build from a ``radar_pillar.pillar_vfe`` section (keys ``RADAR_PILLAR_VFE_KEYS``); unknown keys raise."""
+        c = check_keys(cfg, "radar_pillar.pillar_vfe", RADAR_PILLAR_VFE_KEYS)
         return cls(num_point_features, voxel_size, point_cloud_range, **c)
 
     def forward(

@@ -16,10 +16,11 @@ ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "..")
 ORDER = ["pp_l", "pp_lr", "pp_lr_a", "pp_lr_a_vel", "pp_lr_a_vel_temp"]
 # keys (dotted prefixes) each step of the family may change, beyond ``name``
 STEP_KEYS = {
-    "pp_lr": {"modality.radar", "model.args.modality.radar", "model.args.radar_pillar_vfe", "model.args.doppler_mask"},
+    "pp_lr": {"modality.radar", "model.args.modality.radar", "model.args.radar_pillar", "model.args.doppler_mask"},
     "pp_lr_a": {"model.args.attention"},
-    "pp_lr_a_vel": {"model.args.radar_pillar_vfe.use_velocity_mlp"},
-    "pp_lr_a_vel_temp": {"radar.history_frames", "model.args.radar_pillar_vfe.use_time_lag"},
+    # Vel and Temp switch the same keys as in the Where2comm ladder (docs/reproduce.md, "Ablation ladder")
+    "pp_lr_a_vel": {"model.args.radar_pillar.pillar_vfe.use_velocity", "model.args.radar_pillar.pillar_vfe.use_velocity_mlp"},
+    "pp_lr_a_vel_temp": {"radar.history_frames", "model.args.radar_pillar.pillar_vfe.use_time_lag"},
 }
 
 
@@ -64,7 +65,7 @@ def test_truckscenes_geometry_is_nuscenes_aligned():
     h = _hypes("truckscenes", "pp_l")
     assert h["preprocess"]["cav_lidar_range"] == [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0]
     assert h["preprocess"]["args"]["voxel_size"] == [0.2, 0.2, 8.0]
-    assert h["model"]["args"]["point_pillar_scatter"]["grid_size"] == [512, 512, 1]
+    assert h["model"]["args"]["lidar_pillar"]["point_pillar_scatter"]["grid_size"] == [512, 512, 1]
     m = create_model(h)
     assert m.backbone.stride == h["postprocess"]["anchor_args"]["feature_stride"]
 
@@ -74,7 +75,7 @@ def make_batch(hypes, B=2, M=40, Mr=25, P=6, seed=0):
     g = torch.Generator().manual_seed(seed)
     rng = hypes["preprocess"]["cav_lidar_range"]
     vs = hypes["preprocess"]["args"]["voxel_size"]
-    nx, ny, nz = hypes["model"]["args"]["point_pillar_scatter"]["grid_size"]
+    nx, ny, nz = hypes["model"]["args"]["lidar_pillar"]["point_pillar_scatter"]["grid_size"]
     stride = hypes["postprocess"]["anchor_args"]["feature_stride"]
     A = hypes["postprocess"]["anchor_args"]["num"]
     H, W = ny // stride, nx // stride
@@ -156,7 +157,7 @@ def test_attention_at_zero_gain_equals_plain_model():
     a = create_model(_hypes("tiny", "pp_lr_a")).eval()
     lr = create_model(_hypes("tiny", "pp_lr")).eval()
     missing = lr.load_state_dict(a.state_dict(), strict=False)
-    assert all(k.split(".")[0] in ("pre_fusion_gate", "channel_gate", "spatial_attention") for k in missing.unexpected_keys)
+    assert missing.unexpected_keys and all(k.startswith("attention.") for k in missing.unexpected_keys)
     batch = make_batch(_hypes("tiny", "pp_lr"))
     with torch.no_grad():
         assert torch.equal(a(batch)["psm"], lr(batch)["psm"])
@@ -169,7 +170,9 @@ def _shrunk(h, half=6.4):
     n = int(round(2 * half / vs[0]))
     h["preprocess"]["cav_lidar_range"] = list(rng)
     h["model"]["args"]["lidar_range"] = list(rng)
-    h["model"]["args"]["point_pillar_scatter"] = dict(h["model"]["args"]["point_pillar_scatter"], grid_size=[n, n, 1])
+    for b in ("lidar_pillar", "radar_pillar"):
+        sec = h["model"]["args"][b]
+        sec["point_pillar_scatter"] = dict(sec["point_pillar_scatter"], grid_size=[n, n, 1])
     return h
 
 
@@ -201,11 +204,12 @@ def test_config_errors_name_the_key():
         PointPillarRadar(_args(backbone={}))
     with pytest.raises(ModelConfigError, match="attention: needs"):
         PointPillarRadar(_args(doppler_mask=None))
+    lp = _args()["lidar_pillar"]
     with pytest.raises(ModelConfigError, match="grid_size"):
-        PointPillarRadar(_args(point_pillar_scatter={"num_features": 16, "grid_size": [32, 32, 1]}))
+        PointPillarRadar(_args(lidar_pillar=dict(lp, point_pillar_scatter={"num_features": 16, "grid_size": [32, 32, 1]})))
     with pytest.raises(ModelConfigError, match="num_features"):
-        PointPillarRadar(_args(point_pillar_scatter={"num_features": 8}))
-    with pytest.raises(ModelConfigError, match="radar_pillar_vfe: given"):
+        PointPillarRadar(_args(lidar_pillar=dict(lp, point_pillar_scatter={"num_features": 8})))
+    with pytest.raises(ModelConfigError, match="radar_pillar: given"):
         PointPillarRadar(_args(modality={"lidar": True, "radar": False}, doppler_mask=None, attention=None))
     with pytest.raises(ModelConfigError, match="camera"):
         PointPillarRadar(_args(modality={"lidar": True, "radar": True, "camera": True}))
@@ -225,7 +229,7 @@ def test_runtime_errors():
 
 
 def test_radar_only_model():
-    a = _args(modality={"lidar": False, "radar": True}, pillar_vfe=None)
+    a = _args(modality={"lidar": False, "radar": True}, lidar_pillar=None)
     model = PointPillarRadar(a)
     batch = make_batch(_hypes("tiny", "pp_lr_a"))
     del batch["processed_lidar"]
@@ -265,3 +269,36 @@ def test_print_params_and_latency(capsys):
             print(f"  {v:18s} params {n:8d}  forward {ms:7.2f} ms")
         print(f"  latency ratio pp_lr_a_vel_temp / pp_l = {rows[1][2] / rows[0][2]:.2f}")
     assert rows[0][1] < rows[1][1]  # the radar branch and the gates add parameters
+
+
+def test_former_schema_is_read_with_a_warning_naming_the_new_keys():
+    """The flat keys (pillar_vfe, radar_pillar_vfe, point_pillar_scatter) and the short attention names of the
+    former PointPillarRadar build the same model, warning with the new key for each."""
+    new = _args()
+    old = {k: v for k, v in new.items() if k not in ("lidar_pillar", "radar_pillar", "attention")}
+    old["pillar_vfe"] = new["lidar_pillar"]["pillar_vfe"]
+    old["point_pillar_scatter"] = new["lidar_pillar"]["point_pillar_scatter"]
+    old["radar_pillar_vfe"] = new["radar_pillar"]["pillar_vfe"]
+    old["attention"] = {"pre_fusion": new["attention"]["pre_fusion_gate"], "channel": new["attention"]["channel_gate"],
+                        "spatial": new["attention"]["spatial_attention"]}
+    with pytest.warns(FutureWarning) as rec:
+        m_old = PointPillarRadar(old)
+    msgs = " ".join(str(w.message) for w in rec)
+    for o, n in (("model.args.pillar_vfe", "model.args.lidar_pillar.pillar_vfe"),
+                 ("model.args.radar_pillar_vfe", "model.args.radar_pillar.pillar_vfe"),
+                 ("model.args.point_pillar_scatter", "model.args.lidar_pillar.point_pillar_scatter"),
+                 ("model.args.attention.pre_fusion", "model.args.attention.pre_fusion_gate"),
+                 ("model.args.attention.channel", "model.args.attention.channel_gate"),
+                 ("model.args.attention.spatial", "model.args.attention.spatial_attention")):
+        assert f"{o} is deprecated; rename it to {n}" in msgs, o
+    m_new = PointPillarRadar(new)
+    assert {k: v.shape for k, v in m_old.state_dict().items()} == {k: v.shape for k, v in m_new.state_dict().items()}
+    with pytest.raises(ModelConfigError, match="either"):
+        PointPillarRadar(dict(new, pillar_vfe=new["lidar_pillar"]["pillar_vfe"]))
+
+
+def test_single_vehicle_and_cooperative_models_share_their_parts():
+    from opencood_radar.models.fusion.collaborative_pipeline import AttentionStages, PillarBranch
+
+    m = create_model(_hypes("tiny", "pp_lr_a"))
+    assert all(isinstance(b, PillarBranch) for b in m.branches.values()) and isinstance(m.attention, AttentionStages)

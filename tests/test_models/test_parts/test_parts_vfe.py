@@ -108,8 +108,24 @@ def test_radar_vfe_errors():
         RadarPillarVFE(7, VOXEL, RANGE)
     with pytest.raises(ModelConfigError, match="velocity_scale"):
         RadarPillarVFE(8, VOXEL, RANGE, velocity_scale=0)
-    with pytest.raises(ModelConfigError, match="use_velocity"):
-        RadarPillarVFE.from_config({"use_velocity": True}, 8, VOXEL, RANGE)
+    with pytest.raises(ModelConfigError, match="use_velocty"):  # a misspelt key is named
+        RadarPillarVFE.from_config({"use_velocty": True}, 8, VOXEL, RANGE)
+    with pytest.raises(ModelConfigError, match="use_velocity: true"):
+        RadarPillarVFE.from_config({"use_velocity": False, "use_velocity_mlp": True}, 8, VOXEL, RANGE)
+
+
+def test_no_vel_drops_the_velocity_channels():
+    """'No Vel' (use_velocity: false): the PFN input has no velocity channel, so velocities change nothing;
+    with use_velocity they do (the check can fail)."""
+    feats, num, coords = _radar_voxels()
+    faster = feats.clone()
+    faster[..., 3:7] *= 3.0
+    for use_v in (False, True):
+        torch.manual_seed(1)
+        vfe = RadarPillarVFE(8, VOXEL, RANGE, num_filters=[8], use_velocity=use_v, use_velocity_mlp=False).eval()
+        assert vfe.in_channels == 3 + 3 + 3 + (4 if use_v else 0)
+        diff = (vfe(feats, num, coords) - vfe(faster, num, coords)).abs().max()
+        assert (diff > 1e-6) == use_v
 
 
 def test_radar_vfe_gradients_reach_velocity_mlp():
