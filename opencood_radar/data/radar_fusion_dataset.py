@@ -9,7 +9,12 @@ LiDAR / radar, optional camera tensors; ``pairwise_t_matrix`` ``[i, j]`` = CAV i
 
 Radar per CAV = the current scan plus ``radar.history_frames`` earlier scans of the same CAV, each turned
 into :data:`RADAR_FEATURES` by Eq. (1) -> Eq. (2) -> transform into the current frame (the CAV's own true
-poses) -> Eq. (3)-(4) (see :func:`opencood_radar.data.doppler.radar_frame_features`).
+poses) -> Eq. (3)-(4) (see :func:`opencood_radar.data.doppler.radar_frame_features`). The sensor velocity of
+Eq. (1) is each radar's own (``v + w x r_s``) from the causal ego motion (``radar.ego_velocity``); road-side
+units are static; flag-encoded radar (V2X-R) skips Eq. (1)/(2) (docs/data.md).
+
+Layouts: OPV2V-R / V2X-R (``<ts>.pcd`` LiDAR) and Adver-City(-R) (``<ts>_lidar.ply``, labelled scenarios in
+run folders, ``class`` per object, ``walkers``); GT classes from ``classes:`` (default cars).
 """
 from __future__ import annotations
 
@@ -554,7 +559,7 @@ class RadarIntermediateFusionDataset(RadarDatasetBase):
                                 "camera": camera})
         sample = {"sample_idx": idx, "scenario": scen.name, "timestamp": ts_now, "ego_pose": ego_pose,
                   "cavs": cav_entries, "object_bbx_center": bbx, "object_bbx_mask": mask, "object_ids": ids}
-        self._augment(sample, self._augment_rng(idx))
+        self._augment(sample, self._augment_rng(idx))  # augmentation hook (RadarDatasetBase._augment; no-op there)
         ego_pose = np.asarray(sample["ego_pose"], np.float64)
         bbx, mask, ids = sample["object_bbx_center"], sample["object_bbx_mask"], sample["object_ids"]
 
