@@ -293,7 +293,7 @@ def test_former_schema_is_read_with_a_warning_naming_the_new_keys():
         assert f"{o} is deprecated; rename it to {n}" in msgs, o
     m_new = PointPillarRadar(new)
     assert {k: v.shape for k, v in m_old.state_dict().items()} == {k: v.shape for k, v in m_new.state_dict().items()}
-    with pytest.raises(ModelConfigError, match="either"):
+    with pytest.warns(FutureWarning), pytest.raises(ModelConfigError, match="either"):
         PointPillarRadar(dict(new, pillar_vfe=new["lidar_pillar"]["pillar_vfe"]))
 
 
