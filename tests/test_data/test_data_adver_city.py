@@ -5,7 +5,6 @@ weather from the labels, loads through the dataset; V2X-R-style RSU flag and fla
 from __future__ import annotations
 
 import os
-import shutil
 import sys
 
 import numpy as np
