@@ -1,4 +1,4 @@
-"""Hypes YAML loading and validation (OpenCOOD schema, HOST_FACTS §3).
+"""Hypes YAML loading and validation (OpenCOOD schema; docs/host.md, "OpenCOOD facts our code relies on").
 
 * :func:`load_hypes` reads a YAML file with OpenCOOD's float rule (``1e-3`` is a float, as in
   OpenCOOD's own ``load_yaml``), validates the sections every pipeline needs, then runs the

@@ -7,7 +7,7 @@
 # Environment: PYTHON (interpreter used to create the venv, default python3),
 #              SKIP_APT=1 (do not apt-get libusb-1.0-0; open3d then fails to import if it is missing).
 # Idempotent: every step checks whether it is already done. Fails loudly (set -euo pipefail) and
-# prints each step. See docs/host.md and /work/shared/HOST_FACTS.md section 1 for why each fix exists.
+# prints each step. See docs/host.md ("OpenCOOD facts our code relies on") for why each fix exists.
 set -euo pipefail
 
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

@@ -119,7 +119,7 @@ def main(argv: Optional[list] = None) -> None:
     ap.add_argument("--n", type=int, default=20)
     ap.add_argument("--history", type=int, default=3)
     ap.add_argument("--frames", type=int, default=10)
-    ap.add_argument("--density", default="dense", help="simulated traffic density (issue 3 benchmark: dense)")
+    ap.add_argument("--density", default="dense", help="simulated traffic density (the data-loading benchmark uses dense)")
     args = ap.parse_args(argv)
     root = args.root
     tmp = None

@@ -1,4 +1,4 @@
-"""Pose noise and communication latency, OpenCOOD ``wild_setting`` semantics (HOST_FACTS §6).
+"""Pose noise and communication latency, ``wild_setting`` semantics of OpenCOOD's ``opencood/data_utils/datasets/basedataset.py`` (docs/host.md).
 
 Keys: ``seed, async, async_overhead (ms), async_mode (sim|real), loc_err, xyz_std (m), ryp_std (deg),
 data_size (Mb), transmission_speed (Mbps), backbone_delay (ms)``.

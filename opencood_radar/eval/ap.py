@@ -1,4 +1,4 @@
-"""Average precision with OpenCOOD's ``utils/eval_utils.py`` semantics (HOST_FACTS §5).
+"""Average precision with the semantics of OpenCOOD's ``opencood/utils/eval_utils.py`` (summarised in docs/host.md).
 
 - :func:`calculate_tp_fp` (OpenCOOD spells it ``caluclate_tp_fp``; both names exist here): per frame,
   detections sorted by score (descending) are matched greedily; a detection is a TP when its best

@@ -29,7 +29,7 @@ IOU_THRESHOLDS = (0.3, 0.5, 0.7)
 AP_KEYS = ("ap_30", "ap_50", "ap_70")
 DENSITIES = {"sparse": "S", "dense": "D"}
 
-# OpenCOOD basedataset wild_setting keys (HOST_FACTS §6)
+# wild_setting keys of OpenCOOD's opencood/data_utils/datasets/basedataset.py (docs/host.md)
 WILD_KEYS = ("seed", "async", "async_overhead", "async_mode", "loc_err", "xyz_std", "ryp_std",
              "data_size", "transmission_speed", "backbone_delay")
 

@@ -1,6 +1,6 @@
 """``VoxelPostprocessor``: anchors, label (target) generation, delta decoding and rotated NMS.
 
-Follows OpenCOOD's ``VoxelPostprocessor`` interface and conventions (HOST_FACTS §3):
+Follows the interface and conventions of OpenCOOD's ``VoxelPostprocessor`` (``opencood/data_utils/post_processor/voxel_postprocessor.py``):
 
 - anchors ``(H, W, A, 7)`` over the feature grid, one anchor per yaw in ``anchor_args.r`` (degrees),
   order ``hwl`` = ``[x, y, z, h, w, l, yaw]`` (``lwh`` also supported);

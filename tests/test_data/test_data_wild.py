@@ -1,4 +1,4 @@
-"""wild_setting: pose noise and latency (OpenCOOD semantics, HOST_FACTS §6)."""
+"""wild_setting: pose noise and latency (OpenCOOD's basedataset.py semantics, docs/host.md)."""
 import numpy as np
 import pytest
 

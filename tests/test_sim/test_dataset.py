@@ -165,7 +165,7 @@ def test_pcd_roundtrip_and_intensity():
     arr = PointCloud.from_fileobj(io.BytesIO(raw)).numpy()
     np.testing.assert_array_equal(arr[:, :3], pts[:, :3])
     u = arr[:, 3].astype(np.float32).view(np.uint32)
-    assert u.tolist() == [0, 0xBC0000, 0xFF0000]  # R = round(255 i), G = B = 0 (HOST_FACTS §4)
+    assert u.tolist() == [0, 0xBC0000, 0xFF0000]  # R = round(255 i), G = B = 0 (OPV2V's packed rgb, docs/host.md)
     np.testing.assert_allclose(decode_pcd_intensity(arr[:, 3]), pts[:, 3], atol=0.5 / 255)
 
 
