@@ -29,7 +29,7 @@ train_params:
   max_cav: 1   # single vehicle
 
 fusion:
-  core_method: RadarIntermediateFusionDataset   # placeholder until the TruckScenes dataset class exists
+  core_method: RadarIntermediateFusionDataset   # the tiny recipes run on simulated OPV2V-R (max_cav 1); hypes_yaml/truckscenes uses TruckScenesDataset
   args:
     proj_first: false
     cur_ego_pose_flag: true
