@@ -175,4 +175,40 @@ def check_fuser(cls: Union[type, str], cfg: Optional[dict] = None, *, channels: 
     return report
 
 
-__all__ = ["FUSER_INVARIANTS", "check_fuser"]
+def time_fuser(cls: Union[type, str], cfg: Optional[dict] = None, *, channels: int = 64, hw: Tuple[int, int] = (100, 352),
+               record_len: Sequence[int] = (3,), repeats: int = 5, threads: Optional[int] = 1, seed: int = 0) -> float:
+    """Median forward time (ms) of one fuser call on synthetic ego-aligned inputs, in ``eval()`` and no_grad.
+
+    Defaults: the paper grid's first Where2comm level (64 channels, 100 x 352 cells: 0.4 m voxels over
+    80 x 140.8 m at stride 2), one sample of 3 agents, every cell sent, one CPU thread (restored after).
+    """
+    import time
+
+    if isinstance(cls, str):
+        from opencood_radar.registry import FUSERS
+
+        cls = FUSERS.get_core_method(cls)
+    fuser = cls(int(channels), **dict(cfg or {})).eval()
+    g = torch.Generator().manual_seed(seed)
+    lens = [int(v) for v in record_len]
+    N, (H, W) = sum(lens), (int(hw[0]), int(hw[1]))
+    x = torch.randn(N, int(channels), H, W, generator=g).abs()
+    inp = _inputs(x, lens, torch.ones(N, 1, H, W), None, torch.ones(N, 2, dtype=torch.bool), ("lidar", "radar"))
+    old = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(int(threads))
+    try:
+        with torch.no_grad():
+            _run(fuser, inp)
+            times = []
+            for _ in range(int(repeats)):
+                inp._cache.clear()
+                t0 = time.perf_counter()
+                _run(fuser, inp)
+                times.append((time.perf_counter() - t0) * 1e3)
+    finally:
+        torch.set_num_threads(old)
+    return sorted(times)[len(times) // 2]
+
+
+__all__ = ["FUSER_INVARIANTS", "check_fuser", "time_fuser"]

@@ -9,6 +9,7 @@ from torch import nn
 
 from opencood_radar.data.schema import radar_columns
 from opencood_radar.errors import ModelConfigError
+from ..fusion.debug import debug_checks
 from ..vfe.args import as_int_list, check_keys
 from ..vfe.pfn_layer import point_mask
 
@@ -110,7 +111,7 @@ class DopplerMask(nn.Module):
         canvas = scores.new_zeros(batch_size * cells)
         if c.numel():
             upper = c.new_tensor([int(batch_size), self.nz, self.ny, self.nx])
-            if bool(((c < 0) | (c >= upper)).any()):
+            if debug_checks() and bool(((c < 0) | (c >= upper)).any()):  # reads the device: debug mode only
                 raise ValueError(
                     f"DopplerMask: voxel_coords outside (batch_size={batch_size}, nz={self.nz}, ny={self.ny}, nx={self.nx})"
                 )

@@ -169,3 +169,19 @@ def test_prefusion_gate_per_pillar_equals_gate_on_scattered_map():
     assert not torch.allclose(sparse, scatter(pillars, coords, 2))  # the gate did something
     sparse.sum().backward()
     assert gate.gamma_raw.grad is not None and float(gate.gamma_raw.grad) != 0.0
+
+
+def test_mask_coordinate_check_runs_in_debug_mode(monkeypatch):
+    """Coordinates outside the grid: caught when OPENCOOD_RADAR_DEBUG=1 (the check reads the device)."""
+    from opencood_radar.models.doppler import DopplerMask
+
+    dm = DopplerMask((4, 3, 1))
+    f = torch.zeros(1, 2, 8)
+    f[0, 0, 4] = 5.0
+    bad = torch.tensor([[0, 0, 3, 0]])  # y = 3 outside ny = 3
+    monkeypatch.setenv("OPENCOOD_RADAR_DEBUG", "1")
+    with pytest.raises(ValueError, match="outside"):
+        dm(f, torch.tensor([1]), bad, 1)
+    monkeypatch.setenv("OPENCOOD_RADAR_DEBUG", "0")
+    ok = dm(f, torch.tensor([1]), torch.tensor([[0, 0, 2, 3]]), 1)
+    assert float(ok[0, 0, 2, 3]) > 0.9
