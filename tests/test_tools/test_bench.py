@@ -31,7 +31,8 @@ def test_quick_voxeliser_and_weather_json(tmp_path, capsys):
     for r in vox["rows"]:
         assert _positive(r["ours_ms"]) and r["voxels"] > 0
         if "spconv_ms" in r:  # only where spconv is installed
-            assert _positive(r["ours/spconv"]) and r["coords_equal"] in (True, False)
+            # our voxeliser reproduces spconv's voxels exactly (docs/benchmarks.md): same coordinates and points
+            assert _positive(r["ours/spconv"]) and r["coords_equal"] is True and r["points_equal"] is True, r
     assert _positive(vox["peak_rss_mb"]) and _positive(vox["section_seconds"])
     w = res["weather"]
     assert w["n_points"] == 100_000
