@@ -16,6 +16,7 @@ COMMANDS = {
     "weather": ("opencood_radar.tools.weather", "build an Adver-City-R-like copy with LiDAR/camera rain and fog"),
     "train": ("opencood_radar.tools.train", "train a model from a hypes YAML"),
     "inference": ("opencood_radar.tools.inference", "evaluate a trained model (AP@0.3/0.5/0.7)"),
+    "visualize": ("opencood_radar.tools.visualize", "BEV pictures of a trained model's detections (headless; --compare, --sequence)"),
     "info": ("opencood_radar.tools.info", "what a run folder holds: checkpoints, selected epoch, provenance"),
     "reproduce": ("opencood_radar.tools.reproduce", "reproduce the paper's tables and figures"),
     "demo": ("opencood_radar.tools.demo", "simulate, train tiny LiDAR / LiDAR-radar models, evaluate clear vs fog"),

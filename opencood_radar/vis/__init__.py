@@ -1,0 +1,2 @@
+"""Pictures of what the model sees: BEV frames (:mod:`.bev`) built from a trained run folder (:mod:`.frames`)."""
+from .bev import FrameView, LayerMap, draw_bev, render_views, write_sequence  # noqa: F401
