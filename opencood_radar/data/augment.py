@@ -340,3 +340,20 @@ def dataset_augmentor(dataset) -> Augmentor:
 def augment_sample(dataset, sample: dict, rng: np.random.Generator) -> dict:
     """The body of the dataset's ``_augment(sample, rng)`` hook: apply the hypes ``data_augment`` list."""
     return dataset_augmentor(dataset)(sample, rng)
+
+
+def augmentation_schema() -> Dict[str, tuple]:
+    """``{NAME: allowed argument keys}`` of every registered augmentation (for config validators)."""
+    from . import radar_artefacts  # noqa: F401  (registers lisa_weather / radar_artefacts)
+    return {name: tuple(keys) for name, keys in sorted(_ARG_KEYS.items())}
+
+
+def check_data_augment(config, where: str = "data_augment") -> None:
+    """Validate a hypes ``data_augment`` list completely (names, keys, ranges, probabilities); ConfigError
+    naming the entry. ``where`` prefixes the message (e.g. the hypes file)."""
+    try:
+        Augmentor(config)
+    except ConfigError as exc:
+        if where != "data_augment":
+            raise ConfigError(f"{where}: {exc}") from exc
+        raise

@@ -275,3 +275,13 @@ def test_boxes_rotated_out_of_range_are_dropped():
     aug(smp, np.random.default_rng(0))
     # (10, 5) -> (-5, 10) stays; (-8, 12) -> (-12, -8) stays; (20, -6) -> (6, 20) leaves |y| <= 15
     assert smp["object_ids"] == [1, 2] and smp["object_bbx_mask"].sum() == 2
+
+
+def test_schema_for_config_validators():
+    from opencood_radar.data.augment import augmentation_schema, check_data_augment
+    schema = augmentation_schema()
+    assert schema["random_world_rotation"] == ("WORLD_ROT_ANGLE",)
+    assert {"lisa_weather", "radar_artefacts", "random_world_flip", "random_world_scaling"} <= set(schema)
+    check_data_augment([{"NAME": "random_world_flip", "ALONG_AXIS_LIST": ["x", "y"]}])
+    with pytest.raises(ConfigError, match="hypes.yaml: data_augment\\[0\\]"):
+        check_data_augment([{"NAME": "nope"}], where="hypes.yaml")

@@ -144,3 +144,20 @@ def test_redone_frames_leave_no_hidden_links(tmp_path):
     # and the pass-through files are still the source's own bytes
     assert open(os.path.join(dst, "train", "scene_a", "1", "000001_radar0.npy"), "rb").read() == \
         open(os.path.join(src, "train", "scene_a", "1", "000001_radar0.npy"), "rb").read()
+
+
+@pytest.mark.parametrize("cut", ["point_boundary", "header_only"])
+def test_truncated_lidar_is_a_bad_frame_not_rewritten_as_a_well_formed_one(tmp_path, capsys, cut):
+    # before: a .pcd cut at a point boundary (or header-only) was read short and written out as a valid PCD
+    src = _tree(tmp_path)
+    victim = os.path.join(src, "train", "scene_a", "1", "000002.pcd")
+    data = open(victim, "rb").read()
+    head = data.index(b"DATA binary\n") + len(b"DATA binary\n")
+    body = data[head:]
+    with open(victim, "wb") as fh:
+        fh.write(data[:head] + (body[: 16 * (len(body) // 32)] if cut == "point_boundary" else b""))
+    dst = str(tmp_path / "dst")
+    assert _cli("--src", src, "--dst", dst, "--condition", "soft_rain", "--skip_bad_frames") == 0
+    out = capsys.readouterr().out
+    assert victim in out and "1 bad frame(s) skipped" in out
+    assert not os.path.exists(os.path.join(dst, "train", "scene_a", "1", "000002.pcd"))
