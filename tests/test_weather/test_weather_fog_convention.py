@@ -97,3 +97,19 @@ def test_convention_table_lists_both_conventions():
     rows = {r["model"]: r for r in fog_table("lisa")}
     assert f"{rows['strong_advection']['mor']:.1f}" in text
     assert rows["strong_advection"]["alpha"] == pytest.approx(2 * fog_table("physical")[0]["alpha"], rel=1e-9)
+
+
+def test_converter_records_the_convention_and_defaults_to_lisa(source, tmp_path):
+    import os
+    import yaml
+    from opencood_radar.tools.cli import main
+    for conv, args in (("lisa", []), ("physical", ["--fog-convention", "physical"]),
+                       ("lisa", ["--fog_convention", "lisa"])):
+        dst = str(tmp_path / f"d_{conv}_{len(args)}")
+        assert main(["weather", "--src", source, "--dst", dst, "--condition", "fog", "--no-progress", *args]) == 0
+        p = yaml.safe_load(open(os.path.join(dst, "weather_manifest.yaml")))["parameters"]
+        assert p["fog_convention"] == conv
+        assert p["alpha_fog_per_m"] == pytest.approx(ph.fog_extinction("moderate_advection", convention=conv))
+    with pytest.raises(SystemExit):                       # argparse refuses an unknown convention
+        main(["weather", "--src", source, "--dst", str(tmp_path / "bad"), "--condition", "fog",
+              "--fog-convention", "half"])
