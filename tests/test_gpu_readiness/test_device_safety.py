@@ -78,6 +78,7 @@ def test_autocast_loss_and_boxes_match_fp32(variant):
             out16 = model(batch)
             loss16 = crit(out16, labels)
     assert loss16.dtype == torch.float32  # the loss ran outside autocast
+    assert out16["psm"].dtype == torch.float32 and out16["rm"].dtype == torch.float32  # the head runs in fp32
     rel = abs(float(loss16) - float(loss32)) / max(abs(float(loss32)), 1e-6)
     assert rel < 0.05, f"{variant}: bf16 loss {float(loss16):.5f} vs fp32 {float(loss32):.5f} (rel {rel:.3f})"
     # decoding: the same logits decoded from fp32 and from their bf16 rounding give centres within bf16's

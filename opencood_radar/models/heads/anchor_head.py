@@ -24,5 +24,11 @@ class AnchorHead(nn.Module):
 
     def forward(self, x: torch.Tensor):
         """Reads (N, in_channels, H, W) BEV features; writes ``(psm (N, A, H, W) logits,
-        rm (N, box_code_size * A, H, W) box deltas in OpenCOOD's anchor encoding)``."""
-        return self.cls_head(x), self.reg_head(x)
+        rm (N, box_code_size * A, H, W) box deltas in OpenCOOD's anchor encoding)``.
+
+        The two 1x1 convolutions run in fp32 also under AMP autocast (a negligible cost): scores and box deltas
+        keep full precision for the loss, the decoding and the ranking of detections (fp16 logits would collapse
+        tens of thousands of distinct scores into a few thousand ties)."""
+        with torch.autocast(device_type=x.device.type, enabled=False):
+            xf = x.float()
+            return self.cls_head(xf), self.reg_head(xf)
