@@ -66,3 +66,15 @@ def test_run_folder_config_round_trip_still_loads(tmp_path):
             again = load_hypes(str(p))
             assert again["name"] == read_yaml(path)["name"]
             assert not any(str(k).startswith("__") for k in yaml.safe_load(p.read_text()))
+
+
+def test_train_command_stops_on_typo_before_any_work(tmp_path, capsys):
+    """The command-line path: `train` exits non-zero with the message (no traceback, no run folder)."""
+    from opencood_radar.tools.cli import main
+    h = read_yaml(_shipped("tiny", "where2comm_l"))
+    h["modalty"] = h.pop("modality")
+    p = _write(tmp_path, h)
+    rc = main(["train", "--hypes_yaml", p, "--logs_dir", str(tmp_path / "logs"), "--device", "cpu"])
+    err = capsys.readouterr().err
+    assert rc != 0 and "modalty: unknown top-level key; did you mean 'modality'?" in err
+    assert not (tmp_path / "logs").exists() or not os.listdir(tmp_path / "logs")
