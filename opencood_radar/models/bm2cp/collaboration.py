@@ -79,8 +79,8 @@ class Bm2cpCollaboration(nn.Module):
         if fd is not None and int(fd) != head_in:
             raise ModelConfigError(f"{w}.agg_operator.feature_dim: {fd} disagrees with in_channels {head_in}")
         self.agg = build_agg_operator(agg, f"{w}.agg_operator")
-        check_keys(c.get("communication") or {}, f"{w}.communication", [])
-        self.communication = AdaptiveCommunication()
+        comm = check_keys(c.get("communication") or {}, f"{w}.communication", ["threshold_grad"])
+        self.communication = AdaptiveCommunication(str(comm.get("threshold_grad", "none")))
         self.head = AnchorHead(head_in, int(anchor_number))
         r = as_float_list(lidar_range, f"{where}.lidar_range", 6)
         self.bev_origin = (r[0], r[1])

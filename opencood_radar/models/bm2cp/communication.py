@@ -7,8 +7,11 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from opencood_radar.errors import ModelConfigError
 from ..fusion.communication import confidence_map
 from .modality_fusion import ego_rows
+
+THRESHOLD_GRAD_MODES = ("none", "straight_through")
 
 
 def adaptive_send_mask(confidence: torch.Tensor, thres_map: torch.Tensor) -> torch.Tensor:
@@ -22,7 +25,19 @@ class AdaptiveCommunication(nn.Module):
     Unlike Where2comm (one fixed threshold, random top-K while training), BM2CP compares the confidence
     ``max_a sigmoid(psm_single)`` with the threshold map from the modality fusion (bilinearly resized to the
     confidence grid) in training and inference alike; every sample's ego keeps its full map.
+
+    ``threshold_grad``: ``none`` (official): the binary mask carries no gradient, so the learned part of the
+    threshold map (``adapt_conv``) is never trained by the detection loss; ``straight_through``: the mask's
+    backward is that of ``c - T`` (forward unchanged), so the threshold map and the confidence learn from
+    what the collaborators' masked features contribute.
     """
+
+    def __init__(self, threshold_grad: str = "none"):
+        super().__init__()
+        if threshold_grad not in THRESHOLD_GRAD_MODES:
+            raise ModelConfigError(f"collaborative_fusion.communication.threshold_grad: expected one of "
+                                   f"{THRESHOLD_GRAD_MODES}, got {threshold_grad!r}")
+        self.threshold_grad = threshold_grad
 
     def forward(self, psm_single: torch.Tensor, thres_map: torch.Tensor, record_len,
                 valid_hw: Optional[Sequence[int]] = None) -> Tuple[torch.Tensor, torch.Tensor]:
@@ -30,7 +45,8 @@ class AdaptiveCommunication(nn.Module):
         same extent), record_len (B,), valid_hw: the real (unpadded) top-left (h', w') of the H x W grid.
 
         Returns ``(masks (N, 1, H, W) in {0, 1}, comm_rate 0-dim)``: comm_rate = sent non-ego cells / all
-        non-ego cells inside ``valid_hw`` (0 without collaborators). Both detached.
+        non-ego cells inside ``valid_hw`` (0 without collaborators), detached; the masks are detached unless
+        ``threshold_grad`` is ``straight_through``.
         """
         conf = confidence_map(psm_single)
         H, W = conf.shape[-2:]
@@ -38,6 +54,9 @@ class AdaptiveCommunication(nn.Module):
         if tuple(thr.shape[-2:]) != (H, W):
             thr = F.interpolate(thr, size=(H, W), mode="bilinear", align_corners=False)
         m = adaptive_send_mask(conf, thr)
+        if self.threshold_grad == "straight_through":
+            d = conf - thr
+            m = m + (d - d.detach())  # exactly m in the forward pass
         vh, vw = (H, W) if valid_hw is None else (int(valid_hw[0]), int(valid_hw[1]))
         inside = torch.zeros(1, 1, H, W, dtype=m.dtype, device=m.device)
         inside[..., :vh, :vw] = 1.0
@@ -46,4 +65,4 @@ class AdaptiveCommunication(nn.Module):
         n_other = int((~ego).sum())
         rate = (m[~ego].sum() / float(n_other * vh * vw)) if n_other else m.new_zeros(())
         m = torch.where(ego.view(-1, 1, 1, 1), torch.ones_like(m), m)
-        return m.detach(), rate.detach()
+        return (m if self.threshold_grad == "straight_through" else m.detach()), rate.detach()

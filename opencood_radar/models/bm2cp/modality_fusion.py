@@ -89,7 +89,7 @@ class ImgModalFusion(nn.Module):
                                       img_voxel.reshape(N, C, -1), self.dim)  # (N, C, V)
         soft = torch.sigmoid(self.proj(ctx.transpose(1, 2).to(self.proj.weight.dtype))).transpose(1, 2)
         hard = (soft > self.threshold).to(soft.dtype)
-        mask = hard + soft - soft.detach() if self.mask_grad == "straight_through" else hard
+        mask = hard + (soft - soft.detach()) if self.mask_grad == "straight_through" else hard
         ego = ego_rows(record_len, N, mask.device).view(N, 1, 1)
         mask = torch.where(ego, torch.ones_like(mask), mask)
         return mask.reshape(img_voxel.shape).to(img_voxel.dtype)
