@@ -465,7 +465,8 @@ class RadarIntermediateFusionDataset(RadarDatasetBase):
             K = np.asarray(meta[key]["intrinsic"], np.float64).copy()
             K[0] *= Wi / W0
             K[1] *= Hi / H0
-            E_body = np.asarray(meta[key]["extrinsic"], np.float64)
+            E_body = self.camera_to_lidar(meta[key], meta["lidar_pose"],
+                                          f"{os.path.join(scen.cav_dir(cav), ts + '.yaml')}: {key}")
             B = np.eye(4)
             B[:3, :3] = _R_OPT_FROM_BODY.T  # optical -> body
             E = E_body @ B  # optical camera -> LiDAR
@@ -474,6 +475,34 @@ class RadarIntermediateFusionDataset(RadarDatasetBase):
             depth.append(self._sparse_depth(depth_points, E, K, Hi, Wi))
         return {"imgs": np.stack(imgs).astype(np.float32), "intrins": np.stack(intr).astype(np.float32),
                 "extrinsics": np.stack(extr).astype(np.float32), "depth_map": np.stack(depth).astype(np.float32)}
+
+    def camera_to_lidar(self, cam: dict, lidar_pose, where: str = "camera") -> np.ndarray:
+        """4x4 camera (body axes: x forward, y left, z up) -> LiDAR of one ``camera{i}`` section.
+
+        The ``extrinsic`` key means camera -> LiDAR in our simulator's files, but OpenCDA-made datasets (OPV2V,
+        Adver-City) store LiDAR -> camera there (their dumper writes ``inv(camera_to_world) @
+        lidar_to_world``). When the section has ``cords`` (the camera's world pose) the convention is read
+        off the data: ``x1_to_x2(cords, lidar_pose)`` is camera -> LiDAR, and the extrinsic is used as is
+        when it equals that, inverted when its inverse does (counted in ``camera_extrinsic_inverted``,
+        warned once). Without ``cords``, or when neither matches, the extrinsic is taken as camera -> LiDAR."""
+        E = np.asarray(cam["extrinsic"], np.float64)
+        cords = cam.get("cords")
+        if cords is None:
+            return E
+        C = x1_to_x2(cords, lidar_pose)
+
+        def close(A):
+            return np.allclose(A[:3, :3], C[:3, :3], atol=1e-3) and np.allclose(A[:3, 3], C[:3, 3], atol=1e-2)
+
+        if close(E):
+            return E
+        Ei = np.linalg.inv(E)
+        if close(Ei):
+            self.issues.add("camera_extrinsic_inverted", 1,
+                            f"{where}.extrinsic is LiDAR -> camera (OpenCDA convention, e.g. OPV2V / Adver-City): "
+                            f"inverted to camera -> LiDAR (checked against cords and lidar_pose)")
+            return Ei
+        return E
 
     @staticmethod
     def _sparse_depth(points: np.ndarray, E: np.ndarray, K: np.ndarray, H: int, W: int) -> np.ndarray:

@@ -46,8 +46,12 @@ def _obj(x, y, yaw, cls, ext=(2.2, 0.9, 0.75)):
             "class": cls, "extent": list(ext), "location": [float(x), float(y), 0.0], "speed": 0.0}
 
 
+CAMERA_MOUNTS = [(0.95, 0.0, -0.45, 0.0), (0.0, -0.9, -0.45, -90.0), (0.0, 0.9, -0.45, 90.0),
+                 (-1.9, 0.0, -0.45, 180.0)]  # front, right, left, back: x, y, z (LiDAR frame), yaw (deg)
+
+
 def write_scenario(root: str, label: str, protocol=None, radar: bool = True, seed: int = 0,
-                   lidar_style: str = "open3d", lidar_ext: str = "ply") -> str:
+                   lidar_style: str = "open3d", lidar_ext: str = "ply", cameras: bool = False) -> str:
     """One Adver-City-like scenario ``<root>/<RUN>/<label>``; the ego drives along +x at 5 m/s, RSUs stand."""
     rng = np.random.default_rng(seed)
     sdir = os.path.join(root, RUN, label)
@@ -83,6 +87,18 @@ def write_scenario(root: str, label: str, protocol=None, radar: bool = True, see
                     "vehicles": {k: v for k, v in objects.items()}, "walkers": dict(walkers)}
             if rsu:
                 meta["ego_speed"] = 36.0
+            if cameras:  # OpenCDA's convention: extrinsic = LiDAR -> camera, cords = the camera's world pose
+                from PIL import Image
+
+                T_l = x_to_world(pose)
+                for ci, (cx, cy, cz, cyaw) in enumerate(CAMERA_MOUNTS):
+                    T_c = T_l @ x_to_world([cx, cy, cz, 0.0, cyaw, 0.0])
+                    cords = [float(T_c[0, 3]), float(T_c[1, 3]), float(T_c[2, 3]), 0.0, float(pose[4] + cyaw), 0.0]
+                    meta[f"camera{ci}"] = {"cords": cords, "intrinsic": [[12.0, 0, 12.0], [0, 12.0, 8.0], [0, 0, 1.0]],
+                                           "extrinsic": (np.linalg.inv(x_to_world(cords)) @ T_l).tolist()}
+                    Image.fromarray(rng.integers(0, 255, (16, 24, 3)).astype(np.uint8)).save(
+                        os.path.join(d, f"{ts}_camera{ci}.png"))
+                    Image.fromarray(np.zeros((16, 24, 3), np.uint8)).save(os.path.join(d, f"{ts}_semantic{ci}.png"))
             if radar:
                 meta["radar0"] = {"extrinsic": np.eye(4).tolist()}
                 v_ego = np.zeros(3) if rsu else np.array([5.0, 0.0, 0.0])
@@ -287,3 +303,28 @@ def test_flag_encoded_radar_skips_eq1(tmp_path):
     # speed data: no flag keys at all (outputs unchanged)
     ds2 = build_ds(dict(_hypes(str(tmp_path / "flag")), radar=dict(h["radar"], velocity_encoding="mps")))
     assert "radar_velocity_available" not in ds2[1]["ego"]
+
+
+def test_opencda_camera_extrinsic_is_read_as_lidar_to_camera(tmp_path):
+    """OPV2V / Adver-City store ``camera{i}.extrinsic`` as LiDAR -> camera (OpenCDA's dumper); checked against
+    ``cords`` it is inverted, so the batch's ``extrinsics`` are optical camera -> LiDAR as for our own data."""
+    from opencood_radar.data.radar_fusion_dataset import _R_OPT_FROM_BODY
+    from opencood_radar.utils.transforms import x1_to_x2
+
+    root = str(tmp_path / "cam")
+    sdir = write_scenario(root, "ui_cd_d", seed=10, radar=False, cameras=True)
+    h = _hypes(root, )
+    h["modality"] = {"lidar": True, "radar": False, "camera": True}
+    h["camera"] = {"depth_source": "lidar", "final_dim": [16, 24]}
+    ds = build_ds(h)
+    s = ds[1]["ego"]
+    B = np.eye(4)
+    B[:3, :3] = _R_OPT_FROM_BODY.T
+    with open(os.path.join(sdir, "698", "000061.yaml")) as fh:
+        meta = yaml.safe_load(fh)
+    for ci in range(4):
+        want = x1_to_x2(meta[f"camera{ci}"]["cords"], meta["lidar_pose"]) @ B
+        np.testing.assert_allclose(s["image_inputs"][0]["extrinsics"][ci], want, atol=1e-5)
+        assert not np.allclose(np.asarray(meta[f"camera{ci}"]["extrinsic"]) @ B, want, atol=1e-2)
+    assert ds.issues.get("camera_extrinsic_inverted") > 0
+    assert s["image_inputs"][0]["depth_map"].max() > 0  # LiDAR points project into the images
