@@ -85,7 +85,8 @@ def _scan_scenario(name: str, spath: str) -> Optional[Scenario]:
 def index_split(split_dir: str) -> List[Scenario]:
     """Scan ``<root>/<split>``: every sub-folder with at least one CAV folder holding ``<ts>.yaml`` is a
     scenario; a sub-folder without CAV folders is searched one level deeper (Adver-City nests its scenarios
-    in a folder per generation run: ``<run>/<label>`` becomes the scenario name)."""
+    in a folder per generation run: ``<run>/<label>`` becomes the scenario name); dot-named folders are not
+    searched deeper."""
     if not os.path.isdir(split_dir):
         raise FileNotFoundError(f"{split_dir}: dataset split folder not found (root_dir / validate_dir / test_dir)")
     out = []
@@ -96,6 +97,8 @@ def index_split(split_dir: str) -> List[Scenario]:
         found = _scan_scenario(scen, spath)
         if found is not None:
             out.append(found)
+            continue
+        if scen.startswith("."):  # e.g. the weather converter's .weather_state: never searched deeper
             continue
         for sub in sorted(os.listdir(spath)):
             sp = os.path.join(spath, sub)
