@@ -360,11 +360,12 @@ def test_modality_fusion_per_voxel_cases_and_static_threshold():
     img[:, :, 0, 1, 1] = torch.rand(2, C) + 0.1  # camera only
     pc[:, :, 1, 2, 2] = torch.rand(2, C) + 0.1  # both
     img[:, :, 1, 2, 2] = torch.rand(2, C) + 0.1
-    out = f(img, pc, [2])  # one sample: CAV 0 is the ego, CAV 1 a collaborator
+    with torch.no_grad():
+        out = f(img, pc, [2])  # one sample: CAV 0 is the ego, CAV 1 a collaborator
+        keep = f.img_fusion(img, pc, [2])[1, :, 0, 1, 1]
     fused = out["fused"].view(2, C, Z, Y, X)
     assert torch.equal(fused[:, :, 0, 0, 0], pc[:, :, 0, 0, 0])
     assert torch.equal(fused[0, :, 0, 1, 1], img[0, :, 0, 1, 1])  # the ego keeps its camera-only voxels
-    keep = f.img_fusion(img, pc, [2])[1, :, 0, 1, 1]
     assert set(keep.tolist()) <= {0.0, 1.0} and torch.equal(fused[1, :, 0, 1, 1], img[1, :, 0, 1, 1] * keep)
     assert float(fused[:, :, :, 0, 1].abs().sum()) == 0.0  # empty stays empty
     assert out["modality_mask"][0, 0, 0, 0] == 2 and out["modality_mask"][0, 0, 1, 1] == 3

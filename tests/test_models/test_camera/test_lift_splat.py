@@ -88,3 +88,49 @@ def test_missing_image_key_and_bad_downsample():
 def test_timm_backbone_without_timm_is_a_clear_error():
     with pytest.raises(ModelConfigError, match="timm"):
         TimmImageTrunk("efficientnet_b0", 16, 8)
+
+
+def test_pixel_frustum_is_built_once_and_reused():
+    ls = LiftSplat(GRID, 8, 8, trunk_channels=8).eval()
+    K, E = _front_camera(32, 64)
+    inp = {"imgs": torch.randn(2, 1, 3, 32, 64), "intrins": K.expand(2, 1, 3, 3), "extrinsics": E.expand(2, 1, 4, 4)}
+    with torch.no_grad():
+        ls(inp)
+        first = ls.pixel_frustum(4, 8, 32, 64, torch.device("cpu"))
+        ls(inp)
+    assert ls.geometry_cache_size() == 1
+    assert ls.pixel_frustum(4, 8, 32, 64, torch.device("cpu")) is first and first.dtype == torch.float32
+
+
+def test_camera_geometry_stays_fp32_under_autocast():
+    """bf16 autocast (the CPU stand-in for fp16): the frustum and its transforms run in fp32, so every frustum
+    point lands in the same cell as in an fp32 run (computed in bf16 / fp16 the points of a 300 x 400 image move
+    by up to ~0.5 m at 50 m)."""
+    torch.manual_seed(0)
+    ls = LiftSplat(GRID, 8, 8, trunk_channels=8).eval()
+    K, E = _front_camera(32, 64)
+    ref = ls.frustum_points(K[None], E[None], 4, 8, 32, 64)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        pts = ls.frustum_points(K[None].bfloat16(), E[None].bfloat16(), 4, 8, 32, 64)
+    assert pts.dtype == torch.float32
+    K16, E16 = K.bfloat16().float(), E.bfloat16().float()  # the inputs' own rounding is all that may differ
+    assert torch.allclose(pts, ls.frustum_points(K16[None], E16[None], 4, 8, 32, 64), atol=1e-5)
+    assert torch.allclose(ref, pts, atol=0.5)
+    inp = {"imgs": torch.randn(1, 1, 3, 32, 64), "intrins": K[None, None], "extrinsics": E[None, None]}
+    with torch.no_grad():
+        full = ls(inp)["camera_bev"]
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            half = ls(inp)["camera_bev"]
+    assert torch.equal(full.abs().sum(1) > 0, half.float().abs().sum(1) > 0)
+
+
+def test_voxel_output_keeps_the_height_slices():
+    g = dict(GRID, zbound=[-4.0, 4.0, 4.0])
+    ls = LiftSplat(g, 2, 8, trunk_channels=8, voxel_output=True)
+    pts = torch.tensor([[[[[0.4, 0.4, -1.0]], [[0.4, 0.4, 1.0]]], [[[0.4, 0.4, 5.0]], [[0.4, 0.4, -4.5]]]]])
+    feats = torch.arange(8, dtype=torch.float32).reshape(1, 2, 2, 1, 2) + 1
+    vox = ls.voxel_pool(feats, pts, 1, 1)
+    assert vox.shape == (1, 2, 2, 40, 80)
+    assert vox[0, :, 0, 20, 40].tolist() == [1.0, 2.0] and vox[0, :, 1, 20, 40].tolist() == [3.0, 4.0]
+    assert float(vox.sum()) == 1 + 2 + 3 + 4  # above / below zbound dropped
+    assert torch.equal(ls.voxel_pool(feats, pts, 1, 1, keep_z=False)[0, :, 20, 40], torch.tensor([4.0, 6.0]))
