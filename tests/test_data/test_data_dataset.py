@@ -213,14 +213,17 @@ def test_sensor_frame_equals_lidar_frame(tmp_path):
 
 
 def test_ego_velocity_sources_agree(synth_root):
+    from opencood_radar.data.schema import col
+
     out = {}
-    for src in ("poses", "speed", "estimate"):
+    for src in ("backward", "central", "ego_speed", "estimate"):
         h = tiny_hypes(synth_root["split_dir"], history=0)
         h["radar"]["ego_velocity"] = src
         ds = build_ds(h)
-        out[src] = ds.radar_features(ds.scenarios[0], "100", 1)[:, 4]
-    np.testing.assert_allclose(out["poses"], out["speed"], atol=1e-3)
-    np.testing.assert_allclose(out["estimate"], out["speed"], atol=0.05)
+        out[src] = ds.radar_features(ds.scenarios[0], "100", 1)[:, col("v_r")]
+    np.testing.assert_allclose(out["backward"], out["ego_speed"], atol=1e-3)
+    np.testing.assert_allclose(out["central"], out["ego_speed"], atol=1e-3)
+    np.testing.assert_allclose(out["estimate"], out["ego_speed"], atol=0.05)
 
 
 def test_pcd_radar_format_in_dataset(tmp_path):

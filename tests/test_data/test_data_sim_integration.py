@@ -27,11 +27,16 @@ def test_estimate_ego_velocity_recovers_simulator_ego(tiny_opv2v):
     assert n >= 4
 
 
-def test_static_returns_compensate_near_zero_on_simulator(tiny_opv2v):
-    ds = build_ds(tiny_hypes(str(tiny_opv2v / "train"), history=0))
+@pytest.mark.parametrize("ego_velocity", ["backward", "central"])
+def test_static_returns_compensate_near_zero_on_simulator(tiny_opv2v, ego_velocity):
+    from opencood_radar.data.schema import col
+
+    h = tiny_hypes(str(tiny_opv2v / "train"), history=0)
+    h["radar"]["ego_velocity"] = ego_velocity
+    ds = build_ds(h)
     scen = ds.scenarios[0]
     f = ds.radar_features(scen, scen.cavs[0], 2)
-    v_rel, v_r = f[:, 3], f[:, 4]
+    v_rel, v_r = f[:, col("v_rel")], f[:, col("v_r")]
     static = np.abs(v_r) < 0.5
     assert static.mean() > 0.5
     # raw Doppler of the static majority is spread by the ego motion; compensated it is noise-level
