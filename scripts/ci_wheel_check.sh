@@ -38,8 +38,9 @@ stamp "wheel built"
 # 2. a clean venv with the wheel (torch==2.13.0 resolves from the machine's package index / wheel cache)
 "$PY" -m venv "$WORK/venv"
 BIN="$WORK/venv/bin"
-"$BIN/pip" install -q torch==2.13.0
-"$BIN/pip" install -q "$WHEEL"
+quiet() { "$@" 2>&1 | { grep -v "^WARNING: Location .* is ignored" || true; }; }   # the local index's noise
+quiet "$BIN/pip" install -q torch==2.13.0
+quiet "$BIN/pip" install -q "$WHEEL"
 stamp "installed"
 
 cd "$WORK"
@@ -69,7 +70,22 @@ stamp "one-epoch tiny train"
   || { echo "ERROR: hypes convert failed"; exit 1; }
 echo "hypes convert: ok"
 
-# 5. the quick benchmark (reads the shipped tiny hypes group)
-"$BIN/opencood-radar" bench --quick ${BENCH_ARGS:-}
+# 5. the quick benchmark (reads the shipped tiny hypes group); a section or row that failed fails the check
+"$BIN/opencood-radar" bench --quick --json "$WORK/bench.json" ${BENCH_ARGS:-}
+"$BIN/python" - "$WORK/bench.json" <<'PY'
+import json, sys
+res = json.load(open(sys.argv[1]))
+bad = []
+for name, sec in res.items():
+    if isinstance(sec, dict):
+        if sec.get("error"):
+            bad.append(f"{name}: {sec['error']}")
+        for row in sec.get("rows", []) if isinstance(sec.get("rows"), list) else []:
+            if isinstance(row, dict) and row.get("error"):
+                bad.append(f"{name}/{row.get('variant', row.get('name', '?'))}: {row['error']}")
+if bad:
+    sys.exit("ERROR: bench --quick had failures:\n  " + "\n  ".join(bad))
+print("bench --quick: every section and row ran")
+PY
 stamp "bench --quick"
 echo "wheel check passed"
