@@ -123,11 +123,15 @@ class FuserInputs:
             x = self.features
             N, C, H, W = x.shape
             B, L = self.batch_size, self.max_agents
-            b_idx, slot = agent_slots(self.record_len)
-            flat = torch.as_tensor([b * L + s for b, s in zip(b_idx, slot)], dtype=torch.long, device=x.device)
-            xp = x.new_zeros((B * L, C, H, W)).index_copy(0, flat, x).view(B, L, C, H, W)
-            vp = torch.zeros((B * L, 1, H, W), dtype=torch.bool, device=x.device)
-            vp = vp.index_copy(0, flat, self.comm_mask > 0.5).view(B, L, 1, H, W)
+            sent = self.comm_mask > 0.5
+            if all(n == L for n in self.record_len):  # every sample full: a view, no copy
+                xp, vp = x.view(B, L, C, H, W), sent.view(B, L, 1, H, W).clone()
+            else:
+                b_idx, slot = agent_slots(self.record_len)
+                flat = torch.as_tensor([b * L + s for b, s in zip(b_idx, slot)], dtype=torch.long, device=x.device)
+                xp = x.new_zeros((B * L, C, H, W)).index_copy(0, flat, x).view(B, L, C, H, W)
+                vp = torch.zeros((B * L, 1, H, W), dtype=torch.bool, device=x.device)
+                vp = vp.index_copy(0, flat, sent).view(B, L, 1, H, W)
             vp[:, 0] = True  # the ego always has its own map
             self._cache["padded"] = (xp, vp)
         return self._cache["padded"]
@@ -163,7 +167,7 @@ def ego_attention_scores(q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
     """
     C = q.shape[1]
     qs = q.float() * (1.0 / math.sqrt(C))
-    return torch.einsum("bcp,blcp->blp", qs, k.float())
+    return (k.float() * qs[:, None]).sum(dim=2)
 
 
 def masked_agent_attention(x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -178,7 +182,7 @@ def masked_agent_attention(x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor
     score = ego_attention_scores(k[:, 0], k)  # (B, L, P)
     score = score.masked_fill(~valid.reshape(B, L, H * W), float("-inf"))
     attn = torch.softmax(score, dim=1)
-    out = torch.einsum("blp,blcp->bcp", attn, k.float())
+    out = (attn[:, :, None] * k.float()).sum(dim=1)
     return out.reshape(B, C, H, W).to(x.dtype)
 
 
