@@ -7,7 +7,7 @@ import pytest
 import torch
 import yaml
 
-from conftest import toy_hypes
+from toy_grid import toy_hypes
 from opencood_radar import train_utils as tu
 
 
@@ -95,7 +95,7 @@ def test_amp_needs_cuda(toy_data, tmp_path):
 DDP_SCRIPT = """
 import sys
 sys.path.insert(0, {tests!r})
-from conftest import toy_hypes
+from toy_grid import toy_hypes
 from opencood_radar import train_utils as tu
 tu.train(toy_hypes({data!r}, epochs=1), logs_dir={logs!r}, device="cpu", progress=False)
 """
