@@ -178,3 +178,20 @@ def test_every_detector_part_found_in_our_templates(group, variant):
 def test_paper_geometry_template_builds():
     conv = convert_file(BM2CP, "RCA", "opv2v_r")
     create_model(copy.deepcopy(conv.hypes))
+
+
+def test_max_aggregation_maps_to_our_max_fuser():
+    """Where2comm's `agg_operator.mode: MAX` (its max multiscale files) keeps max fusion in ours."""
+    raw = read_yaml(W2C_DAIR)
+    raw["model"]["args"]["fusion_args"]["agg_operator"]["mode"] = "MAX"
+    conv = convert_hypes(raw, "LR", "tiny")
+    fa = _get(conv.hypes, target_roles(conv.hypes)["collab"])
+    if "fuser" in fa:
+        assert fa["fuser"]["core_method"] == "fcooper"
+    else:
+        assert fa["agg_operator"]["mode"] == "MAX"
+    one_step(load_hypes_dict(conv.hypes))
+
+
+def load_hypes_dict(h):
+    return parse_hypes(h, source="converted")
