@@ -56,7 +56,8 @@ def make_batch(hypes: dict, record_len: Sequence[int] = (2,), n_pillars: int = 6
     g = torch.Generator().manual_seed(seed)
     rng = [float(v) for v in hypes["preprocess"]["cav_lidar_range"]]
     voxel = [float(v) for v in hypes["preprocess"]["args"]["voxel_size"]]
-    grid = [int(round((rng[i + 3] - rng[i]) / voxel[i])) for i in range(3)]
+    from opencood_radar.config import compute_grid_size
+    grid = [int(v) for v in compute_grid_size(rng, voxel)]
     P = int(hypes["preprocess"]["args"]["max_points_per_voxel"])
     mod = hypes["modality"]
     N, B = int(sum(record_len)), len(record_len)
