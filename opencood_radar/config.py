@@ -244,7 +244,7 @@ TOP_LEVEL_KEYS = {
 }
 #: Keys that hold a boolean wherever they appear; a string such as "false" there is an error (it would read as True).
 BOOLEAN_KEYS = frozenset({
-    "lidar", "radar", "camera",  # under modality
+    "modality.lidar", "modality.radar", "modality.camera",  # dotted: only at that path
     "proj_first", "cur_ego_pose_flag", "clip_pc", "history_compensation", "async", "loc_err", "add_noise",
     "use_norm", "with_distance", "use_absolute_xyz", "use_velocity_mlp", "use_time_lag", "multi_scale",
 })
@@ -280,7 +280,7 @@ def validate_booleans(node: Any, source: str = "<hypes>", path: str = "") -> Non
             if not path and k == "extras":
                 continue
             p = f"{path}.{k}" if path else str(k)
-            if k in BOOLEAN_KEYS and v is not None and not isinstance(v, (bool, dict)):
+            if (k in BOOLEAN_KEYS or p in BOOLEAN_KEYS) and v is not None and not isinstance(v, (bool, dict)):
                 hint = " (write it without quotes)" if isinstance(v, str) else ""
                 raise ConfigError(f"{source}: {p}: expected a boolean true / false{hint}, got {_describe(v)}")
             if isinstance(v, str) and v.strip().lower() in ("true", "false"):
