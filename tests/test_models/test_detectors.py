@@ -36,7 +36,12 @@ def _expected_hw(h):
     return round((rng[4] - rng[1]) / vox[1]) // s, round((rng[3] - rng[0]) / vox[0]) // s
 
 
-@pytest.mark.parametrize("name", W2C + BM2CP)
+#: the Where2comm ablation-ladder rows and Table 4 baselines (docs/reproduce.md, docs/extending.md)
+W2C_MORE = ["where2comm_lr_a", "where2comm_lr_vel_a", "where2comm_l_attfuse", "where2comm_lr_attfuse",
+            "where2comm_lr_fcooper", "where2comm_lr_s_adafusion"]
+
+
+@pytest.mark.parametrize("name", W2C + W2C_MORE + BM2CP)
 def test_tiny_yaml_builds_and_trains_one_step(name):
     torch.manual_seed(0)
     h = hypes(name)
