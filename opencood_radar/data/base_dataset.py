@@ -177,7 +177,7 @@ class RadarDatasetBase(torch.utils.data.Dataset):
     def _augment(self, sample: dict, rng: np.random.Generator) -> None:
         """Augmentation hook, called once per sample in ``__getitem__`` after every chosen agent's data is
         loaded and the GT is projected, before projection (``proj_first``), range filtering, voxelisation
-        and label generation. This base version does nothing; augmentations edit ``sample`` in place.
+        and label generation. Augmentations edit ``sample`` in place.
 
         ``sample`` holds:
             ``sample_idx`` (int), ``scenario`` (str), ``timestamp`` (str, current frame);
