@@ -87,21 +87,34 @@ def test_reproduce_tiny_writes_every_table_and_figure(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_tiny_where2comm_learns_on_clear_synthetic_data(tiny_opv2v, tmp_path, capsys):
-    """CLI train (10 epochs on the 4-frame tiny set) then CLI inference on its test split: AP@0.5 > 0."""
+def test_cli_train_then_inference_reports_the_protocol_numbers(tiny_opv2v, tmp_path, capsys):
+    """CLI train (10 epochs on the 4 tiny train frames), CLI inference on the test split: eval.yaml holds exactly
+    the APs and intervals that the protocol computes for that checkpoint (a CLI that loads another epoch, reads
+    another split or drops boxes fails), with the scenario-bootstrap settings. Whether the detector learns is
+    checked by ``test_tiny_where2comm_overfits_one_scenario`` (10 epochs on 4 frames is too short to say:
+    AP@0.3 on the training frames came out 0.9 on one machine and 0.01 on another)."""
+    import torch
     import yaml
 
+    from opencood_radar.eval import protocol
     from opencood_radar.tools.cli import main
+    from opencood_radar.tools.inference import load_trained
 
     assert main(["train", "--hypes_yaml", os.path.join(TINY, "where2comm_l.yaml"), "--data_dir", str(tiny_opv2v),
                  "--epochs", "10", "--device", "cpu", "--logs_dir", str(tmp_path), "--no_progress"]) == 0
     (run,) = [tmp_path / d for d in os.listdir(tmp_path)]
     assert os.path.isfile(run / "net_epoch10.pth") and os.path.isfile(run / "config.yaml")
     assert main(["inference", "--model_dir", str(run), "--data_dir", str(tiny_opv2v), "--device", "cpu",
-                 "--no_progress"]) == 0
+                 "--no_progress", "--bootstrap", "200", "--bootstrap_seed", "3"]) == 0
     rec = yaml.safe_load((run / "eval.yaml").read_text())
-    assert {"ap_30", "ap_50", "ap_70", "comm_rate", "latency_ms"} <= set(rec)
-    assert rec["ap_50"] > 0.0
+    assert {"ap_30", "ap_50", "ap_70", "comm_rate", "latency_ms", "ap_30_ci", "ranges", "bootstrap"} <= set(rec)
+    hypes, model, ep = load_trained(str(run), torch.device("cpu"))
+    res = protocol.evaluate_split(model, hypes, str(tiny_opv2v / "test"), "cpu", progress=False)
+    ref = protocol.eval_record(res, bootstrap=200, bootstrap_seed=3)
+    for k in ("ap_30", "ap_50", "ap_70", "ap_30_ci", "ap_50_ci", "ap_70_ci", "splits", "ranges", "frames"):
+        assert rec[k] == ref[k], k
+    assert rec["epoch"] == ep == 10
+    assert rec["bootstrap"]["unit"] == "scenario" and rec["bootstrap"]["replicates"] == 200
     print(capsys.readouterr().out)
 
 
