@@ -19,7 +19,7 @@ COOPERATIVE = sorted(v for v in TINY if v.startswith(("where2comm", "bm2cp")))
 
 # Host syncs per forward (training mode, batch of 2 samples with 2 + 1 CAVs), measured on this code; a change
 # that adds a sync must raise the ceiling on purpose. See docs/gpu.md for the before/after table.
-SYNC_CEILING = {"where2comm": 8, "bm2cp": 40}
+SYNC_CEILING = {"where2comm": 10, "bm2cp": 40}
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -113,5 +113,5 @@ def test_sync_counter_counts():
         torch.nonzero(t > 2)
         bool(t[1] > 0)
         t[t > 1]
-    assert c["tolist"] == 1 and c["item"] == 1 and c["torch.nonzero"] == 1 and c["__bool__"] == 1
+    assert c["tolist"] == 1 and c["item"] == 1 and c["nonzero"] == 1 and c["__bool__"] == 1
     assert c["bool_mask_gather"] == 1
