@@ -127,6 +127,19 @@ def vehicle_pose(state, i: int) -> List[float]:
     return [float(b[0]), float(b[1]), 0.0, 0.0, float(np.degrees(b[6])), 0.0]
 
 
+def sensor_velocity_world(state, i: int, sensor_pose) -> np.ndarray:
+    """World velocity (m/s) of a sensor rigidly mounted on vehicle ``i``: ``v + w x r`` with the vehicle's
+    centre velocity ``v``, its yaw rate ``w`` about +z and ``r`` the sensor position minus the vehicle centre
+    (the lever arm; a turning vehicle's corner radars move faster or slower than its centre)."""
+    b = state.boxes[i]
+    r = np.asarray(sensor_pose[:2], np.float64) - np.asarray(b[:2], np.float64)
+    w = float(state.yaw_rate[i])
+    v = np.array(state.vel[i], dtype=np.float64, copy=True)
+    v[0] += -w * r[1]
+    v[1] += w * r[0]
+    return v
+
+
 def _matrix(pose_from, pose_to) -> List[List[float]]:
     return x1_to_x2(pose_from, pose_to).tolist()
 
@@ -149,7 +162,7 @@ def simulate_cav_frame(scene: Scene, state, cav_id: int, rng: np.random.Generato
     meta: Dict = {}
     for r, mount in enumerate(RADAR_MOUNTS):
         rp = mount_pose(ego, mount)
-        out = simulate_radar(state, rp, v_ego, lidar_pose, rng, radar, skip=skip)
+        out = simulate_radar(state, rp, sensor_velocity_world(state, i, rp), lidar_pose, rng, radar, skip=skip)
         radars.append(out)
         seen.update(int(k) for k in np.unique(out["label"]) if k >= 0)
         meta[f"radar{r}"] = {"cords": rp, "extrinsic": _matrix(rp, lidar_pose)}
