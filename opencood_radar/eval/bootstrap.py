@@ -133,12 +133,15 @@ def bootstrap_statistic(arms: Mapping[str, Arm], statistic: Callable[[Dict[str, 
                         global_sort: bool = False) -> Dict[str, float]:
     """Point value and percentile interval of ``statistic({arm: AP})``, arms resampled jointly by scenario.
 
-    ``arms[name]`` is ``{scenario_id: result_stat}`` (one seed) or a list of them (one per seed). Each
-    replicate draws scenarios with replacement from the union of all arms' scenario ids (the same draw for
-    every arm: paired), and per arm draws its seeds with replacement; an arm's AP is the mean over the drawn
-    seeds. Replicates where the statistic is not finite (e.g. no GT drawn) are left out and counted.
+    ``arms[name]`` is ``{scenario_id: result_stat}`` (one seed) or a list of them (one per seed). When every
+    arm holds the same scenario ids, each replicate draws scenarios with replacement once for all arms
+    (paired); otherwise (e.g. a clear and a fog set made of different scenarios) each arm draws from its own
+    scenarios (unpaired, ``paired: False`` in the result). Per arm the seeds are drawn with replacement too; an
+    arm's AP is the mean over the drawn seeds. Replicates where the statistic is not finite (e.g. no GT
+    drawn) are left out and counted.
 
-    Returns ``{"value", "lo", "hi", "n", "n_valid", "n_scenarios", "n_seeds", "level", "seed"}``; ``value`` is the
+    Returns ``{"value", "lo", "hi", "n", "n_valid", "n_scenarios", "n_seeds", "level", "seed", "paired"}``
+    (``n_scenarios``: the fewest scenarios of any arm); ``value`` is the
     statistic of the per-arm mean over seeds of the OpenCOOD AP on the full set.
     """
     if n < 0:
@@ -146,24 +149,35 @@ def bootstrap_statistic(arms: Mapping[str, Arm], statistic: Callable[[Dict[str, 
     if not 0.0 < level < 1.0:
         raise ValueError(f"bootstrap: level must be in (0, 1), got {level}")
     arm_seeds = {k: _seeds(a) for k, a in arms.items()}
-    scen = sorted({s for seeds in arm_seeds.values() for st in seeds for s in st})
+    own = {k: _dataset_order({k: seeds}) for k, seeds in arm_seeds.items()}
+    paired = len({tuple(sorted(o)) for o in own.values()}) <= 1
     point = {k: float(np.mean([point_ap(st, iou, global_sort) for st in seeds])) for k, seeds in arm_seeds.items()}
-    value = float(statistic(point))
+    try:
+        value = float(statistic(point))
+    except ZeroDivisionError:
+        value = float("nan")
+    n_scen = min((len(o) for o in own.values()), default=0)
     out = {"value": value, "lo": float("nan"), "hi": float("nan"), "n": int(n), "n_valid": 0,
-           "n_scenarios": len(scen), "n_seeds": max((len(s) for s in arm_seeds.values()), default=0),
-           "level": float(level), "seed": int(seed)}
-    if n == 0 or not scen:
+           "n_scenarios": n_scen, "n_seeds": max((len(s) for s in arm_seeds.values()), default=0),
+           "level": float(level), "seed": int(seed), "paired": bool(paired)}
+    if n == 0 or n_scen == 0:
         return out
-    # keep each scenario's position of the first arm's order (dataset order) for the within-frame AP
-    order = _dataset_order(arm_seeds, scen)
-    packed = {k: [_pack(st, order, iou) for st in seeds] for k, seeds in arm_seeds.items()}
+    # scenario order = dataset order (first appearance), so the identity draw is the point estimate
+    orders = {k: (_dataset_order(arm_seeds) if paired else own[k]) for k in arm_seeds}
+    packed = {k: [_pack(st, orders[k], iou) for st in seeds] for k, seeds in arm_seeds.items()}
     rng = np.random.default_rng(seed)
     vals = np.empty(n, np.float64)
-    m = len(order)
     for b in range(n):
-        idx = np.sort(rng.integers(0, m, size=m))
+        if paired:
+            m = len(orders[next(iter(orders))])
+            shared = np.sort(rng.integers(0, m, size=m))
         aps = {}
         for k, ps in packed.items():
+            if paired:
+                idx = shared
+            else:
+                m = len(orders[k])
+                idx = np.sort(rng.integers(0, m, size=m))
             pick = rng.integers(0, len(ps), size=len(ps)) if len(ps) > 1 else (0,)
             aps[k] = float(np.mean([_ap_of_draw(ps[j], idx, global_sort) for j in pick]))
         try:
@@ -175,14 +189,14 @@ def bootstrap_statistic(arms: Mapping[str, Arm], statistic: Callable[[Dict[str, 
     return out
 
 
-def _dataset_order(arm_seeds: Mapping[str, List[ScenarioStats]], scen: List[str]) -> List[str]:
+def _dataset_order(arm_seeds: Mapping[str, List[ScenarioStats]]) -> List[str]:
     """The scenario ids in the order of the first stats that hold them (insertion = dataset order)."""
     seen: Dict[str, None] = {}
     for seeds in arm_seeds.values():
         for st in seeds:
             for s in st:
                 seen.setdefault(s, None)
-    return [s for s in seen if s in set(scen)]
+    return list(seen)
 
 
 def bootstrap_ap(scen_stats: Arm, iou: float = 0.5, n: int = DEFAULT_N, seed: int = DEFAULT_SEED,

@@ -80,55 +80,78 @@ def latency_setting(ms: float) -> Dict[str, Any]:
 # ----------------------------------------------------------------------------------------------------------
 # sparse / dense splits
 # ----------------------------------------------------------------------------------------------------------
-def scenario_densities(split_dir: str) -> Dict[str, Optional[str]]:
-    """``{scenario: "sparse" | "dense" | None}`` read from each scenario's ``data_protocol.yaml``."""
+def scenario_rows(split_dir: str, split_map=None) -> List[Dict[str, Any]]:
+    """``[{scenario, path, density, weather, density_source, weather_source, ...}]`` of a split folder, in the
+    dataset's order: :func:`opencood_radar.data.layout.describe_scenarios` (split map, then
+    ``data_protocol.yaml``, then the Adver-City folder label; nested ``<run>/<label>`` scenarios included). A
+    folder whose sub-folders hold no ``<cav>/<ts>.yaml`` frames (other dataset layouts) is listed one
+    sub-folder per scenario with the same precedence."""
+    from opencood_radar.data import layout
+
     if not os.path.isdir(split_dir):
         raise FileNotFoundError(f"{split_dir}: split folder not found")
-    out: Dict[str, Optional[str]] = {}
+    try:
+        return layout.describe_scenarios(split_dir, split_map)
+    except FileNotFoundError:
+        pass
+    smap = layout.read_split_map(split_map) if split_map is not None else None
+    rows = []
     for name in sorted(os.listdir(split_dir)):
         sdir = os.path.join(split_dir, name)
         if name.startswith(".") or not os.path.isdir(sdir):  # e.g. a converter's .weather_state
             continue
-        dens = None
-        proto = os.path.join(sdir, "data_protocol.yaml")
-        if os.path.isfile(proto):
-            with open(proto) as fh:
-                meta = yaml.safe_load(fh) or {}
-            d = meta.get("density") if isinstance(meta, dict) else None
-            if d is not None:
-                if d not in DENSITIES:
-                    raise ValueError(f"{proto}: density: expected one of {list(DENSITIES)}, got {d!r}")
-                dens = d
-        out[name] = dens
+        rows.append(layout.scenario_info(sdir, name, smap))
+    return rows
+
+
+def scenario_densities(split_dir: str, split_map=None) -> Dict[str, Optional[str]]:
+    """``{scenario: "sparse" | "dense" | None}`` (see :func:`scenario_rows`)."""
+    out: Dict[str, Optional[str]] = {}
+    for r in scenario_rows(split_dir, split_map):
+        d = r.get("density")
+        if d is not None and d not in DENSITIES:
+            raise ValueError(f"{r.get('path')}: density: expected one of {list(DENSITIES)}, got {d!r}")
+        out[r["scenario"]] = d
     return out
 
 
-def make_density_views(split_dir: str, views_root: str) -> Dict[str, str]:
+def make_view(paths: Dict[str, str], view_dir: str) -> str:
+    """A folder of symlinks ``view_dir/<scenario> -> path`` (kept when it exists). A nested scenario name
+    ``run/label`` becomes ``view_dir/run/label``, so the dataset index finds it under the same name (and the
+    Adver-City label stays the folder's name)."""
+    os.makedirs(view_dir, exist_ok=True)
+    for scen, path in paths.items():
+        parts = [p for p in scen.replace(os.sep, "/").split("/") if p]
+        if not parts or any(p in (".", "..") for p in parts):
+            raise ValueError(f"make_view: bad scenario name {scen!r}")
+        link = os.path.join(view_dir, *parts)
+        os.makedirs(os.path.dirname(link), exist_ok=True)
+        if not os.path.lexists(link):
+            os.symlink(os.path.abspath(path), link)
+    return view_dir
+
+
+def make_density_views(split_dir: str, views_root: str, split_map=None) -> Dict[str, str]:
     """Folders of symlinks ``views_root/{sparse,dense}/<scenario>`` when the split holds both densities.
 
     Returns ``{"S": dir, "D": dir}`` in that case; ``{}`` when the split is untagged, mixed with untagged
-    scenarios, or of one density only (the caller then evaluates the split itself as C).
+    scenarios, or of one density only (the caller then evaluates the split itself as C). Densities come from
+    :func:`scenario_rows` (split map, data_protocol.yaml, Adver-City label).
     """
-    dens = scenario_densities(split_dir)
-    kinds = set(dens.values())
+    rows = scenario_rows(split_dir, split_map)
+    kinds = {r.get("density") for r in rows}
     if None in kinds or kinds != set(DENSITIES):
         return {}
     views = {}
     for d, tag in DENSITIES.items():
-        vdir = os.path.join(views_root, d)
-        os.makedirs(vdir, exist_ok=True)
-        for scen, sd in dens.items():
-            if sd == d:
-                link = os.path.join(vdir, scen)
-                if not os.path.lexists(link):
-                    os.symlink(os.path.abspath(os.path.join(split_dir, scen)), link)
-        views[tag] = vdir
+        views[tag] = make_view({r["scenario"]: r["path"] for r in rows if r.get("density") == d},
+                               os.path.join(views_root, d))
     return views
 
 
-def single_density(split_dir: str) -> Optional[str]:
+def single_density(split_dir: str, split_map=None) -> Optional[str]:
     """"S" or "D" when every scenario of the split is of that density, else None."""
-    kinds = set(scenario_densities(split_dir).values())
+    kinds = set(scenario_densities(split_dir, split_map).values())
     if len(kinds) == 1:
         k = next(iter(kinds))
         return DENSITIES.get(k) if k else None
@@ -348,7 +371,7 @@ def _union(*dicts: dict) -> dict:
 
 def evaluate_split(model: torch.nn.Module, hypes: dict, split_dir: str, device="cpu", progress: bool = True,
                    global_sort: bool = False, max_frames: Optional[int] = None, amp: bool = False,
-                   range_edges: Optional[Sequence[float]] = None) -> Dict[str, Any]:
+                   range_edges: Optional[Sequence[float]] = None, split_map=None) -> Dict[str, Any]:
     """Evaluate one split folder: S, D and C when both densities exist, else C (and S or D if uniform).
 
     Returns ``{"splits": {tag: {ap_30, ap_50, ap_70, frames}}, "comm_rate", "latency_ms", "frames",
@@ -358,7 +381,7 @@ def evaluate_split(model: torch.nn.Module, hypes: dict, split_dir: str, device="
     """
     timer = ForwardTimer()
     with tempfile.TemporaryDirectory(prefix="ocr_views_") as tmp:
-        views = make_density_views(split_dir, tmp)
+        views = make_density_views(split_dir, tmp, split_map)
         runs: Dict[str, Dict[str, Any]] = {}
         if views:
             for tag in ("S", "D"):
@@ -375,7 +398,7 @@ def evaluate_split(model: torch.nn.Module, hypes: dict, split_dir: str, device="
         scen["C"] = _union(scen["S"], scen["D"])
         rng["C"] = {b: _union(rng["S"][b], rng["D"][b]) for b in rng["S"]}
     else:
-        tag = single_density(split_dir)
+        tag = single_density(split_dir, split_map)
         if tag:
             stats[tag], scen[tag], rng[tag] = stats["C"], scen["C"], rng["C"]
     frames = {tag: r["frames"] for tag, r in runs.items()}

@@ -276,20 +276,23 @@ def simulate_root(root: str, specs: Dict[str, SimSpec], seed: int, image_size, c
 
 
 def convert_weather(src: str, dst: str, condition: str, seed: int, progress: bool, fresh: bool,
-                    visibility: Optional[float] = None) -> dict:
+                    visibility: Optional[float] = None, camera_weather: str = "on") -> dict:
     """Convert ``src`` to ``condition``; ``visibility`` (fog MOR, m) is passed to the converter for the fog
-    conditions (None: its default fog model)."""
+    conditions (None: its default fog model). ``camera_weather``: ``on`` degrades the camera images (depth from
+    the simulator's depth maps, else from the LiDAR projected into the image), ``off`` leaves them clear. The
+    result names the camera routes the converter took (``depth_map``, ``lidar_projection``, ``off`` ...)."""
     from opencood_radar.weather.convert import convert_dataset
 
     if fresh and os.path.isdir(dst):
         shutil.rmtree(dst)
     s = convert_dataset(src, dst, condition, seed=seed, workers=1, link=True, progress=progress,
-                        visibility=visibility)
+                        visibility=visibility, camera_weather=camera_weather)
     if s.failed or s.stopped_early:
         raise RuntimeError(f"weather {condition}: {len(s.failed)} frame(s) failed: {dict(list(s.failed.items())[:3])}")
     lid = s.lidar
     return {"frames": s.total, "lidar_kept_pct": 100.0 * lid["kept"] / lid["points_in"] if lid["points_in"] else None,
-            "visibility_m": visibility}
+            "visibility_m": visibility, "camera_weather": camera_weather,
+            "camera_routes": {str(k): int(v) for k, v in (getattr(s, "camera_routes", None) or {}).items()}}
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -340,6 +343,11 @@ class Reproduction:
         self.range_edges = list(plan.range_edges) if plan.range_edges else (
             list(self.preset.range_edges) if self.preset.range_edges else None)
         protocol.range_bands(self.range_edges)  # validate early
+        self.split_map_key = None
+        if plan.split_map:
+            from opencood_radar.data.layout import read_split_map
+
+            self.split_map_key = config_key(read_split_map(plan.split_map))  # errors name the file and key
         if self.preset.sim is None and not plan.data_dir:
             raise ValueError(f"--preset {plan.preset} runs on the real datasets: give --data_dir (OPV2V-R root)")
         self.hypes_dir = self.preset.hypes_dir if os.path.isabs(self.preset.hypes_dir) else \
@@ -351,6 +359,7 @@ class Reproduction:
         self._stats: Dict[str, dict] = {}
         self.timing: Dict[str, float] = {}
         self.routes: List[str] = []  # how the weather sets were obtained (run log and table notes)
+        self.set_keys: Dict[str, str] = {}  # set name -> key of its scenario selection (label route)
 
     # ---------------------------------------------------------------- data
     def data(self) -> Tuple[str, str]:
@@ -401,9 +410,56 @@ class Reproduction:
             return "small"
         return f"x +-{max(abs(rng[0]), abs(rng[3])):g} m, y +-{max(abs(rng[1]), abs(rng[4])):g} m"
 
+    def adver_split(self, adver_src: str) -> str:
+        """The folder of Adver-City-R(-like) scenarios: ``<root>/test`` when it exists, else the root."""
+        t = os.path.join(adver_src, "test")
+        return t if os.path.isdir(t) else adver_src
+
     def weather_sets(self, adver_src: str) -> Dict[str, str]:
-        """{condition: split folder of the converted test set}."""
+        """{condition: split folder}. Two routes, both named in the run log and the table notes:
+
+        - by label: when ``--adver_dir`` holds scenarios whose label (Adver-City ``<road>_<weather>_<density>``,
+          ``data_protocol.yaml`` or ``--split_map``) names a weather other than clear, each weather is evaluated
+          on the scenarios that carry it (a folder of symlinks) and nothing is synthesised; a requested weather
+          no scenario carries is reported and left out;
+        - synthesised: otherwise the clear source's test split is converted to each condition by the LISA-style
+          converter (LiDAR and cameras degraded, radar untouched; cameras per ``--camera_weather``).
+        """
+        from opencood_radar.data import layout
+
+        split = self.adver_split(adver_src)
+        rows = protocol.scenario_rows(split, self.plan.split_map) if self.plan.adver_dir else []
+        if rows:
+            self.log("[data] Adver-City-R scenarios (--adver_dir):\n" + layout.format_scenarios(rows)
+                     if "cavs" in rows[0] else f"[data] {len(rows)} scenarios in {split}")
+        if any(r.get("weather") not in (None, "clear") for r in rows):
+            return self.labelled_sets(rows, split)
+        return self.synthesised_sets(adver_src)
+
+    def labelled_sets(self, rows: List[dict], split: str) -> Dict[str, str]:
         out = {}
+        root = os.path.join(self.plan.out, "steps", "views")
+        unlabelled = [r["scenario"] for r in rows if r.get("weather") is None]
+        for w in self.plan.weathers:
+            sel = {r["scenario"]: r["path"] for r in rows if r.get("weather") == w}
+            if not sel:
+                self.routes.append(f"{w}: no scenario of {split} is labelled {w}; left out")
+                continue
+            vdir = os.path.join(root, f"weather_{w}")
+            if os.path.isdir(vdir):
+                shutil.rmtree(vdir)  # a view only: symlinks, rebuilt every run
+            protocol.make_view(sel, vdir)
+            self.set_keys[f"adver_{w}"] = config_key({"scenarios": sorted(sel), "split_map": self.split_map_key})
+            self.routes.append(f"{w}: the {len(sel)} scenario(s) of {split} labelled {w} (nothing synthesised)")
+            out[w] = vdir
+        if unlabelled:
+            self.routes.append(f"{len(unlabelled)} scenario(s) without a weather label, in no weather set: "
+                               + ", ".join(unlabelled[:12]) + (" ..." if len(unlabelled) > 12 else ""))
+        return out
+
+    def synthesised_sets(self, adver_src: str) -> Dict[str, str]:
+        out = {}
+        cam = "off" if self.plan.camera_weather == "off" else "on"
         for w in self.plan.weathers:
             name = f"weather_{w}"
             dst = os.path.join(self.steps.dir(name), "data")
@@ -412,12 +468,18 @@ class Reproduction:
                    "condition": w, "seed": self.plan.seed}
             if vis is not None:
                 cfg["visibility"] = vis
+            if cam != "on":
+                cfg["camera_weather"] = cam
             # convert the whole root when it holds only test/ (the converter's state folder then stays out of
             # the split), else just its test split
             only_test = [n for n in os.listdir(adver_src) if not n.startswith(".")] == ["test"]
             src, dd = (adver_src, dst) if only_test else (os.path.join(adver_src, "test"), os.path.join(dst, "test"))
-            self.steps.run(name, cfg, lambda sd, fresh, w=w, src=src, dd=dd, vis=vis: convert_weather(
-                src, dd, w, self.plan.seed, self.plan.progress, fresh, vis))
+            res = self.steps.run(name, cfg, lambda sd, fresh, w=w, src=src, dd=dd, vis=vis: convert_weather(
+                src, dd, w, self.plan.seed, self.plan.progress, fresh, vis, cam))
+            routes = (res or {}).get("camera_routes") or {}
+            cams = ", ".join(f"{k} {v}" for k, v in sorted(routes.items())) or "no camera images"
+            self.routes.append(f"{w}: synthesised from {src} by the weather converter (LiDAR degraded, radar "
+                               f"untouched; cameras {'off (left clear)' if cam == 'off' else 'on'}: {cams})")
             out[w] = os.path.join(dst, "test")
         return out
 
@@ -466,13 +528,15 @@ class Reproduction:
                "data_keys": [self.steps.keys.get(k) for k in ("data_opv2v_r", "data_adver_src")] +
                [self.steps.keys.get(f"weather_{set_name[6:]}") if set_name.startswith("adver_") else None],
                "wild": wild or {}, "max_frames": self.preset.max_eval_frames, "eval_version": EVAL_VERSION,
-               "range_edges": self.range_edges, "bootstrap": [self.plan.bootstrap, self.plan.bootstrap_seed]}
+               "range_edges": self.range_edges, "bootstrap": [self.plan.bootstrap, self.plan.bootstrap_seed],
+               "set_key": self.set_keys.get(set_name), "split_map": self.split_map_key}
 
         def fn(sd, fresh):
             hypes, model = self.model(variant, run_dir)
             h = protocol.apply_wild(hypes, wild or {})
             res = protocol.evaluate_split(model, h, split_dir, self.device, progress=self.plan.progress,
-                                          max_frames=self.preset.max_eval_frames, range_edges=self.range_edges)
+                                          max_frames=self.preset.max_eval_frames, range_edges=self.range_edges,
+                                          split_map=self.plan.split_map)
             with atomic_path(os.path.join(sd, "stats.pkl")) as tmp:
                 with open(tmp, "wb") as fh:
                     pickle.dump({k: res[k] for k in STATS_KEYS}, fh)
@@ -650,7 +714,7 @@ class Reproduction:
         """Scenarios of the weather sets without a known density (listed, never silently dropped)."""
         unknown = set()
         for w, d in wsets.items():
-            for scen, dens in protocol.scenario_densities(d).items():
+            for scen, dens in protocol.scenario_densities(d, self.plan.split_map).items():
                 if dens is None:
                     unknown.add(scen)
         if not unknown:
@@ -848,7 +912,7 @@ def run(args) -> int:
     t0 = time.time()
     try:
         rep = Reproduction(plan_from_args(args))
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError, KeyError) as exc:
         print(f"opencood-radar reproduce: {exc}", file=sys.stderr)
         return 2
     summary = rep.run()

@@ -203,3 +203,13 @@ def test_eval_record_has_intervals_ranges_and_settings():
     assert rec["bootstrap"] == {"replicates": 200, "seed": 1, "level": 0.95, "unit": "scenario",
                                 "method": "percentile, scenarios drawn with replacement"}
     assert P.eval_record(result, bootstrap=200, bootstrap_seed=1) == rec
+
+
+def test_arms_on_different_scenarios_are_resampled_unpaired():
+    clear = scen_set(20, seed=10, quality=0.9)
+    fog = {f"fog_{k}": v for k, v in scen_set(20, seed=11, quality=0.3).items()}  # other scenarios
+    e = B.bootstrap_effect(clear, fog, "diff", n=300)
+    assert e["paired"] is False and e["n_scenarios"] == 20
+    assert e["value"] == pytest.approx(B.point_ap(fog) - B.point_ap(clear))
+    assert e["hi"] < 0
+    assert B.bootstrap_effect(clear, clear, "diff", n=10)["paired"] is True

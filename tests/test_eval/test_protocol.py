@@ -76,7 +76,7 @@ def test_untagged_or_uniform_split_has_no_views(tmp_path):
 
 def test_bad_density_tag_is_named(tmp_path):
     _scen(tmp_path / "x", "a", "medium")
-    with pytest.raises(ValueError, match=r"data_protocol.yaml: density: expected one of \['sparse', 'dense'\]"):
+    with pytest.raises(ValueError, match=r"data_protocol.yaml: density: unknown density 'medium'; expected 'sparse' or 'dense'"):
         P.scenario_densities(str(tmp_path / "x"))
 
 
@@ -122,3 +122,18 @@ def test_forward_timer_skips_warmup():
     assert t2.mean_ms == 8.0  # too few calls: all of them count
     import math
     assert math.isnan(ForwardTimer().mean_ms)
+
+
+def test_densities_from_adver_city_labels_and_split_map(tmp_path):
+    split = tmp_path / "test"
+    for name in ("unj_cd_s", "ui_fd_d", "scene_x"):
+        (split / name).mkdir(parents=True)
+    assert P.scenario_densities(str(split)) == {"scene_x": None, "ui_fd_d": "dense", "unj_cd_s": "sparse"}
+    assert P.make_density_views(str(split), str(tmp_path / "v")) == {}  # scene_x has no known density
+    smap = tmp_path / "map.yaml"
+    smap.write_text(yaml.safe_dump({"scene_x": {"density": "sparse", "weather": "fog"}}))
+    views = P.make_density_views(str(split), str(tmp_path / "v2"), str(smap))
+    assert sorted(os.listdir(views["S"])) == ["scene_x", "unj_cd_s"] and os.listdir(views["D"]) == ["ui_fd_d"]
+    rows = {r["scenario"]: r for r in P.scenario_rows(str(split), str(smap))}
+    assert rows["scene_x"]["weather"] == "fog" and rows["scene_x"]["density_source"] == "split_map"
+    assert rows["ui_fd_d"]["weather"] == "fog" and rows["ui_fd_d"]["weather_source"] == "label"

@@ -199,3 +199,75 @@ def test_tiny_where2comm_overfits_one_scenario(tiny_opv2v, tmp_path):
     _, model, _ = load_trained(str(run), torch.device("cpu"))
     res = protocol.evaluate_split(model, h, str(tiny_opv2v / "train"), "cpu", progress=False)
     assert res["splits"]["C"]["ap_50"] > 0.6, res["splits"]
+
+
+def _copy_without_depth(src, dst):
+    import shutil
+
+    shutil.copytree(src, dst)
+    gone = 0
+    for dirpath, _, files in os.walk(dst):
+        for f in files:
+            if f.endswith("_depth.npy"):
+                os.remove(os.path.join(dirpath, f))
+                gone += 1
+    return gone
+
+
+@pytest.mark.slow
+def test_reproduce_tiny_without_depth_maps_and_two_seeds(tiny_opv2v, tmp_path, capsys):
+    """Real-layout data has no depth maps: camera fog takes the LiDAR-projected depth (the run says so), and
+    the run finishes; --seeds 2 keeps both seeds' runs and reports mean +- std."""
+    from opencood_radar.tools.cli import main
+
+    data = tmp_path / "data"
+    assert _copy_without_depth(tiny_opv2v, data) > 0
+    out = tmp_path / "out"
+    argv = ["reproduce", "--preset", "tiny", "--data_dir", str(data), "--out", str(out), "--device", "cpu",
+            "--no_progress", "--no_figures", "--no_sweeps", "--variants", "where2comm_l", "--weathers", "clear", "fog",
+            "--seeds", "2", "--bootstrap", "50"]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "weather route: fog: synthesised" in printed and "lidar_projection" in printed
+    assert "lidar_projection" in (out / "tables" / "table3.md").read_text()
+    for step in ("train_where2comm_l", "train_where2comm_l_seed1", "eval_where2comm_l_adver_fog_seed1"):
+        assert os.path.isfile(out / "steps" / step / "done.json"), step
+    seeds = (out / "tables" / "seeds.md").read_text()
+    assert "seed 0" in seeds and "seed 1" in seeds and "+-" in seeds
+    assert "2 training seeds (0, 1)" in (out / "tables" / "table1.md").read_text()
+    assert os.path.getsize(out / "tables" / "claims.csv") > 0
+
+
+@pytest.mark.slow
+def test_reproduce_evaluates_labelled_weather_scenarios_without_synthesis(tiny_opv2v, tmp_path, capsys):
+    """An Adver-City-like --adver_dir whose scenario labels carry the weather: every weather set is the
+    scenarios labelled with it, nothing is converted, S / D come from the labels, and a scenario without a
+    known density is listed in the notes."""
+    import shutil
+
+    from opencood_radar.tools.cli import main
+
+    src = tiny_opv2v / "test" / sorted(os.listdir(tiny_opv2v / "test"))[0]
+    adver = tmp_path / "adver" / "test"
+    for label in ("unj_cd_s", "ui_cd_d", "unj_fd_s", "ri_fd_d", "rsnj_hrd_s"):
+        shutil.copytree(src, adver / label)
+        proto = adver / label / "data_protocol.yaml"
+        if proto.exists():
+            proto.unlink()  # the label alone says density and weather
+    shutil.copytree(src, adver / "run7" / "mystery_fog")  # nested, no label: listed, in no set
+    smap = tmp_path / "map.yaml"
+    smap.write_text("ri_fd_d: {density: sparse}\n")  # override: ri_fd_d counts as sparse
+    out = tmp_path / "out"
+    assert main(["reproduce", "--preset", "tiny", "--out", str(out), "--adver_dir", str(tmp_path / "adver"),
+                 "--device", "cpu", "--no_progress", "--no_figures", "--no_sweeps", "--variants", "where2comm_l",
+                 "--weathers", "clear", "fog", "soft_rain", "--bootstrap", "50", "--split_map", str(smap)]) == 0
+    printed = capsys.readouterr().out
+    assert not any(n.startswith("weather_") for n in os.listdir(out / "steps"))  # nothing synthesised
+    assert "fog: the 2 scenario(s)" in printed and "labelled fog (nothing synthesised)" in printed
+    assert "soft_rain: no scenario" in printed and "run7/mystery_fog" in printed
+    t3 = (out / "tables" / "table3.md").read_text()
+    assert "| Soft Rain |" not in t3 and "| Fog |" in t3
+    fog_rec = json.load(open(out / "steps" / "eval_where2comm_l_adver_fog" / "done.json"))["result"]
+    assert set(fog_rec["splits"]) == {"S", "C"}  # ri_fd_d is sparse by the split map
+    clear_rec = json.load(open(out / "steps" / "eval_where2comm_l_adver_clear" / "done.json"))["result"]
+    assert set(clear_rec["splits"]) == {"S", "D", "C"}
