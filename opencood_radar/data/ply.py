@@ -153,13 +153,19 @@ def _read_ascii(path: str, body: bytes, elements, vi: int, names: List[str]) -> 
 
 def read_lidar_ply(path: str) -> np.ndarray:
     """LiDAR ``.ply`` -> float32 (N, 4) ``[x, y, z, intensity]`` (intensity from ``intensity`` / ``I`` / ``i``
-    if present, else 0; other properties ignored). NaN rows are kept (the caller drops and counts them)."""
+    if present, else from an open3d colour ``red`` (uchar / 255, as OpenCOOD reads colours), else 0; other
+    properties ignored). NaN rows are kept (the caller drops and counts them)."""
     names, cols = read_ply(path)
     for k in ("x", "y", "z"):
         if k not in cols:
             raise CorruptFileError(f"{path}: PLY vertex property {k!r} missing; expected x y z (+ intensity), got {names}")
     n = len(cols["x"])
     inten = next((cols[k] for k in INTENSITY_NAMES if k in cols), None)
+    if inten is None and "red" in cols:
+        # open3d-written clouds (Adver-City's dumper) keep the intensity in the colour: uchar red = 255 * I,
+        # the channel OpenCOOD's own reader (colors[:, 0]) takes as intensity
+        red = np.asarray(cols["red"])
+        inten = red.astype(np.float32) / 255.0 if np.issubdtype(red.dtype, np.integer) else red.astype(np.float32)
     inten = np.zeros(n, np.float32) if inten is None else np.asarray(inten, np.float32)
     return np.stack([np.asarray(cols["x"], np.float32), np.asarray(cols["y"], np.float32),
                      np.asarray(cols["z"], np.float32), inten], axis=1)

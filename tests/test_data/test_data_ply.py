@@ -127,3 +127,16 @@ def test_ply_nan_rows_dropped_and_counted(tmp_path):
     with pytest.warns(UserWarning, match="NaN"):
         out = read_lidar(str(tmp_path / "n.ply"), iss)
     assert out.shape == (4, 4) and iss.get("lidar_nonfinite_rows") == 1
+
+
+def test_ply_open3d_colour_intensity(tmp_path):
+    """open3d keeps intensity in uchar red (Adver-City's dumper): read as red / 255, like OpenCOOD's colors[:, 0]."""
+    from opencood_radar.data.ply import read_lidar_ply
+
+    xyz = [np.array([1.0, 2.0, 3.0]), np.array([0.5, -1.0, 4.0]), np.array([0.0, 0.1, -1.5])]
+    red = np.array([0, 128, 255])
+    p = tmp_path / "c.ply"
+    _write_ply(p, xyz + [red, red, red], ["x", "y", "z", "red", "green", "blue"],
+               ["double", "double", "double", "uchar", "uchar", "uchar"], "binary_little_endian")
+    pts = read_lidar_ply(str(p))
+    np.testing.assert_allclose(pts[:, 3], red / 255.0, rtol=1e-6)
