@@ -290,11 +290,20 @@ def template_path(variant: str, template: str = "opv2v_r") -> str:
     return files[stem]
 
 
-def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: str = "<source>") -> Conversion:
+def _known_augmentations() -> Dict[str, tuple]:
+    """NAME -> allowed argument keys of the augmentations our dataset applies."""
+    from opencood_radar.data import augment
+    return dict(augment._ARG_KEYS)
+
+
+def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: str = "<source>",
+                  keep_augment: bool = True) -> Conversion:
     """Rewrite the Where2comm / BM2CP hypes dict ``src`` into our hypes of ``variant`` (L, LR, LRA, LC, RC, RCA).
 
     ``template`` names the shipped group whose YAML of that variant is the base (``opv2v_r``: paper geometry,
-    ``tiny``) or a YAML path. The result is validated with :func:`opencood_radar.config.parse_hypes`.
+    ``tiny``) or a YAML path. The source's ``data_augment`` entries that our dataset knows are kept
+    (``keep_augment=False`` drops them, as our paper recipes use none). The result is validated with
+    :func:`opencood_radar.config.parse_hypes` and, for the augmentation list, by building its augmentor.
     """
     variant = str(variant).upper()
     if variant not in VARIANTS:
@@ -343,11 +352,23 @@ def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: st
     sleaves = _leaves(src)
     # data_augment entries are reported one by one
     augment = src.get("data_augment") if isinstance(src.get("data_augment"), list) else []
+    kept_aug = []
+    known_aug = _known_augmentations()
     for i, entry in enumerate(augment):
         name = entry.get("NAME", "?") if isinstance(entry, dict) else entry
-        changes.append(Change("dropped", f"data_augment[{i}]", f"data_augment[{i}]", name,
-                              "our templates use no geometric augmentation: flips, rotations and scaling would "
-                              "distort the Doppler patterns (paper §4.1)"))
+        key = f"data_augment[{i}]"
+        if not keep_augment:
+            changes.append(Change("dropped", key, key, name,
+                                  "--no_augment: our paper recipes use no geometric augmentation (paper §4.1)"))
+        elif not isinstance(entry, dict) or name not in known_aug or not set(entry) - {"NAME"} <= set(known_aug[name]):
+            changes.append(Change("unknown", key, key, entry,
+                                  "not an augmentation of ours with these arguments; not carried over"))
+        else:
+            kept_aug.append(copy.deepcopy(entry))
+            changes.append(Change("kept", key, key, name, "ours applies it Doppler-consistently "
+                                  "(our paper recipes use none: --no_augment)"))
+    if kept_aug:
+        out["data_augment"] = kept_aug
     if isinstance(src.get("data_augment"), list):
         sleaves.pop("data_augment", None)
         if src["data_augment"]:
@@ -492,6 +513,9 @@ def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: st
 
     try:
         parse_hypes(out, source=f"{source} converted to {variant}")
+        if out.get("data_augment"):
+            from opencood_radar.data.augment import build_augmentor
+            build_augmentor(out["data_augment"], train=True)
     except ConfigError as exc:
         raise ConfigError(f"{source}: the converted {variant} hypes fail our checks: {exc}") from exc
     return Conversion(out, changes, variant, fam_in, os.path.relpath(tpath, os.path.dirname(os.path.dirname(tpath))),
@@ -568,10 +592,10 @@ def _derive(out: dict, src: dict, fed: Dict[str, str], changes: List[Change], fa
                        "the camera grid must cover model.args.lidar_range (ours checks it)", force=True)
 
 
-def convert_file(src_path: str, variant: str, template: str = "opv2v_r") -> Conversion:
+def convert_file(src_path: str, variant: str, template: str = "opv2v_r", keep_augment: bool = True) -> Conversion:
     """:func:`convert_hypes` on a YAML file (errors name the file)."""
     src = read_yaml(src_path)
-    return convert_hypes(src, variant, template, source=os.fspath(src_path))
+    return convert_hypes(src, variant, template, source=os.fspath(src_path), keep_augment=keep_augment)
 
 
 def conversion_text(conv: Conversion, src_path: str) -> str:

@@ -25,6 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="shipped hypes group whose YAML of the variant is the base (opv2v_r: paper geometry, "
                         "tiny), or a YAML path (default opv2v_r)")
     c.add_argument("--show_kept", action="store_true", help="list the kept keys in the table too")
+    c.add_argument("--no_augment", action="store_true",
+                   help="drop the source's data_augment list (our paper recipes use no geometric augmentation)")
     c.add_argument("--strict", action="store_true", help="exit 3 when a key was not understood")
     c.add_argument("--build", action="store_true",
                    help="also build the model of the converted file (create_model) to check it")
@@ -37,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     from opencood_radar.config_convert import conversion_text, convert_file
     try:
-        conv = convert_file(args.src, args.variant, args.template)
+        conv = convert_file(args.src, args.variant, args.template, keep_augment=not args.no_augment)
     except ConfigError as exc:
         print(f"opencood-radar hypes convert: {exc}", file=sys.stderr)
         return 2

@@ -111,7 +111,8 @@ def test_training_parameters_ranges_anchors_and_fusion_kept(src, variant):
     backbone = raw["model"]["args"].get("base_bev_backbone") or raw["model"]["args"]["modality_fusion"]["bev_backbone"]
     for k in ("layer_nums", "layer_strides", "num_filters", "upsample_strides", "num_upsample_filter"):
         assert _get(h, roles["backbone"])[k] == backbone[k]
-    assert h["data_augment"] == []
+    assert h["data_augment"] == raw["data_augment"]  # ours applies OpenCOOD's augmentations (Doppler-consistent)
+    assert convert_file(src, variant, "tiny", keep_augment=False).hypes["data_augment"] == []
 
 
 def test_bm2cp_camera_and_noise_mapping():
@@ -157,7 +158,7 @@ def test_not_a_where2comm_or_bm2cp_file():
 
 
 def test_stdout_mode_prints_yaml_and_table(capsys):
-    assert main(["hypes", "convert", "--src", BM2CP, "--variant", "LC", "--template", "tiny"]) == 0
+    assert main(["hypes", "convert", "--src", BM2CP, "--variant", "LC", "--template", "tiny", "--no_augment"]) == 0
     cap = capsys.readouterr()
     h = parse_hypes(yaml.safe_load(cap.out), validate=True, parse=True)
     assert h["model"]["args"]["pillar_modality"] == "lidar"
@@ -195,3 +196,11 @@ def test_max_aggregation_maps_to_our_max_fuser():
 
 def load_hypes_dict(h):
     return parse_hypes(h, source="converted")
+
+
+def test_unknown_augmentation_is_reported():
+    raw = read_yaml(BM2CP)
+    raw["data_augment"].append({"NAME": "random_world_shear", "SHEAR": 0.1})
+    conv = convert_hypes(raw, "RC", "tiny")
+    assert [c.key for c in conv.by_status("unknown")] == ["data_augment[3]"]
+    assert [e["NAME"] for e in conv.hypes["data_augment"]] == [e["NAME"] for e in raw["data_augment"][:3]]
