@@ -44,7 +44,8 @@ from opencood_radar.utils.transforms import x1_to_x2, x_to_world
 
 _MODALITY_KEYS = {"lidar", "radar", "camera"}
 _RADAR_KEYS = {"format", "points_frame", "velocity_field", "dynamic_eps", "history_frames", "frame_dt",
-               "num_sensors", "ego_velocity", "history_compensation", "lever_arm", "velocity_encoding"}
+               "num_sensors", "ego_velocity", "history_compensation", "lever_arm", "velocity_encoding",
+               "max_abs_doppler"}
 #: ``radar.ego_velocity`` values: causal ``backward`` (default), offline ``central``, ``ego_speed``, ``estimate``
 EGO_VELOCITY_SOURCES = ("backward", "central", "ego_speed", "estimate")
 _EGO_VELOCITY_ALIASES = {"poses": "backward", "speed": "ego_speed"}
@@ -196,7 +197,7 @@ class RadarIntermediateFusionDataset(RadarDatasetBase):
 
         rad = _check_keys(params.get("radar"), _RADAR_KEYS, "radar")
         self.radar_format = str(rad.get("format", "npy_multi"))
-        reader_kw = {k: rad[k] for k in ("velocity_encoding",) if k in rad}
+        reader_kw = {k: rad[k] for k in ("velocity_encoding", "max_abs_doppler") if k in rad}
         try:
             self.radar_reader = build_radar_reader(self.radar_format, rad.get("points_frame", "lidar"),
                                                    rad.get("velocity_field"), rad.get("num_sensors"), **reader_kw)

@@ -209,3 +209,23 @@ def test_v2xr_flag_field_is_not_read_as_a_speed(tmp_path):
         scan = build_radar_reader("pcd")(str(tmp_path), "000000", {})
     assert scan.velocity_encoding == "flag" and not scan.velocity_available
     np.testing.assert_array_equal(scan.dynamic_flag(), flags.astype(bool))
+
+
+def test_dataset_passes_max_abs_doppler_from_the_yaml(tiny_opv2v):
+    """``radar.max_abs_doppler`` is a dataset key (not 'unknown key'); a tight bound drops and counts returns."""
+    import copy
+    import os
+    import warnings
+
+    from opencood_radar.config import load_hypes
+    from opencood_radar.hypes import shipped_hypes
+    from opencood_radar.registry import build_dataset
+
+    h = copy.deepcopy(load_hypes(shipped_hypes("tiny")["where2comm_lra"]))
+    h["root_dir"] = h["validate_dir"] = os.path.join(str(tiny_opv2v), "train")
+    h["radar"]["max_abs_doppler"] = 0.5  # m/s: most moving-platform returns exceed it
+    ds = build_dataset(h, train=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ds[0]
+    assert ds.issues.get("radar_doppler_out_of_bound") > 10
