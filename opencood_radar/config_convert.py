@@ -100,7 +100,7 @@ _DROPS: List[Tuple[str, str]] = [
     ("model.args.modality_fusion.compression", "feature compression (0 = none in the source); ours has none"),
     ("model.args.modality_fusion.bev_backbone.encode_first",
      "ours fuses the two modalities on the BEV maps before the backbone"),
-    ("model.args.modality_fusion.bev_backbone.multi_scale", "ours reads fusion_args.multi_scale"),
+    ("model.args.modality_fusion.bev_backbone.multi_scale", "ours reads multi_scale from the collaborative-fusion section"),
     ("model.args.modality_fusion.bev_backbone.voxel_size", "a copy of preprocess.args.voxel_size"),
     ("model.args.modality_fusion.shrink_header.use", "ours applies shrink_header whenever the section is present"),
     ("model.args.base_bev_backbone.compression", "feature compression (0 = none in the source); ours has none"),
@@ -118,8 +118,8 @@ _COLLAB_DROPS = [
     ("n_head", "multi-head attention of Where2comm's fusion; our ATTEN fusion is single-head per location"),
     ("dropout_rate", "attention dropout of Where2comm's fusion; ours has none"),
     ("only_attention", "Where2comm's attention-only switch; ours is always attention (or MAX)"),
-    ("layer_nums", "a copy of the backbone's layer_nums; ours reads base_bev_backbone"),
-    ("num_filters", "a copy of the backbone's num_filters; ours reads base_bev_backbone"),
+    ("layer_nums", "a copy of the backbone's layer_nums; ours reads the backbone section"),
+    ("num_filters", "a copy of the backbone's num_filters; ours reads the backbone section"),
     ("communication.round", "ours runs one communication round"),
     ("communication.*", "our template's communication section has no such key (see its comment)"),
     ("freq", "DAIR-V2X frame rate of BM2CP; ours: radar.frame_dt"),
@@ -330,8 +330,7 @@ def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: st
                 rel = src_key[len(roles_in["collab"]) + 1:]
                 known = next((r for pat, r in _COLLAB_DROPS if _match(rel, pat)), None)
             if known:
-                changes.append(Change("dropped", src_key, src_key, value,
-                                      f"{known}; our {os.path.basename(tpath)} has no {our}"))
+                changes.append(Change("dropped", src_key, src_key, value, known))
             else:
                 changes.append(Change("unknown", src_key, src_key, value,
                                       f"not understood: our {os.path.basename(tpath)} has no {our}; not carried over"))
