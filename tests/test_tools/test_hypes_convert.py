@@ -204,3 +204,15 @@ def test_unknown_augmentation_is_reported():
     conv = convert_hypes(raw, "RC", "tiny")
     assert [c.key for c in conv.by_status("unknown")] == ["data_augment[3]"]
     assert [e["NAME"] for e in conv.hypes["data_augment"]] == [e["NAME"] for e in raw["data_augment"][:3]]
+
+
+def test_bm2cp_dair_keys_are_known():
+    """Keys of BM2CP's DAIR-V2X files (frame-rate copies, flow-loss weight) are dropped with a reason, not unknown."""
+    raw = read_yaml(BM2CP)
+    raw["model"]["args"]["pc_params"]["sample_freq"] = 10
+    raw["model"]["args"]["collaborative_fusion"]["freq"] = 10
+    raw["loss"]["args"]["flow_weight"] = 0
+    conv = convert_hypes(raw, "LC", "tiny")
+    assert not conv.by_status("unknown"), conv.table()
+    dropped = {c.key for c in conv.by_status("dropped")}
+    assert {"model.args.pc_params.sample_freq", "model.args.collaborative_fusion.freq", "loss.args.flow_weight"} <= dropped
