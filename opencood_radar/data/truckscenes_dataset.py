@@ -166,20 +166,13 @@ def sensor_velocity(v_ego: np.ndarray, yaw_rate, mount: np.ndarray) -> np.ndarra
 
 
 def read_pcd_fields(path: str, fields: Sequence[str]) -> np.ndarray:
-    """(N, len(fields)) float64 columns of a PCD file (pypcd4); clear errors for missing files / fields."""
-    import pypcd4
+    """(N, len(fields)) float64 columns of a PCD file: :func:`opencood_radar.data.pcd.read_pcd_fields` (the one
+    PCD module: header checks, truncation detected); a missing file is a FileNotFoundError naming it."""
+    from opencood_radar.data.pcd import read_pcd_fields as _read
 
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: point cloud file not found")
-    try:
-        pc = pypcd4.PointCloud.from_path(path)
-    except Exception as exc:  # noqa: BLE001 - corrupt file
-        raise ValueError(f"{path}: cannot read PCD ({type(exc).__name__}: {exc})") from exc
-    data = pc.pc_data
-    missing = [f for f in fields if f not in data.dtype.names]
-    if missing:
-        raise ValueError(f"{path}: PCD lacks field(s) {missing}; has {list(data.dtype.names)}")
-    return np.stack([np.asarray(data[f], np.float64) for f in fields], 1) if len(data) else np.zeros((0, len(fields)))
+    return _read(path, fields)
 
 
 def points_in_box_count(points: np.ndarray, box_hwl: np.ndarray, margin: float = HIT_MARGIN) -> int:
