@@ -9,6 +9,7 @@ import torch.nn.functional as F
 
 from opencood_radar.errors import ModelConfigError
 from ..fusion.communication import confidence_map
+from ..fusion.fusers import as_lengths
 from .modality_fusion import ego_rows
 
 THRESHOLD_GRAD_MODES = ("none", "straight_through")
@@ -61,8 +62,10 @@ class AdaptiveCommunication(nn.Module):
         inside = torch.zeros(1, 1, H, W, dtype=m.dtype, device=m.device)
         inside[..., :vh, :vw] = 1.0
         m = m * inside
-        ego = ego_rows(record_len.tolist() if torch.is_tensor(record_len) else record_len, m.shape[0], m.device)
-        n_other = int((~ego).sum())
-        rate = (m[~ego].sum() / float(n_other * vh * vw)) if n_other else m.new_zeros(())
+        lens = as_lengths(record_len)
+        ego = ego_rows(lens, m.shape[0], m.device)
+        n_other = sum(lens) - sum(1 for v in lens if v > 0)
+        other = (~ego).to(m.dtype).view(-1, 1, 1, 1)
+        rate = ((m * other).sum() / float(n_other * vh * vw)) if n_other else m.new_zeros(())
         m = torch.where(ego.view(-1, 1, 1, 1), torch.ones_like(m), m)
         return (m if self.threshold_grad == "straight_through" else m.detach()), rate.detach()

@@ -50,17 +50,18 @@ def modality_masks(pc: torch.Tensor, img: torch.Tensor):
 
 
 def ego_rows(record_len: Sequence[int], n: int, device) -> torch.Tensor:
-    """(n,) bool: True at the first CAV (the ego) of every sample."""
+    """(n,) bool: True at the first CAV (the ego) of every sample (``record_len`` a list of ints; built on the
+    host and copied once, no device read)."""
     lens = [int(v) for v in record_len]
     if sum(lens) != n:
         raise ValueError(f"record_len sums to {sum(lens)} but the features hold {n} CAVs")
-    flags = torch.zeros(n, dtype=torch.bool, device=device)
+    flags = [False] * n
     start = 0
     for length in lens:
         if length > 0:
             flags[start] = True
         start += length
-    return flags
+    return torch.tensor(flags, dtype=torch.bool, device="cpu").to(device, non_blocking=True)
 
 
 class ImgModalFusion(nn.Module):

@@ -21,6 +21,7 @@ from ..camera import LiftSplat
 from ..fusion import ModalityGateFusion
 from ..fusion.collaborative_pipeline import CollaborativeBEVPipeline, PillarBranch, build_doppler_mask, grid_size_from_range
 from ..fusion.communication import regroup
+from ..fusion.fusers import as_lengths
 from opencood_radar.errors import ModelConfigError
 from ..vfe.args import as_float_list, check_keys
 
@@ -79,8 +80,8 @@ class PointPillarBm2cpLiteRadar(nn.Module):
         ``comm_rate`` 0-dim in [0, 1], ``depth_prob`` (N*Ncam, D, fH, fW) guided depth distribution, and
         for radar ``doppler_mask`` (B, 1, ny, nx) of the ego; ego LiDAR frame.
         """
-        record_len = batch["record_len"]
-        n_cav = int(record_len.sum())
+        record_len = as_lengths(batch["record_len"])  # a list (collate) or a tensor, read once
+        n_cav = sum(record_len)
         P = self.pillar(batch, n_cav)
         if "image_inputs" not in batch:
             raise KeyError("batch: missing 'image_inputs' (BM2CP needs modality.camera: true)")

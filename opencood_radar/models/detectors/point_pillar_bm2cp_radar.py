@@ -31,6 +31,7 @@ from ..camera import LiftSplat
 from ..camera.lift_splat import grid_shape
 from ..fusion.collaborative_pipeline import PillarBranch, build_doppler_mask, grid_size_from_range
 from ..fusion.communication import regroup
+from ..fusion.fusers import as_lengths
 from opencood_radar.errors import ModelConfigError
 from ..vfe.args import as_float_list, check_keys
 
@@ -135,13 +136,13 @@ class PointPillarBm2cpRadar(nn.Module):
         distribution; with ``depth_supervision`` also ``depth_logits`` and ``depth_target`` (N*Ncam, fH, fW);
         with radar and a Doppler mask ``doppler_mask`` (B, 1, ny, nx) of the ego. Ego LiDAR frame.
         """
-        record_len = batch["record_len"]
-        n_cav = int(record_len.sum())
+        record_len = as_lengths(batch["record_len"])  # a list (collate) or a tensor, read once
+        n_cav = sum(record_len)
         pc = self._pc_voxels(batch, n_cav)
         if "image_inputs" not in batch:
             raise KeyError("batch: missing 'image_inputs' (BM2CP needs modality.camera: true)")
         cam = self.camera(batch["image_inputs"])
-        mm = self.modality_fusion(cam["camera_voxels"], pc, record_len.tolist())
+        mm = self.modality_fusion(cam["camera_voxels"], pc, record_len)
         M = None
         if self.doppler is not None:
             r = batch["processed_radar"]
