@@ -169,7 +169,8 @@ class PointPillarRadar(nn.Module):
         mask = None
         if self.doppler_mask is not None:
             r = batch_ego["processed_radar"]
-            mask = self.doppler_mask(r["voxel_features"], r["voxel_num_points"], r["voxel_coords"], B)
+            mask = self.doppler_mask(r["voxel_features"], r["voxel_num_points"], r["voxel_coords"], B,
+                                     r.get("voxel_dynamic"))
         st = self.attention
         nx, ny, nz = self.grid_size
         f0 = pillars[0][1]

@@ -83,7 +83,8 @@ class PointPillarWhere2commRadar(nn.Module):
         M = None
         if self.doppler is not None:
             r = batch["processed_radar"]
-            M = self.doppler(r["voxel_features"], r["voxel_num_points"], r["voxel_coords"], n_cav)
+            M = self.doppler(r["voxel_features"], r["voxel_num_points"], r["voxel_coords"], n_cav,
+                             r.get("voxel_dynamic"))
         pre = self.pipeline.attention.pre
         nx, ny, nz = self.grid_size
         if pre is not None:

@@ -77,10 +77,12 @@ class DopplerMask(nn.Module):
         """``doppler_mask`` section with keys ``DOPPLER_MASK_KEYS``; ``grid_size`` from the scatter."""
         return cls(grid_size, **check_keys(cfg, "doppler_mask", DOPPLER_MASK_KEYS))
 
-    def voxel_scores(self, radar_voxel_features: torch.Tensor, voxel_num_points: torch.Tensor) -> torch.Tensor:
+    def voxel_scores(self, radar_voxel_features: torch.Tensor, voxel_num_points: torch.Tensor,
+                     voxel_dynamic: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Per-voxel score in [0, 1]: point saliency reduced (mean or max) over the real points.
 
-        Reads (M, P, C) radar features, (M,) counts; writes (M,). Padded points are excluded.
+        Reads (M, P, C) radar features, (M,) counts; writes (M,). Padded points are excluded. ``voxel_dynamic``
+        (M, P), when the data carry a dynamic flag instead of a speed (V2X-R), is the point saliency itself.
         """
         if radar_voxel_features.dim() != 3 or radar_voxel_features.shape[-1] <= self.v_r_index:
             raise ValueError(
@@ -88,7 +90,10 @@ class DopplerMask(nn.Module):
                 f"{tuple(radar_voxel_features.shape)}"
             )
         mask = point_mask(voxel_num_points, radar_voxel_features.shape[1])
-        s = motion_saliency(radar_voxel_features[..., self.v_r_index], self.mode, self.tau, self.eps)
+        if voxel_dynamic is not None:
+            s = voxel_dynamic.to(radar_voxel_features.dtype)
+        else:
+            s = motion_saliency(radar_voxel_features[..., self.v_r_index], self.mode, self.tau, self.eps)
         if self.reduce == "max":
             return s.masked_fill(~mask, 0.0).max(dim=1).values
         m = mask.to(s.dtype)
@@ -100,12 +105,15 @@ class DopplerMask(nn.Module):
         voxel_num_points: torch.Tensor,
         voxel_coords: torch.Tensor,
         batch_size: int,
+        voxel_dynamic: Optional[torch.Tensor] = None,
     ) -> torch.Tensor:
         """Reads ``radar_voxel_features`` (M, P, C) (``RADAR_FEATURES``, v_r m/s at ``v_r_index``),
         ``voxel_num_points`` (M,), ``voxel_coords`` (M, 4) int ``[cav_idx, z, y, x]``, ``batch_size``.
         Writes the mask (batch_size, 1, ny, nx) in [0, 1] (max over z slices, then dilation).
+        ``voxel_dynamic`` (M, P) optional: the data's per-point dynamic flag (flag-encoded radar), used instead
+        of the saliency of v_r (which is zero for such data).
         """
-        scores = self.voxel_scores(radar_voxel_features, voxel_num_points).detach()
+        scores = self.voxel_scores(radar_voxel_features, voxel_num_points, voxel_dynamic).detach()
         c = voxel_coords.long()
         cells = self.ny * self.nx
         canvas = scores.new_zeros(batch_size * cells)

@@ -185,3 +185,15 @@ def test_mask_coordinate_check_runs_in_debug_mode(monkeypatch):
     monkeypatch.setenv("OPENCOOD_RADAR_DEBUG", "0")
     ok = dm(f, torch.tensor([1]), torch.tensor([[0, 0, 2, 3]]), 1)
     assert float(ok[0, 0, 2, 3]) > 0.9
+
+
+def test_mask_from_a_dynamic_flag_when_speeds_are_absent():
+    """Flag-encoded radar (V2X-R): v_r is zero everywhere, the per-point flag says which points move."""
+    feats, num, coords = _radar([[0.0, 0.0], [0.0], [0.0, 0.0, 0.0]], [[0, 0, 1, 1], [0, 0, 4, 6], [1, 0, 2, 2]])
+    dyn = torch.zeros(feats.shape[:2], dtype=torch.bool)
+    dyn[1, 0] = True  # the voxel at (4, 6) of sample 0
+    dyn[0, 3] = True  # a padded slot: must not count
+    dm = DopplerMask((8, 6, 1), mode="soft", tau=4.0, eps=0.5, reduce="max")
+    assert dm(feats, num, coords, 2).max() < 0.2  # without the flag: nothing moves
+    m = dm(feats, num, coords, 2, voxel_dynamic=dyn)
+    assert m[0, 0, 4, 6] == 1 and m.sum() == 1
