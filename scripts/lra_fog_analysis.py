@@ -18,8 +18,12 @@ Runs, each step cached under ``--out DIR`` (a rerun skips what is finished):
 5. tables (Markdown + CSV + JSON) with 95 % scenario-bootstrap intervals (seeds pooled), paired clear -> fog
    effects and paired LRA - LR effects.
 
-Nothing is chosen on the test sets. ``--quick``: a few-minute plumbing run (tiny data, 2 epochs, 1 seed);
+Nothing is chosen on the test sets. ``--quick``: a few-minute plumbing run (tiny data, 1 epoch, 1 seed);
 its numbers mean nothing.
+
+The analysis run of docs/analysis/lra_fog.md:
+
+    python scripts/lra_fog_analysis.py --out DIR --seed_list 0 1 --epochs 24 --eval_freq 2
 
     python scripts/lra_fog_analysis.py --out /tmp/lra_fog            # the analysis (CPU, ~1 h)
     python scripts/lra_fog_analysis.py --out /tmp/lra_fog_q --quick  # plumbing check
@@ -67,7 +71,7 @@ MODALITY_VARIANTS = ("lr", "lra")
 
 # data sizes: {split: (sparse scenarios, dense scenarios, frames, cavs)}
 FULL_DATA = {"train": (6, 6, 5, 2), "validate": (2, 2, 3, 2), "test": (4, 4, 4, 2)}
-QUICK_DATA = {"train": (1, 1, 3, 2), "validate": (1, 1, 2, 2), "test": (2, 1, 2, 2)}
+QUICK_DATA = {"train": (1, 1, 2, 2), "validate": (1, 1, 1, 2), "test": (2, 1, 2, 2)}
 
 
 def log(*a):
@@ -651,13 +655,14 @@ def attention_figure(out: str, probe: dict, path: str) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", required=True, help="output folder (cache of every step)")
-    ap.add_argument("--quick", action="store_true", help="plumbing run: tiny data, 2 epochs, 1 seed")
+    ap.add_argument("--quick", action="store_true", help="plumbing run: tiny data, 1 epoch, 1 seed, LR / LR+A / LRA")
     ap.add_argument("--variants", nargs="+", default=None, help=f"default: {' '.join(DEFAULT_VARIANTS)}")
     ap.add_argument("--seeds", type=int, default=2, help="training seeds 0..N-1")
     ap.add_argument("--seed_list", type=int, nargs="+", default=None, help="explicit seeds (overrides --seeds)")
-    ap.add_argument("--epochs", type=int, default=16, help="epochs per run (the best validate epoch is kept)")
+    ap.add_argument("--epochs", type=int, default=None, help="epochs per run, the best validate epoch is kept "
+                    "(default 24; --quick 1)")
     ap.add_argument("--eval_freq", type=int, default=2, help="validate every N epochs (selection candidates)")
-    ap.add_argument("--bootstrap", type=int, default=1000)
+    ap.add_argument("--bootstrap", type=int, default=None, help="replicates (default 1000; --quick 100)")
     ap.add_argument("--runs", nargs="+", default=None,
                     help="explicit training order variant:seed ... (train stage; overrides --variants x seeds)")
     ap.add_argument("--stage", choices=("data", "train", "eval", "tables", "all"), default="all")
@@ -671,9 +676,9 @@ def main(argv=None) -> int:
         if v not in VARIANTS:
             ap.error(f"--variants: unknown {v!r}; known: {', '.join(VARIANTS)}")
     seeds = a.seed_list or list(range(1 if a.quick else a.seeds))
-    epochs = 2 if a.quick else a.epochs
+    epochs = a.epochs if a.epochs is not None else (1 if a.quick else 24)
     eval_freq = 1 if a.quick else a.eval_freq
-    n_boot = 200 if a.quick else a.bootstrap
+    n_boot = a.bootstrap if a.bootstrap is not None else (100 if a.quick else 1000)
     sets = make_data(a.out, QUICK_DATA if a.quick else FULL_DATA, seed=7)
     if a.stage == "data":
         return 0
