@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import sys
 
+import numpy as np
 import pytest
 
 DEVKIT_REASON = ("needs the optional package truckscenes-devkit (module truckscenes.truckscenes): "
@@ -13,6 +14,7 @@ pytest.importorskip("truckscenes.truckscenes", reason=DEVKIT_REASON)
 
 import opencood_radar.data.truckscenes_dataset as tsd  # noqa: E402
 from opencood_radar.data.doppler import RADAR_FEATURE_DIM  # noqa: E402
+from opencood_radar.data.schema import radar_columns  # noqa: E402
 from opencood_radar.registry import build_dataset, create_loss, create_model  # noqa: E402
 
 
@@ -117,6 +119,12 @@ def test_closest_matches_the_devkit_and_version_autodetect(ts_hypes, ts_db):
 def test_doppler_sanity_reports_key_frame_returns(ts_hypes):
     ds = build_dataset(ts_hypes("pp_lr", split_by="sample"), train=True)
     rep = tsd.doppler_sanity(ds, samples=2)
-    n = sum(int((ds.radar_features(s, ds.reference_pose(s))[:, 7] == 0).sum())
-            for s in (ds.ts.get("sample", t) for t in ds.sample_tokens[:2]))
-    assert rep["points"] == n > 0 and rep["median_abs_v_rel"] >= 0 and rep["median_abs_v_r"] >= 0
+    c = radar_columns()
+    feats = [ds.radar_features(s, ds.reference_pose(s)) for s in (ds.ts.get("sample", t) for t in ds.sample_tokens[:2])]
+    key = np.concatenate([f[f[:, c["dt"]] == 0] for f in feats])  # key-frame returns only, not history sweeps
+    assert rep["points"] == len(key) > 0
+    assert rep["median_abs_v_rel"] == pytest.approx(float(np.median(np.abs(key[:, c["v_rel"]]))))
+    assert rep["median_abs_v_r"] == pytest.approx(float(np.median(np.abs(key[:, c["v_r"]]))))
+    # the truck moves: Eq. (1) changed the radial speeds (the tiny world's radar sees mostly moving actors, so
+    # the compensated median is not near 0 here; on real data most returns are static and it is)
+    assert abs(rep["median_abs_v_r"] - rep["median_abs_v_rel"]) > 0.5
