@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from opencood_radar.loss.point_pillar_loss import (
-    PointPillarLoss, add_sin_difference, sigmoid_focal_loss, weighted_smooth_l1,
+    PointPillarLoss, RadarPointPillarLoss, add_sin_difference, sigmoid_focal_loss, weighted_smooth_l1,
 )
 from opencood_radar.models.vfe.args import ModelConfigError
 from opencood_radar.registry import LOSSES, create_loss
@@ -24,7 +24,7 @@ def _labels(B=2, H=4, W=5, A=2, seed=0):
 def test_registry_and_config_errors():
     loss = create_loss({"loss": {"core_method": "point_pillar_loss", "args": {"cls_weight": 1.0, "reg": 2.0}}})
     assert isinstance(loss, PointPillarLoss)
-    assert LOSSES.get_core_method("radar_point_pillar_loss") is not None
+    assert LOSSES.get_core_method("radar_point_pillar_loss") is RadarPointPillarLoss
     with pytest.raises(ModelConfigError, match="regs"):
         PointPillarLoss({"cls_weight": 1.0, "regs": 2.0})
     with pytest.raises(ModelConfigError, match="reg"):
