@@ -12,16 +12,18 @@ setup(
     license="MIT",
     packages=find_packages(include=["opencood_radar", "opencood_radar.*"]),
     python_requires=">=3.9",
+    # why each one: docs/dependencies.md
     install_requires=[
-        "torch==2.13.0",
-        "numpy",
-        "pyyaml",
-        "shapely",
-        "matplotlib",
-        "pypcd4",
-        "miepython",
-        "tqdm",
-        "pillow",
+        "torch==2.13.0",  # models, training; the CPU build installs here, a CUDA build of the same version on GPUs
+        "numpy",          # data pipeline, voxeliser, weather physics
+        "pyyaml",         # hypes YAMLs (OpenCOOD's format)
+        "shapely",        # exact rotated-box IoU reference in the tests of the post-processor
+        "matplotlib",     # figures, learning curves, BEV pictures and GIFs (Agg, headless)
+        "pypcd4",         # PCD reading / writing (OPV2V, V2X-R, TruckScenes)
+        "miepython",      # Mie extinction of rain drops and fog droplets (LISA-style weather)
+        "numba",          # compiled voxeliser pass (also a dependency of miepython)
+        "tqdm",           # progress bars
+        "pillow",         # PNG / GIF I/O (cameras, pictures)
     ],
     extras_require={
         "spconv": ["spconv"],
