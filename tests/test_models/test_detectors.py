@@ -86,18 +86,13 @@ def test_comm_rate_falls_as_threshold_rises(name):
     assert rates[0] == pytest.approx(1.0) and rates[-1] == 0.0 and len(set(rates)) > 2
 
 
-@pytest.mark.parametrize("plain, gated", [("where2comm_lr", "where2comm_lr_a"), ("bm2cp_rc", "bm2cp_rca")])
+@pytest.mark.parametrize("plain, gated", [("where2comm_lr", "where2comm_lr_a"), ("bm2cp_rc", "bm2cp_rc_a")])
 def test_gated_variant_at_zero_gain_equals_plain_variant_with_same_weights(plain, gated):
-    """The gates are exactly the identity at gain 0: LR (RC) given the full model's Vel/Temp settings and its
-    weights loaded into LRA (RCA) with every gain 0 gives the same output; a non-zero gain changes it (so the
-    check can fail). (The A variants are the paper's full model: attention + Vel + Temp, Table 5.)"""
+    """The gates are exactly the identity at gain 0: LR (RC) with its weights loaded into LR+A (RC+A, the ladder row
+    that adds the attention alone) with every gain 0 gives the same output; a non-zero gain changes it (so the
+    check can fail)."""
     torch.manual_seed(0)
     hp, hg = hypes(plain), hypes(gated)
-    if plain.startswith("bm2cp"):  # the Where2comm ladder's LR -> LR+A differ by the attention alone
-        vfe = hp["model"]["args"]["pc_params"]["pillar_vfe"]
-        vfe["use_velocity_mlp"] = True
-        hp["radar"]["history_frames"] = hg["radar"]["history_frames"]
-    hp["model"]["args"].setdefault("doppler_mask", hg["model"]["args"]["doppler_mask"])  # BM2CP: the mask is part of A
     mp, mg = create_model(hp).eval(), create_model(hg).eval()
     missing, unexpected = mg.load_state_dict(mp.state_dict(), strict=False)
     assert not unexpected

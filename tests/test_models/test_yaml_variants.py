@@ -92,24 +92,44 @@ def test_paper_scale_where2comm_uses_the_resnet_backbone(var):
     assert bb["resnet"] is True and bb["layer_nums"] == [3, 4, 5]
 
 
+#: the BM2CP ablation ladder (paper Table 5): each row adds one named component; Vel / Temp as for Where2comm
+BM2CP_LADDER = [("rc", None), ("rc_a", "A"), ("rc_vel_a", "Vel"), ("rca", "Temp")]
+BM2CP_COMPONENT_KEYS = {
+    "Vel": {"model.args.pc_params.pillar_vfe.use_velocity", "model.args.pc_params.pillar_vfe.use_velocity_mlp"},
+    "Temp": {"radar.history_frames", "model.args.pc_params.pillar_vfe.use_time_lag"},
+}
+
+
 @pytest.mark.parametrize("geo", GEOS)
 def test_bm2cp_family_differs_only_in_variant_keys(geo):
-    """LC -> RC: radar replaces the LiDAR branch (modality, pillar VFE, the point cloud guiding the camera depth);
-    RC -> RCA: the Doppler mask and the mask-guided attention stages (A), plus Vel and Temp, since RCA is the
-    paper's full model (Table 5). Nothing else may differ (backbone, fusion, optimiser, schedule...)."""
+    """LC -> RC: radar replaces the LiDAR branch (modality, pillar VFE, the point cloud guiding the camera depth;
+    the Doppler mask is computed, unused, as in Where2comm's LR); RC -> RCA: A (the attention section) + Vel +
+    Temp, since RCA is the paper's full model (Table 5). Nothing else may differ (backbone, fusion, optimiser...)."""
     lc, rc, rca = (raw(geo, "bm2cp", v) for v in FAMILIES["bm2cp"])
     vfe = _under(leaves(lc), "model.args.pc_params.pillar_vfe") | _under(leaves(rc), "model.args.pc_params.pillar_vfe")
     # the two VFEs share use_norm and num_filters: only the keys that differ are listed
     vfe_diff = {p for p in vfe if leaves(lc).get(p, "<absent>") != leaves(rc).get(p, "<absent>")}
-    assert {"model.args.pc_params.pillar_vfe.velocity_scale", "model.args.pc_params.pillar_vfe.use_velocity_mlp"} <= vfe_diff
+    assert {"model.args.pc_params.pillar_vfe.velocity_scale", "model.args.pc_params.pillar_vfe.use_velocity"} <= vfe_diff
     assert not {p for p in vfe_diff if p.endswith(("num_filters", "use_norm"))}
-    assert differing(lc, rc) == {"name", "modality.lidar", "modality.radar", "camera.depth_source",
-                                 "model.args.pillar_modality"} | vfe_diff
+    dop = _under(leaves(rc), "model.args.doppler_mask")
+    assert dop and differing(lc, rc) == {"name", "modality.lidar", "modality.radar", "camera.depth_source",
+                                         "model.args.pillar_modality"} | vfe_diff | dop
     att = _under(leaves(rca), "model.args.attention")
-    dop = _under(leaves(rca), "model.args.doppler_mask")
-    full = {"radar.history_frames", "model.args.pc_params.pillar_vfe.use_velocity_mlp"}
-    assert att and dop and differing(rc, rca) == {"name"} | dop | att | full
-    assert rc["model"]["args"].get("doppler_mask") is None and rc["model"]["args"].get("attention") is None
+    assert att and differing(rc, rca) - {"name"} == att | BM2CP_COMPONENT_KEYS["Vel"] | BM2CP_COMPONENT_KEYS["Temp"]
+
+
+@pytest.mark.parametrize("geo", GEOS)
+def test_bm2cp_ablation_ladder_adds_one_component_per_row(geo):
+    rows = [(v, comp, raw(geo, "bm2cp", v)) for v, comp in BM2CP_LADDER]
+    for (_, _, above), (var, comp, here) in zip(rows, rows[1:]):
+        diff = differing(above, here) - {"name"}
+        want = _under(leaves(here), "model.args.attention") if comp == "A" else BM2CP_COMPONENT_KEYS[comp]
+        assert want and diff == want, (geo, var, comp, sorted(diff))
+        load_hypes(os.path.join(ROOT, geo, f"bm2cp_{var}.yaml"))
+    rc_vfe = rows[0][2]["model"]["args"]["pc_params"]["pillar_vfe"]
+    assert rc_vfe["use_velocity"] is False and rc_vfe["use_velocity_mlp"] is False and rc_vfe["use_time_lag"] is False
+    full = rows[-1][2]
+    assert full["radar"]["history_frames"] > 0 and full["model"]["args"]["pc_params"]["pillar_vfe"]["use_time_lag"] is True
 
 
 @pytest.mark.parametrize("geo", GEOS)

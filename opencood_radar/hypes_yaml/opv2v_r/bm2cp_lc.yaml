@@ -1,7 +1,8 @@
 # BM2CP (LiDAR-camera)
 # paper geometry (§4.1): range [-140, 140] x [-40, 40] x [-4, 4] m, voxel 0.4 x 0.4 x 4 m (nz = 2); BM2CP's official
 # OPV2V hyper-parameters (batch 1, img_downsample 8, Adam lr 0.002, weight decay 1e-2, multistep [10, 20] x 0.2, 50 epochs).
-# Complete OpenCOOD-schema file (no inheritance); LC -> RC -> RCA differ only in the keys the paper's variant changes.
+# Complete OpenCOOD-schema file (no inheritance); LC -> RC -> RCA and the ladder RC -> RC+A -> RC+Vel+A -> RCA differ
+# only in the keys the paper's variant changes (docs/models.md, docs/reproduce.md).
 name: opv2v_r_bm2cp_lc
 root_dir: data/OPV2V-R/train
 validate_dir: data/OPV2V-R/validate

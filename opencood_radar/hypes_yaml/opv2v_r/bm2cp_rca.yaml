@@ -1,7 +1,8 @@
-# BM2CP-RCA (RC + Doppler mask and mask-guided attention; the paper's full model: + Vel + Temp, Table 5)
+# BM2CP-RCA (the paper's full model, Table 5: RC + A + Vel + Temp)
 # paper geometry (§4.1): range [-140, 140] x [-40, 40] x [-4, 4] m, voxel 0.4 x 0.4 x 4 m (nz = 2); BM2CP's official
 # OPV2V hyper-parameters (batch 1, img_downsample 8, Adam lr 0.002, weight decay 1e-2, multistep [10, 20] x 0.2, 50 epochs).
-# Complete OpenCOOD-schema file (no inheritance); LC -> RC -> RCA differ only in the keys the paper's variant changes.
+# Complete OpenCOOD-schema file (no inheritance); LC -> RC -> RCA and the ladder RC -> RC+A -> RC+Vel+A -> RCA differ
+# only in the keys the paper's variant changes (docs/models.md, docs/reproduce.md).
 name: opv2v_r_bm2cp_rca
 root_dir: data/OPV2V-R/train
 validate_dir: data/OPV2V-R/validate
@@ -84,10 +85,11 @@ model:
         use_norm: true
         num_filters: [64]
         velocity_scale: 10.0
-        use_velocity_mlp: true   # Vel: velocity MLP of Eq. (5) (full model, paper Table 5)
+        use_velocity: true   # Vel: velocity channels in the PFN input ...
+        use_velocity_mlp: true   # ... encoded by the velocity MLP of Eq. (5)
         velocity_hidden_dim: 16
         velocity_embed_dim: 16
-        use_time_lag: false
+        use_time_lag: true   # Temp: the time-lag channel dt of the aggregated history points
       point_pillar_scatter:
         num_features: 64
         grid_size: null   # filled by load_radar_point_pillar_params (nx, ny, nz)
@@ -137,7 +139,7 @@ model:
       eps: *dynamic_eps
       reduce: max
       dilation: 3
-    attention:
+    attention:   # A: mask-guided attention stages
       pre_fusion_gate:
         init_gamma: 0.0
       channel_gate:

@@ -1,7 +1,8 @@
 # BM2CP (LiDAR-camera)
 # tiny CPU geometry: range [-32, 32] x [-16, 16] x [-4, 4] m, voxel 0.8 x 0.8 x 4 m (nz = 2), narrow channels
 # (ResNet-18 layout at 1/8 width); optimiser as the official BM2CP recipe, cosine schedule over the run's own length.
-# Complete OpenCOOD-schema file (no inheritance); LC -> RC -> RCA differ only in the keys the paper's variant changes.
+# Complete OpenCOOD-schema file (no inheritance); LC -> RC -> RCA and the ladder RC -> RC+A -> RC+Vel+A -> RCA differ
+# only in the keys the paper's variant changes (docs/models.md, docs/reproduce.md).
 name: tiny_bm2cp_lc
 root_dir: data/tiny_opv2v_r/train
 validate_dir: data/tiny_opv2v_r/validate

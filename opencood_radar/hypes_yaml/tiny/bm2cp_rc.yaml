@@ -1,7 +1,8 @@
-# BM2CP-RC (radar-camera: radar replaces the LiDAR branch and guides the camera depth)
+# BM2CP-RC (radar-camera: radar replaces the LiDAR branch and guides the camera depth; Doppler mask computed but unused)
 # tiny CPU geometry: range [-32, 32] x [-16, 16] x [-4, 4] m, voxel 0.8 x 0.8 x 4 m (nz = 2), narrow channels
 # (ResNet-18 layout at 1/8 width); optimiser as the official BM2CP recipe, cosine schedule over the run's own length.
-# Complete OpenCOOD-schema file (no inheritance); LC -> RC -> RCA differ only in the keys the paper's variant changes.
+# Complete OpenCOOD-schema file (no inheritance); LC -> RC -> RCA and the ladder RC -> RC+A -> RC+Vel+A -> RCA differ
+# only in the keys the paper's variant changes (docs/models.md, docs/reproduce.md).
 name: tiny_bm2cp_rc
 root_dir: data/tiny_opv2v_r/train
 validate_dir: data/tiny_opv2v_r/validate
@@ -84,7 +85,8 @@ model:
         use_norm: true
         num_filters: [16]
         velocity_scale: 10.0
-        use_velocity_mlp: false   # Vel off (paper Table 5: RC has neither Vel nor Temp)
+        use_velocity: false   # Vel off: no velocity channel in the PFN input (docs/reproduce.md, Ablation ladder)
+        use_velocity_mlp: false   # Vel off: no Eq. (5) MLP either
         velocity_hidden_dim: 8
         velocity_embed_dim: 8
         use_time_lag: false
@@ -131,6 +133,12 @@ model:
         mode: ATTEN
         feature_dim: *out_channels
       communication: {}   # adaptive: confidence > the modality fusion's threshold map, per cell
+    doppler_mask:
+      mode: soft
+      tau: 4.0
+      eps: *dynamic_eps
+      reduce: max
+      dilation: 3
 
 loss:
   core_method: point_pillar_loss

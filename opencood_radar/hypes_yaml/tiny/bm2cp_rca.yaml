@@ -1,7 +1,8 @@
-# BM2CP-RCA (RC + Doppler mask and mask-guided attention; the paper's full model: + Vel + Temp, Table 5)
+# BM2CP-RCA (the paper's full model, Table 5: RC + A + Vel + Temp)
 # tiny CPU geometry: range [-32, 32] x [-16, 16] x [-4, 4] m, voxel 0.8 x 0.8 x 4 m (nz = 2), narrow channels
 # (ResNet-18 layout at 1/8 width); optimiser as the official BM2CP recipe, cosine schedule over the run's own length.
-# Complete OpenCOOD-schema file (no inheritance); LC -> RC -> RCA differ only in the keys the paper's variant changes.
+# Complete OpenCOOD-schema file (no inheritance); LC -> RC -> RCA and the ladder RC -> RC+A -> RC+Vel+A -> RCA differ
+# only in the keys the paper's variant changes (docs/models.md, docs/reproduce.md).
 name: tiny_bm2cp_rca
 root_dir: data/tiny_opv2v_r/train
 validate_dir: data/tiny_opv2v_r/validate
@@ -84,10 +85,11 @@ model:
         use_norm: true
         num_filters: [16]
         velocity_scale: 10.0
-        use_velocity_mlp: true   # Vel: velocity MLP of Eq. (5) (full model, paper Table 5)
+        use_velocity: true   # Vel: velocity channels in the PFN input ...
+        use_velocity_mlp: true   # ... encoded by the velocity MLP of Eq. (5)
         velocity_hidden_dim: 8
         velocity_embed_dim: 8
-        use_time_lag: false
+        use_time_lag: true   # Temp: the time-lag channel dt of the aggregated history points
       point_pillar_scatter:
         num_features: 16
         grid_size: null   # filled by load_radar_point_pillar_params (nx, ny, nz)
@@ -137,7 +139,7 @@ model:
       eps: *dynamic_eps
       reduce: max
       dilation: 3
-    attention:
+    attention:   # A: mask-guided attention stages
       pre_fusion_gate:
         init_gamma: 0.0
       channel_gate:
