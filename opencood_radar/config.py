@@ -241,6 +241,7 @@ TOP_LEVEL_KEYS = {
     "modality": "which sensors are read", "radar": "radar reading", "camera": "camera settings",
     "radar_preprocess": "a separate radar voxeliser", "truckscenes": "MAN TruckScenes settings",
     "classes": "object classes to detect", "extras": "your own keys (not read by the pipeline)",
+    "fleet": "per-agent sensors (mixed-sensor fleets)",
 }
 #: Keys that hold a boolean wherever they appear; a string such as "false" there is an error (it would read as True).
 BOOLEAN_KEYS = frozenset({
@@ -366,6 +367,9 @@ def validate_hypes(hypes: dict, source: str = "<hypes>") -> None:
         c.string("lr_scheduler.core_method")
     if c.get("wild_setting", required=False) is not None:
         c.section("wild_setting")
+    if hypes.get("fleet") is not None:
+        from opencood_radar.data.base_dataset import check_fleet
+        check_fleet(hypes["fleet"], source)
 
 
 # --------------------------------------------------------------------------------------------

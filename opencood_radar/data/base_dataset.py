@@ -53,6 +53,132 @@ def mask_points_by_range(points: np.ndarray, lidar_range) -> np.ndarray:
     return np.compress(m, points, axis=0)  # == points[m], several times faster
 
 
+# ------------------------------------------------------------------------------------------------ mixed fleets
+#: keys of the hypes ``fleet:`` section (docs/data.md, "Mixed-sensor fleets")
+FLEET_KEYS = ("draw", "seed", "default", "rsu", "random", "agents")
+#: the modalities a fleet entry may switch per agent
+FLEET_MODALITIES = ("lidar", "radar")
+FLEET_DRAWS = ("sample", "agent")
+
+
+def _fleet_error(source: str, key: str, expected: str, got) -> ConfigError:
+    return ConfigError(f"{source}: {key}: expected {expected}, got {got!r}")
+
+
+def _fleet_unknown(source: str, where: str, bad, allowed) -> ConfigError:
+    import difflib
+
+    k = sorted(str(b) for b in bad)[0]
+    close = difflib.get_close_matches(k, list(allowed), n=1, cutoff=0.6)
+    hint = f"did you mean {close[0]!r}? " if close else ""
+    return ConfigError(f"{source}: {where}.{k}: unknown key; {hint}expected one of {list(allowed)}")
+
+
+class FleetSpec:
+    """Which sensors each agent of a sample carries, from the hypes ``fleet:`` section.
+
+    ``fleet`` keys (all optional; every key checked, a typo is a :class:`ConfigError` naming it):
+
+    * ``default: {lidar: bool, radar: bool}`` -- a vehicle not otherwise covered (default: both true);
+    * ``rsu: {lidar: bool, radar: bool}`` -- road-side units (negative agent id or ``RSU: true`` in the
+      frame yaml; default ``{lidar: true, radar: false}``: LiDAR only);
+    * ``random: {lidar: p, radar: p}`` -- a vehicle carries the sensor with probability ``p`` in [0, 1]
+      (overrides ``default`` for the modalities it names; RSUs follow ``rsu``);
+    * ``agents: {<agent id> | ego: {lidar: bool, radar: bool}}`` -- fixed per agent (the folder name, e.g.
+      ``'641'`` or ``'-1'``; ``ego``: whichever agent is the ego of the sample); beats every rule above;
+    * ``draw: sample | agent`` -- ``sample`` (default): the random draws are made per sample (seeded by
+      ``seed``, the scenario, the frame index and the agent id: the same sample always gets the same fleet);
+      ``agent``: one draw per agent and scenario (a vehicle keeps its sensors over the scenario's frames);
+    * ``seed: int`` (default 0).
+
+    A sensor switched off in ``modality`` stays off whatever the fleet says. The result of
+    :meth:`assign` is a dict ``{lidar: bool, radar: bool}``.
+    """
+
+    def __init__(self, cfg: Optional[dict], source: str = "hypes"):
+        self.source = source
+        self.given = cfg is not None
+        cfg = {} if cfg is None else cfg
+        if not isinstance(cfg, dict):
+            raise _fleet_error(source, "fleet", "a mapping with keys " + ", ".join(FLEET_KEYS), cfg)
+        bad = set(cfg) - set(FLEET_KEYS)
+        if bad:
+            raise _fleet_unknown(source, "fleet", bad, FLEET_KEYS)
+        self.draw = cfg.get("draw", "sample")
+        if self.draw not in FLEET_DRAWS:
+            raise _fleet_error(source, "fleet.draw", f"one of {list(FLEET_DRAWS)}", self.draw)
+        seed = cfg.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise _fleet_error(source, "fleet.seed", "a non-negative integer", seed)
+        self.seed = int(seed)
+        self.default = self._switches(cfg.get("default"), "fleet.default", {"lidar": True, "radar": True})
+        self.rsu = self._switches(cfg.get("rsu"), "fleet.rsu", {"lidar": True, "radar": False})
+        self.random = {}
+        rnd = cfg.get("random")
+        if rnd is not None:
+            if not isinstance(rnd, dict):
+                raise _fleet_error(source, "fleet.random", "a mapping {lidar: p, radar: p}", rnd)
+            bad = set(rnd) - set(FLEET_MODALITIES)
+            if bad:
+                raise _fleet_unknown(source, "fleet.random", bad, FLEET_MODALITIES)
+            for k, v in rnd.items():
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= float(v) <= 1.0:
+                    raise _fleet_error(source, f"fleet.random.{k}", "a probability in [0, 1]", v)
+                self.random[k] = float(v)
+        agents = cfg.get("agents") or {}
+        if not isinstance(agents, dict):
+            raise _fleet_error(source, "fleet.agents", "a mapping {agent id: {lidar: bool, radar: bool}}", agents)
+        self.agents = {str(k): self._switches(v, f"fleet.agents.{k}", None) for k, v in agents.items()}
+
+    def _switches(self, sec, where: str, base: Optional[dict]) -> dict:
+        """``{lidar: bool, radar: bool}`` of one entry (keys it leaves out: ``base``'s, or unset with None)."""
+        out = dict(base or {})
+        if sec is None:
+            return out
+        if not isinstance(sec, dict):
+            raise _fleet_error(self.source, where, "a mapping {lidar: true|false, radar: true|false}", sec)
+        bad = set(sec) - set(FLEET_MODALITIES)
+        if bad:
+            if "camera" in bad:
+                raise ConfigError(f"{self.source}: {where}.camera: per-agent camera switches are not supported; "
+                                  f"a fleet entry takes {list(FLEET_MODALITIES)}")
+            raise _fleet_unknown(self.source, where, bad, FLEET_MODALITIES)
+        for k, v in sec.items():
+            if not isinstance(v, bool):
+                raise _fleet_error(self.source, f"{where}.{k}", "a boolean true / false", v)
+            out[k] = v
+        return out
+
+    def _rng(self, scenario: str, sample_idx: int, agent_id: str) -> np.random.Generator:
+        import zlib
+
+        words = [self.seed, zlib.crc32(str(scenario).encode()), zlib.crc32(str(agent_id).encode())]
+        if self.draw == "sample":
+            words.append(int(sample_idx))
+        return np.random.default_rng(words)
+
+    def assign(self, agent_id: str, is_ego: bool, is_rsu: bool, scenario: str = "", sample_idx: int = 0) -> dict:
+        """``{lidar: bool, radar: bool}`` of one agent of a sample (before the ``modality`` switches)."""
+        if is_rsu:
+            out = dict(self.rsu)
+        else:
+            out = dict(self.default)
+            if self.random:
+                rng = self._rng(scenario, sample_idx, agent_id)
+                for k in FLEET_MODALITIES:  # fixed order: one uniform per modality, same stream every time
+                    u = rng.random()
+                    if k in self.random:
+                        out[k] = bool(u < self.random[k])
+        for key in (("ego",) if is_ego else ()) + (str(agent_id),):
+            out.update(self.agents.get(key, {}))
+        return out
+
+
+def check_fleet(cfg, source: str = "hypes") -> None:
+    """Validate a hypes ``fleet:`` section (ConfigError naming the key); for config validators."""
+    FleetSpec(cfg, source)
+
+
 class RadarDatasetBase(torch.utils.data.Dataset):
     """Shared parts of the package's datasets (module docstring). Subclasses set ``params``, ``train``,
     ``visualize``, ``use_lidar``, ``use_radar``, ``use_camera``, ``dynamic_eps`` and call
@@ -108,6 +234,33 @@ class RadarDatasetBase(torch.utils.data.Dataset):
         self._anchors = None
         self.augment_seed = int((self.params.get("train_params") or {}).get("seed", 0))
         self.epoch = 0
+        self.fleet = FleetSpec(self.params.get("fleet"), self.params.get("__file__", "hypes"))
+
+    # ------------------------------------------------------------------ mixed fleets
+    def agent_sensors(self, agent_id: str, is_ego: bool, is_rsu: bool, scenario: str = "",
+                      sample_idx: int = 0) -> dict:
+        """``{lidar: bool, radar: bool}``: the sensors this agent of this sample contributes -- the hypes
+        ``fleet`` (:class:`FleetSpec`; without one every agent has every sensor of ``modality``, RSUs
+        included) and'ed with the ``modality`` switches."""
+        fleet = getattr(self, "fleet", None)
+        on = {"lidar": bool(self.use_lidar), "radar": bool(self.use_radar)}
+        if fleet is None or not fleet.given:
+            return on
+        got = fleet.assign(agent_id, is_ego, is_rsu, scenario, sample_idx)
+        return {k: on[k] and bool(got.get(k, True)) for k in FLEET_MODALITIES}
+
+    @staticmethod
+    def blank_modalities(entry: dict, sensors: dict) -> None:
+        """Empty the data of the sensors an agent does not carry (one entry of ``sample['cavs']``): LiDAR ->
+        (0, 4) points, radar -> (0, F) points (and an empty dynamic flag), so that the agent yields no
+        voxels of that modality and a Doppler mask with nothing in it."""
+        if not sensors.get("lidar", True) and entry.get("lidar") is not None:
+            entry["lidar"] = entry["lidar"][:0]
+        if not sensors.get("radar", True):
+            if entry.get("radar") is not None:
+                entry["radar"] = entry["radar"][:0]
+            if entry.get("radar_dynamic") is not None:
+                entry["radar_dynamic"] = entry["radar_dynamic"][:0]
 
     # ------------------------------------------------------------------ feature sizes
     @property
@@ -206,7 +359,8 @@ class RadarDatasetBase(torch.utils.data.Dataset):
 
         Flag-encoded radar (docs/data.md) anywhere in the batch adds ``processed_radar.voxel_dynamic``
         (M, P) bool for every agent (the flag, or ``|v_r| > dynamic_eps`` for speed data) and
-        ``radar_velocity_available`` (sum(record_len),) bool."""
+        ``radar_velocity_available`` (sum(record_len),) bool. ``modality_available`` ``{lidar: (N,) bool,
+        radar: (N,) bool}`` (N = sum(record_len)) says which sensors each agent carries (mixed fleets)."""
         if not batch_list:
             raise ValueError("collate_batch_train: empty batch")
         eg = [b["ego"] for b in batch_list]
@@ -230,6 +384,9 @@ class RadarDatasetBase(torch.utils.data.Dataset):
                 out["radar_velocity_available"] = torch.from_numpy(np.concatenate([
                     e.get("radar_velocity_available", np.ones(e["cav_num"], bool)) for e in eg]))
             out["processed_radar"] = collate_voxels(vox)
+        if all("modality_available" in e for e in eg):  # per-agent sensors (mixed fleets), (N,) bool each
+            out["modality_available"] = {k: torch.from_numpy(np.concatenate(
+                [np.asarray(e["modality_available"][k], bool) for e in eg])) for k in FLEET_MODALITIES}
         if self.use_camera:
             cams = [c for e in eg for c in e["image_inputs"]]
             out["image_inputs"] = {k: torch.from_numpy(np.stack([c[k] for c in cams])).float()

@@ -570,12 +570,14 @@ class RadarIntermediateFusionDataset(RadarDatasetBase):
         cav_entries = []
         for cav, rank, td, pose in chosen:
             ts_d = scen.timestamps[td]
+            # the sensors this agent carries (hypes ``fleet``: mixed fleets; all of ``modality`` without one)
+            sensors = self.agent_sensors(cav, cav == ego_cav, self.is_rsu(scen, cav, ts_d), scen.name, idx)
             lidar = None
             if need_lidar:
                 lidar = mask_ego_points(read_lidar_file(scen.lidar_path(cav, ts_d), self.issues))
             radar, radar_dynamic = None, None
             if need_radar:
-                got = self.radar_features_and_flags(scen, cav, td)
+                got = self.radar_features_and_flags(scen, cav, td) if (sensors["radar"] or not self.use_radar) else None
                 if got is None:
                     radar = np.zeros((0, radar_feature_dim()), np.float32)
                 else:
@@ -583,13 +585,20 @@ class RadarIntermediateFusionDataset(RadarDatasetBase):
             camera = None
             if self.use_camera:
                 dpts = lidar if self.depth_source == "lidar" else radar
+                if dpts is not None and not sensors["lidar" if self.depth_source == "lidar" else "radar"] and (
+                        self.use_lidar if self.depth_source == "lidar" else self.use_radar):
+                    dpts = dpts[:0]  # no depth from a sensor the agent does not carry
                 camera = self._camera(scen, cav, ts_d, self._yaml(scen, cav, ts_d), dpts)
             cav_entries.append({"cav_id": cav, "rank": rank, "is_ego": cav == ego_cav, "timestamp": ts_d,
                                 "lidar_pose": pose, "lidar": lidar, "radar": radar, "radar_dynamic": radar_dynamic,
-                                "camera": camera})
+                                "camera": camera, "sensors": sensors})
         sample = {"sample_idx": idx, "scenario": scen.name, "timestamp": ts_now, "ego_pose": ego_pose,
                   "cavs": cav_entries, "object_bbx_center": bbx, "object_bbx_mask": mask, "object_ids": ids}
         self._augment(sample, self._augment_rng(idx))  # augmentation hook (RadarDatasetBase._augment; no-op there)
+        for entry in sample["cavs"]:  # a sensor the agent lacks yields nothing (after augmentation: no ghosts)
+            sensors = entry.get("sensors") or {}
+            self.blank_modalities(entry, {k: v for k, v in sensors.items()
+                                          if (self.use_lidar if k == "lidar" else self.use_radar)})
         ego_pose = np.asarray(sample["ego_pose"], np.float64)
         bbx, mask, ids = sample["object_bbx_center"], sample["object_bbx_mask"], sample["object_ids"]
 
@@ -647,7 +656,9 @@ class RadarIntermediateFusionDataset(RadarDatasetBase):
         ego = {"object_bbx_center": bbx, "object_bbx_mask": mask, "object_ids": ids, "cav_num": n,
                "anchor_box": anchors, "label_dict": label, "pairwise_t_matrix": pairwise,
                "lidar_pose": np.stack(poses).astype(np.float32), "cav_ids": [e["cav_id"] for e in sample["cavs"]],
-               "sample_idx": idx, "scenario": scen.name, "timestamp": ts_now}
+               "sample_idx": idx, "scenario": scen.name, "timestamp": ts_now,
+               "modality_available": {k: np.array([bool((e.get("sensors") or {}).get(k, on)) for e in sample["cavs"]])
+                                      for k, on in (("lidar", self.use_lidar), ("radar", self.use_radar))}}
         if self.use_lidar:
             ego["processed_lidar"] = lidar_list
         if self.use_radar:

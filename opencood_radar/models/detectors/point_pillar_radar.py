@@ -32,7 +32,7 @@ from ...registry import MODELS
 from ..bev import BaseBEVBackbone
 from ..doppler import DopplerMask
 from ..fusion.collaborative_pipeline import (AttentionStages, PillarBranch, grid_size_from_range,
-                                             scatter_pillars_into)
+                                             mask_pillars_by_agent, modality_availability, scatter_pillars_into)
 from ..fusion.fusers import as_lengths
 from ..heads import AnchorHead
 from opencood_radar.errors import ModelConfigError
@@ -158,6 +158,8 @@ class PointPillarRadar(nn.Module):
         """Reads ``batch_ego`` (docs/design.md): ``record_len`` (B,) all ones (single vehicle; a list or a
         tensor); ``processed_lidar`` {voxel_features (M, P, 4), voxel_coords (M, 4) [b, z, y, x],
         voxel_num_points (M,)} when LiDAR; ``processed_radar`` (same, radar feature columns) when radar.
+        ``modality_available`` ``{lidar: (B,) bool, radar: (B,) bool}``, if present: a vehicle without a sensor
+        gets zero features of it and an empty Doppler mask.
         Writes {``psm`` (B, A, H, W), ``rm`` (B, 7A, H, W), ``comm_rate`` 0-dim (0: not cooperative),
         ``doppler_mask`` (B, 1, ny, nx) when a Doppler mask is configured}; H, W = grid / backbone stride.
         """
@@ -165,12 +167,19 @@ class PointPillarRadar(nn.Module):
         B = len(lens)
         if any(n != 1 for n in lens):
             raise ValueError(f"PointPillarRadar is single-vehicle: record_len must be all ones, got {lens}")
-        pillars = [(kind, *branch.pillars(batch_ego)) for kind, branch in self.branches.items()]
+        # a sample whose vehicle lacks a sensor (``modality_available``): zero features of it, empty Doppler mask
+        avail = {kind: modality_availability(batch_ego, kind, B) for kind in self.branches}
+        pillars = []
+        for kind, branch in self.branches.items():
+            f, c = branch.pillars(batch_ego)
+            pillars.append((kind, mask_pillars_by_agent(f, c, avail[kind]), c))
         mask = None
         if self.doppler_mask is not None:
             r = batch_ego["processed_radar"]
             mask = self.doppler_mask(r["voxel_features"], r["voxel_num_points"], r["voxel_coords"], B,
                                      r.get("voxel_dynamic"))
+            if avail.get("radar") is not None:
+                mask = mask * avail["radar"].to(mask.device, mask.dtype).view(-1, 1, 1, 1)
         st = self.attention
         nx, ny, nz = self.grid_size
         f0 = pillars[0][1]

@@ -14,8 +14,9 @@ import torch
 import torch.nn as nn
 
 from ...registry import MODELS
-from ..fusion.collaborative_pipeline import (CollaborativeBEVPipeline, PillarBranch, build_doppler_mask,
-                                             grid_size_from_range, scatter_pillars_into)
+from ..fusion.collaborative_pipeline import (CollaborativeBEVPipeline, PillarBranch, agent_modality_table,
+                                             build_doppler_mask, grid_size_from_range, mask_pillars_by_agent,
+                                             modality_availability, scatter_pillars_into)
 from ..fusion.fusers import as_lengths, ego_rows
 from opencood_radar.errors import ModelConfigError
 from ..vfe.args import check_keys
@@ -75,16 +76,26 @@ class PointPillarWhere2commRadar(nn.Module):
         single-agent outputs, ``comm_rate`` 0-dim in [0, 1], ``comm_volume`` (bytes per message / frame,
         log2 bytes, Mbit/s at 10 Hz: docs/models.md), with radar ``doppler_mask`` (B, 1, ny, nx) (the ego's
         mask, BEV grid) and with attention ``fused_doppler_mask`` (B, 1, H, W) -- all in the ego LiDAR frame.
-        ``batch["agent_modality"]`` (N, K) bool, if present, is handed to the fuser.
+        ``batch["modality_available"]`` ``{lidar: (N,) bool, radar: (N,) bool}`` (mixed fleets), if present:
+        an agent without a sensor gets zero pillar features of it and an empty Doppler mask, and the (N, K)
+        table (columns = the model's branches) is handed to the fuser; ``batch["agent_modality"]`` (N, K)
+        bool, if present, is handed to the fuser as is.
         """
         record_len = as_lengths(batch["record_len"])  # a list from the collate: no device read
         n_cav = sum(record_len)
-        pillars = [branch.pillars(batch) for branch in self.branches.values()]  # (features (M, C), coords)
+        # mixed fleets: an agent without a sensor contributes zero features of it and an empty Doppler mask
+        avail = {kind: modality_availability(batch, kind, n_cav) for kind in self.branches}
+        pillars = []  # (features (M, C), coords) per modality
+        for kind, branch in self.branches.items():
+            f, c = branch.pillars(batch)
+            pillars.append((mask_pillars_by_agent(f, c, avail[kind]), c))
         M = None
         if self.doppler is not None:
             r = batch["processed_radar"]
             M = self.doppler(r["voxel_features"], r["voxel_num_points"], r["voxel_coords"], n_cav,
                              r.get("voxel_dynamic"))
+            if avail.get("radar") is not None:
+                M = M * avail["radar"].to(M.device, M.dtype).view(-1, 1, 1, 1)
         pre = self.pipeline.attention.pre
         nx, ny, nz = self.grid_size
         if pre is not None:
@@ -99,7 +110,7 @@ class PointPillarWhere2commRadar(nn.Module):
             scatter_pillars_into(S, f, c, off, nz)
             off += branch.out_channels // nz
         out = self.pipeline(S, M, record_len, batch["pairwise_t_matrix"], grid_hw=(ny, nx), pre_gated=pre is not None,
-                            modality=batch.get("agent_modality"))
+                            modality=agent_modality_table(batch, tuple(self.branches), n_cav, S.device))
         if M is not None:
             out["doppler_mask"] = ego_rows(M, record_len)
         return out

@@ -122,6 +122,41 @@ def scatter_pillars_into(canvas: torch.Tensor, pillar_features: torch.Tensor, co
     return canvas
 
 
+def modality_availability(batch: dict, kind: str, n_agents: int) -> Optional[torch.Tensor]:
+    """(N,) bool: which of the N agents carries sensor ``kind`` (``batch['modality_available'][kind]``, mixed
+    fleets: docs/data.md), or None when the batch does not say (every agent has every sensor). A wrong
+    length is a ValueError naming the key."""
+    avail = batch.get("modality_available")
+    if not avail or avail.get(kind) is None:
+        return None
+    a = torch.as_tensor(avail[kind]).reshape(-1)
+    if a.shape[0] != n_agents:
+        raise ValueError(f"batch['modality_available'][{kind!r}]: expected {n_agents} agents (sum(record_len)), "
+                         f"got {a.shape[0]}")
+    return a.to(torch.bool)
+
+
+def mask_pillars_by_agent(features: torch.Tensor, coords: torch.Tensor, available: Optional[torch.Tensor]) -> torch.Tensor:
+    """Zero the pillar features (M, C) of agents without the sensor: ``available`` (N,) bool indexed by each
+    pillar's ``coords[:, 0]`` (its agent). None: unchanged. One gather and a multiply (no host sync)."""
+    if available is None or features.shape[0] == 0:
+        return features
+    keep = available.to(features.device)[coords[:, 0].long()].to(features.dtype)
+    return features * keep[:, None]
+
+
+def agent_modality_table(batch: dict, names: Sequence[str], n_agents: int, device) -> Optional[torch.Tensor]:
+    """(N, K) bool per-agent modality table for the fuser (columns ``names``), from ``batch['agent_modality']``
+    when given, else from ``batch['modality_available']``; None when the batch says neither."""
+    if batch.get("agent_modality") is not None:
+        return batch["agent_modality"]
+    cols = [modality_availability(batch, k, n_agents) for k in names]
+    if all(c is None for c in cols):
+        return None
+    cols = [torch.ones(n_agents, dtype=torch.bool) if c is None else c for c in cols]
+    return torch.stack([c.to(device) for c in cols], 1)
+
+
 def build_doppler_mask(cfg: Optional[dict], grid_size) -> Optional[DopplerMask]:
     return None if cfg is None else DopplerMask.from_config(cfg, grid_size)
 
