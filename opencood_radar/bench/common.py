@@ -36,6 +36,11 @@ OVERHEAD_PAIRS = (
     ("bm2cp_rca", "bm2cp_rc", "RCA/RC"),
     ("pp_lr_a_vel_temp", "pp_lr", "PP-LR+A+Vel+Temp/PP-LR"),
 )
+# the full radar models against their published single-modality baselines (reported, no target)
+BASELINE_PAIRS = (
+    ("where2comm_lra", "where2comm_l", "Where2comm-LRA/L"),
+    ("bm2cp_rca", "bm2cp_lc", "BM2CP-RCA/LC"),
+)
 
 
 # --------------------------------------------------------------------------------------------
@@ -199,13 +204,13 @@ def overhead_ratios(latency_ms: Dict[str, float], num_suffix: str = "") -> Dict[
     return out
 
 
-def paired_ratios(times: Dict[str, List[float]], num_suffix: str = "") -> Dict[str, float]:
+def paired_ratios(times: Dict[str, List[float]], num_suffix: str = "", pairs=None) -> Dict[str, float]:
     """Median over the interleaved rounds of t_num[i] / t_den[i]: the two calls of a round ran seconds apart,
     so a shared machine's load changes hit both (more robust than the ratio of medians)."""
     out = {}
     groups = sorted({k.split("/", 1)[0] for k in times})
     for group in groups:
-        for num, den, name in OVERHEAD_PAIRS:
+        for num, den, name in (OVERHEAD_PAIRS if pairs is None else pairs):
             a, b = times.get(f"{group}/{num}{num_suffix.format(den=den)}"), times.get(f"{group}/{den}")
             if a and b:
                 out[f"{group}: {name}"] = statistics.median(x / y for x, y in zip(a, b))

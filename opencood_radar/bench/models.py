@@ -4,7 +4,7 @@ from __future__ import annotations
 import statistics
 import tempfile
 from typing import Dict, List
-from .common import OVERHEAD_PAIRS, _load_variant, _simulate, _stand_in_dataset_hypes, _to_device, interleaved_times, overhead_ratios, paired_ratios, variant_files
+from .common import BASELINE_PAIRS, OVERHEAD_PAIRS, _load_variant, _simulate, _stand_in_dataset_hypes, _to_device, interleaved_times, overhead_ratios, paired_ratios, variant_files
 
 
 def section_models(quick: bool, device: str, repeats: int, groups=None, paper_repeats: int = 3, **_) -> Dict:
@@ -96,7 +96,10 @@ def section_models(quick: bool, device: str, repeats: int, groups=None, paper_re
             lat[row["variant"]] = row["latency_ms"]
             lat_min[row["variant"]] = row["min_ms"]
     same = "@{den}"
-    return {"rows": rows, "ratios": paired_ratios(times), "ratios_of_medians": overhead_ratios(lat),
+    return {"rows": rows, "ratios": paired_ratios(times),
+            "baseline_ratios": paired_ratios(times, pairs=BASELINE_PAIRS),
+            "baseline_ratios_cpu": paired_ratios(cpu_times, pairs=BASELINE_PAIRS),
+            "ratios_of_medians": overhead_ratios(lat),
             "ratios_of_min": overhead_ratios(lat_min), "ratios_same_input": paired_ratios(times, same),
             "ratios_same_input_of_min": overhead_ratios(lat_min, same),
             "ratios_cpu": paired_ratios(cpu_times), "ratios_same_input_cpu": paired_ratios(cpu_times, same),

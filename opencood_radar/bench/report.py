@@ -133,4 +133,8 @@ def report_section(name: str, res: Dict) -> None:
                 ("same input wall: paired", "ratios_same_input"), ("same input cpu: paired", "ratios_same_input_cpu"))
         print_table(f"{name}: Doppler overhead ratios (same run, interleaved repeats)",
                     [{"ratio": k, **{c: (res.get(src) or {}).get(k, "") for c, src in cols}} for k in res["ratios"]])
+    if isinstance(res.get("baseline_ratios"), dict) and res["baseline_ratios"]:
+        print_table(f"{name}: full radar models vs their baselines (same run, interleaved, paired medians)",
+                    [{"ratio": k, "wall": v, "cpu": (res.get("baseline_ratios_cpu") or {}).get(k, "")}
+                     for k, v in res["baseline_ratios"].items()])
 
