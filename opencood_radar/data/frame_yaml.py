@@ -281,3 +281,44 @@ def read_frame_yaml(path: str) -> dict:
     except Exception as exc:
         raise DataError(f"{path}: cannot parse frame yaml ({type(exc).__name__}: {exc})") from exc
     return validate_frame(path, data)
+
+
+_TOP_KEY = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*):", re.M)
+
+
+def read_frame_yaml_keys(path: str, keep, keep_prefixes=("radar",)) -> dict:
+    """The top-level entries ``keep`` (and those starting with ``keep_prefixes``) of a frame yaml, without
+    parsing the rest (the ``vehicles`` section is most of a frame yaml and of its parse time).
+
+    The text is cut into its top-level blocks (a line ``key:`` at column 0 starts one); only the kept blocks are
+    parsed and validated. Anything this cannot do exactly (no top-level block structure, an alias defined in a
+    dropped block, a parse error) falls back to the full :func:`read_frame_yaml`, so the result always equals
+    ``{k: v for k, v in read_frame_yaml(path).items() if kept(k)}``."""
+    keep = set(keep)
+
+    def kept(k) -> bool:
+        return isinstance(k, str) and (k in keep or k.startswith(tuple(keep_prefixes)))
+
+    def full() -> dict:
+        return {k: v for k, v in read_frame_yaml(path).items() if kept(k)}
+
+    with open(path, "r") as fh:
+        text = fh.read()
+    starts = [(m.start(), m.group(1)) for m in _TOP_KEY.finditer(text)]
+    if not starts or text[: starts[0][0]].strip(" \n-") or "*" in text and "&" in text:
+        return full()  # a document header, flow style or aliases: take the exact path
+    parts = []
+    for (a, key), nxt in zip(starts, starts[1:] + [(len(text), None)]):
+        if kept(key):
+            parts.append(text[a: nxt[0]])
+    if not parts:
+        return full()
+    try:
+        data = load_yaml_text("".join(parts))
+    except Exception:
+        return full()
+    if not isinstance(data, dict) or not all(kept(k) for k in data):
+        return full()
+    if "lidar_pose" not in data:
+        return full()  # validate_frame's error for a missing lidar_pose comes from the full read
+    return validate_frame(path, data)

@@ -30,7 +30,7 @@ from opencood_radar.data import doppler
 from opencood_radar.data import io as _io
 from opencood_radar.data.base_dataset import (LIDAR_FEATURES, PAPER_RANGE, PAPER_VOXEL, RadarDatasetBase,  # noqa: F401
                                               check_keys as _check_keys, mask_points_by_range)
-from opencood_radar.data.frame_yaml import read_frame_yaml
+from opencood_radar.data.frame_yaml import read_frame_yaml, read_frame_yaml_keys
 from opencood_radar.data.io import (DataIssues, MissingRadar, RadarScan, build_radar_reader, read_lidar_pcd)
 from opencood_radar.data.layout import index_split
 from opencood_radar.data.schema import radar_columns, radar_feature_dim, scan_columns
@@ -294,8 +294,12 @@ class RadarIntermediateFusionDataset(RadarDatasetBase):
         path = os.path.join(scen.cav_dir(cav), f"{ts}.yaml")
         hit = self._slim_cache.get(path)
         if hit is None:
-            self._yaml(scen, cav, ts)
-            hit = self._slim_cache[path]
+            full = self._yaml_cache.d.get(path) if hasattr(self._yaml_cache, "d") else None
+            if full is not None:
+                hit = {k: v for k, v in full.items() if k in _SLIM_KEYS or k.startswith("radar")}
+            else:  # parse only the slim keys (the vehicles section is most of the parse time)
+                hit = read_frame_yaml_keys(path, _SLIM_KEYS, ("radar",))
+            self._slim_cache[path] = hit
         return hit
 
     def _radar_scan(self, scen, cav: str, ts: str) -> Optional[RadarScan]:

@@ -3,6 +3,7 @@ dataset base class."""
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -71,3 +72,33 @@ def test_datasets_share_one_base_class():
         for name in ("collate_batch_train", "collate_batch_test", "post_process", "anchor_box", "pad_boxes",
                      "_augment", "set_epoch"):
             assert name not in cls.__dict__, f"{cls.__name__} redefines {name}"
+
+
+def test_slim_keys_read_equals_the_full_read(tiny_opv2v, tmp_path):
+    """read_frame_yaml_keys parses only the kept top-level blocks and gives exactly the full read's subset,
+    on every simulated frame and on hand-made edge cases (aliases, flow style, missing lidar_pose)."""
+    import glob
+
+    from opencood_radar.data.frame_yaml import read_frame_yaml, read_frame_yaml_keys
+
+    keep = {"lidar_pose", "true_ego_pos", "ego_speed", "true_ego_velocity", "RSU"}
+    files = sorted(glob.glob(os.path.join(str(tiny_opv2v), "*", "*", "*", "*.yaml")))
+    files = [f for f in files if os.path.basename(f)[:-5].isdigit()]
+    assert len(files) >= 8
+    for f in files:
+        full = {k: v for k, v in read_frame_yaml(f).items() if k in keep or k.startswith("radar")}
+        assert read_frame_yaml_keys(f, keep) == full, f
+    cases = {
+        "alias.yaml": "a: &p [1, 2, 3, 0, 0, 0]\nlidar_pose: [0, 0, 0, 0, 0, 0]\nradar0: {cords: *p}\n",
+        "flow.yaml": "{lidar_pose: [0, 0, 0, 0, 0, 0], ego_speed: 3.0, vehicles: {}}\n",
+        "doc.yaml": "---\nlidar_pose: [1, 2, 3, 0, 90, 0]\nvehicles:\n  12: {angle: [0, 0, 0]}\nego_speed: 1.5\n",
+    }
+    for name, text in cases.items():
+        p = tmp_path / name
+        p.write_text(text)
+        full = {k: v for k, v in read_frame_yaml(str(p)).items() if k in keep or k.startswith("radar")}
+        assert read_frame_yaml_keys(str(p), keep) == full, name
+    bad = tmp_path / "nopose.yaml"
+    bad.write_text("ego_speed: 1.0\nvehicles: {}\n")
+    with pytest.raises(DataError, match="lidar_pose"):
+        read_frame_yaml_keys(str(bad), keep)
