@@ -62,12 +62,16 @@ VARIANTS: Dict[str, Tuple[str, Dict[str, Any], str]] = {
     "lra": ("where2comm_lra", {}, "LRA"),
     "lra_gn": ("where2comm_lra", {f"{_A}.spatial_attention.norm": "gn"}, "LRA, Eq. (7) Norm = GroupNorm"),
     "lra_nonorm": ("where2comm_lra", {f"{_A}.spatial_attention.norm": "none"}, "LRA, Eq. (7) Norm = none"),
+    # the three gains start at 1 instead of 0 (ReZero start): is a gate that stays at g ~ 0 the reason A does nothing?
+    "lra_g1": ("where2comm_lra", {f"{_A}.pre_fusion_gate.init_gamma": 1.0, f"{_A}.channel_gate.init_gamma": 1.0,
+                                  f"{_A}.spatial_attention.init_gamma": 1.0}, "LRA, gains start at 1"),
 }
-DEFAULT_VARIANTS = ("lr", "lr_a", "lr_vel_a", "lra", "lr_pre", "lr_ch", "lr_sp", "lra_gn")
+DEFAULT_VARIANTS = ("lr", "lr_a", "lr_vel_a", "lra", "lr_pre", "lr_ch", "lr_sp", "lra_gn", "lra_g1")
 CONDITIONS = ("clear", "fog30", "fogdef")
 COND_LABEL = {"clear": "clear", "fog30": "fog 30 m", "fogdef": "fog (converter default)"}
 RANGE_EDGES = (0.0, 15.0, 25.0, 40.0)
 MODALITY_VARIANTS = ("lr", "lra")
+GATES_OFF_VARIANTS = ("lr_a", "lra", "lra_g1")
 
 # data sizes: {split: (sparse scenarios, dense scenarios, frames, cavs)}
 FULL_DATA = {"train": (6, 6, 5, 2), "validate": (2, 2, 3, 2), "test": (4, 4, 4, 2)}
@@ -270,6 +274,11 @@ def eval_one(out: str, variant: str, seed: int, cond: str, mode: str, sets: Dict
     extra = {}
     if mode.startswith("adabn_"):
         extra["adabn_frames"] = adabn(model, hypes, sets["val_" + cond], mode.split("_", 1)[1])
+    if mode == "gates_off":  # every gain g = 0: each gate of Eq. (6)-(8) is then exactly the identity
+        with torch.no_grad():
+            for m in (model.pipeline.attention.pre, model.pipeline.attention.channel, model.pipeline.attention.spatial):
+                if m is not None:
+                    m.gamma_raw.zero_()
     kind = {"lidar0": "lidar", "radar0": "radar"}.get(mode)
     with ZeroBranch(model, kind):
         res = evaluate_split(model, hypes, sets[cond], "cpu", progress=False, range_edges=RANGE_EDGES)
@@ -573,6 +582,16 @@ def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot
                         [_cell(T.ap(T.arm(v, c, m))) for m in ("full", "lidar0", "radar0")])
     T.table("modality", "Test-time modality ablation: AP@0.5 (%) with the LiDAR / radar pillar features zeroed",
             ["variant", "set", "both", "LiDAR zeroed (radar only)", "radar zeroed (LiDAR only)"], rows)
+    # ---- gates off
+    rows = []
+    for v in GATES_OFF_VARIANTS:
+        if v not in variants:
+            continue
+        for c in CONDITIONS:
+            rows.append([VARIANTS[v][2], COND_LABEL[c], _cell(T.ap(T.arm(v, c))), _cell(T.ap(T.arm(v, c, "gates_off"))),
+                         _cell(T.paired(v, c, "full", v, c, "gates_off"))])
+    T.table("gates_off", "What A contributes: AP@0.5 (%) as trained vs every learned gain set to 0 at test time "
+            "(the three gates then are exactly the identity)", ["variant", "set", "as trained", "gains = 0", "effect"], rows)
     # ---- norm
     rows = []
     for v in ("lra", "lr_sp", "lr_a", "lr"):
@@ -584,7 +603,7 @@ def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot
                 a = T.arm(v, c, m)
                 row += [_cell(T.ap(a)), _cell(T.paired(v, c, "full", v, c, m))]
             rows.append(row)
-    for v in ("lra_gn", "lra_nonorm"):
+    for v in ("lra_gn", "lra_nonorm", "lra_g1"):
         if v in variants:
             for c in CONDITIONS:
                 rows.append([VARIANTS[v][2], COND_LABEL[c], _cell(T.ap(T.arm(v, c)))] + ["-"] * 4)
@@ -622,19 +641,24 @@ def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot
     return T
 
 
-def attention_figure(out: str, probe: dict, path: str) -> None:
+def attention_figure(out: str, probe: dict, path: str, label: str = "LRA") -> None:
+    """One test frame (the ego CAV), each condition a row: |F| (channel sum of the Eq. (7) input), the Doppler
+    mask M, the attention map A (GT centre cells dotted) and the histogram of A against clear, with the
+    learned gain g and the resulting Eq. (8) factor 1 + g A in the titles."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     ex = probe["example"]
+    g = probe["gains"]
+    gs = g.get("spatial", float("nan"))
     conds = [c for c in CONDITIONS if c in ex]
-    fig, axes = plt.subplots(len(conds), 3, figsize=(9, 1.6 * len(conds) + 0.6), squeeze=False)
+    fig, axes = plt.subplots(len(conds), 4, figsize=(11, 1.7 * len(conds) + 0.7), squeeze=False,
+                             gridspec_kw={"width_ratios": [3, 3, 3, 2]})
     for i, c in enumerate(conds):
         e = ex[c]
-        panels = [("F", "|F| (input of Eq. 7)", "viridis"), ("M", "Doppler mask M", "magma"),
-                  ("A", "A (Eq. 7)", "coolwarm")]
-        for j, (k, title, cmap) in enumerate(panels):
+        for j, (k, title, cmap) in enumerate((("F", "|F| (Eq. 7 input)", "viridis"), ("M", "Doppler mask M", "magma"),
+                                              ("A", "A (Eq. 7)", "coolwarm"))):
             ax = axes[i, j]
             if k in e:
                 kw = {"vmin": 0, "vmax": 1} if k in ("M", "A") else {}
@@ -642,9 +666,21 @@ def attention_figure(out: str, probe: dict, path: str) -> None:
                 if k == "A" and "gt" in e:
                     yy, xx = np.nonzero(e["gt"])
                     ax.scatter(xx, yy, s=2, c="k")
+                if k == "A":
+                    title += f", 1+gA in [{1 + gs * e[k].min():.3f}, {1 + gs * e[k].max():.3f}]"
             ax.set_title(f"{COND_LABEL[c]}: {title}", fontsize=7)
             ax.set_xticks([])
             ax.set_yticks([])
+        ax = axes[i, 3]
+        if "A" in e:
+            ax.hist(e["A"].ravel(), bins=30, range=(0, 1), color="tab:red", alpha=0.7, label=COND_LABEL[c])
+            if c != "clear" and "A" in ex.get("clear", {}):
+                ax.hist(ex["clear"]["A"].ravel(), bins=30, range=(0, 1), histtype="step", color="k", label="clear")
+            ax.legend(fontsize=6)
+        ax.tick_params(labelsize=6)
+        ax.set_title("histogram of A", fontsize=7)
+    fig.suptitle(f"{label}: g_pre = {g.get('pre', float('nan')):.3g}, g_channel = {g.get('channel', float('nan')):.3g}, "
+                 f"g_spatial = {gs:.3g}", fontsize=8)
     fig.tight_layout()
     os.makedirs(os.path.dirname(path), exist_ok=True)
     fig.savefig(path, dpi=70)
@@ -701,6 +737,8 @@ def main(argv=None) -> int:
                     if v in MODALITY_VARIANTS:
                         for m in ("lidar0", "radar0"):
                             eval_one(a.out, v, s, c, m, sets)
+                    if v in GATES_OFF_VARIANTS:
+                        eval_one(a.out, v, s, c, "gates_off", sets)
                     if c != "clear" and not a.no_adabn and v in ("lra", "lr_sp", "lr_a", "lr"):
                         for m in (("adabn_all",) if v == "lr" else ("adabn_att", "adabn_all")):
                             eval_one(a.out, v, s, c, m, sets)
@@ -716,9 +754,9 @@ def main(argv=None) -> int:
     fig = os.path.join(a.out, "figures", "attention_clear_vs_fog.png")
     pv = "lra" if "lra" in probes else (next(iter(probes)) if probes else None)
     if pv:
-        attention_figure(a.out, probes[pv][0], fig)
+        attention_figure(a.out, probes[pv][0], fig, f"{VARIANTS[pv][2]} (seed {seeds[0]})")
         if a.figure:
-            attention_figure(a.out, probes[pv][0], a.figure)
+            attention_figure(a.out, probes[pv][0], a.figure, f"{VARIANTS[pv][2]} (seed {seeds[0]})")
     budget = {"wall_s": time.time() - t0, "cpu_s_this_process": time.process_time() - c0,
               "train": {os.path.basename(d): json.load(open(os.path.join(a.out, "runs", d, "done.json")))
                         for d in sorted(os.listdir(os.path.join(a.out, "runs")))
