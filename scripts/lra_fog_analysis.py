@@ -164,6 +164,25 @@ def make_data(out: str, sizes: Dict[str, Tuple[int, int, int, int]], seed: int) 
     return sets
 
 
+def lidar_retention(clear_dir: str, fog_dir: str, edges=RANGE_EDGES + (200.0,)) -> Dict[str, float]:
+    """Share of LiDAR returns a fog copy keeps, by horizontal range from the sensor (every CAV's ``.pcd``)."""
+    from opencood_radar.data.pcd import read_pcd_fields
+
+    n_c = np.zeros(len(edges) - 1)
+    n_f = np.zeros(len(edges) - 1)
+    for dp, _, files in os.walk(clear_dir):
+        for f in files:
+            if not f.endswith(".pcd"):
+                continue
+            rel = os.path.relpath(os.path.join(dp, f), clear_dir)
+            for arr, acc in ((os.path.join(dp, f), n_c), (os.path.join(fog_dir, rel), n_f)):
+                xyz = read_pcd_fields(arr, ("x", "y"))
+                r = np.hypot(xyz[:, 0], xyz[:, 1])
+                acc += np.histogram(r, bins=edges)[0]
+    return {f"{edges[i]:g}-{edges[i + 1]:g}": float(n_f[i] / n_c[i]) if n_c[i] else float("nan")
+            for i in range(len(edges) - 1)}
+
+
 # --------------------------------------------------------------------------------------------------------
 # training
 # --------------------------------------------------------------------------------------------------------
@@ -763,6 +782,14 @@ def main(argv=None) -> int:
                         if os.path.isfile(os.path.join(a.out, "runs", d, "done.json"))}}
     T.js["budget"] = budget
     T.js["data"] = json.load(open(os.path.join(a.out, "data", "done.json")))
+    ret_path = os.path.join(a.out, "data", "retention.json")
+    if not os.path.isfile(ret_path):
+        atomic_write_text(ret_path, json.dumps({c: lidar_retention(sets["clear"], sets[c]) for c in CONDITIONS[1:]}))
+    T.js["lidar_retention"] = ret = json.load(open(ret_path))
+    bands = list(next(iter(ret.values())))
+    T.table("retention", "Share of LiDAR returns the fog keeps, by horizontal range from the sensor (test set)",
+            ["set"] + [f"{b} m" for b in bands], [[COND_LABEL[c]] + [f"{100 * ret[c][b]:.0f} %" for b in bands]
+                                                  for c in ret])
     T.write()
     log(f"tables: {os.path.join(a.out, 'tables', 'tables.md')}")
     return 0

@@ -27,7 +27,8 @@ def test_quick_run_writes_every_table(tmp_path):
     out = str(tmp_path / "lra")
     assert mod.main(["--out", out, "--quick", "--variants", "lr", "lra", "--bootstrap", "20"]) == 0
     t = os.path.join(out, "tables")
-    for name in ("ladder", "per_seed", "vs_lr", "ranges", "modality", "norm", "attention", "gains"):
+    for name in ("ladder", "per_seed", "vs_lr", "ranges", "modality", "gates_off", "norm", "attention", "gains",
+                 "retention"):
         assert os.path.isfile(os.path.join(t, f"{name}.csv")), name
     assert os.path.getsize(os.path.join(out, "figures", "attention_clear_vs_fog.png")) > 1000
     ladder = _rows(os.path.join(t, "ladder.csv"))
@@ -44,6 +45,8 @@ def test_quick_run_writes_every_table(tmp_path):
     lra = [r for r in norm[1:] if r[0] == "LRA"]
     assert len(lra) == 2 and all(r[3] != "n/a" for r in lra)
     assert all(r[3] == "n/a" for r in norm[1:] if r[0] == "LR")
+    off = _rows(os.path.join(t, "gates_off.csv"))
+    assert [r[0] for r in off[1:]] == ["LRA"] * 3 and all(r[3] != "n/a" for r in off[1:])
     att = _rows(os.path.join(t, "attention.csv"))
     assert [r[0] for r in att[1:]] == ["LRA"] * 3
     js = json.load(open(os.path.join(t, "tables.json")))
