@@ -21,6 +21,7 @@ from typing import Sequence
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 
 from opencood_radar.errors import ModelConfigError
 
@@ -42,6 +43,14 @@ def channel_cross_attention(query: torch.Tensor, key: torch.Tensor, value: torch
 def adaptive_threshold_map(static_thres: torch.Tensor, learned: torch.Tensor) -> torch.Tensor:
     """BM2CP's communication threshold: ``0.5 * sigmoid(adapt_conv(F)) + 0.5 * T_static`` (both (N, 1, Y, X))."""
     return 0.5 * learned + 0.5 * static_thres
+
+
+def pointwise_conv3d(conv: nn.Conv3d, x: torch.Tensor) -> torch.Tensor:
+    """A 1x1x1 ``nn.Conv3d`` applied as the equivalent 1x1 2D convolution on (N, C, Z*Y, X) (same parameters and
+    result; CPU 3D convolutions are several times slower)."""
+    N, C, Z, Y, X = x.shape
+    w = conv.weight.view(conv.out_channels, C, 1, 1)
+    return F.conv2d(x.reshape(N, C, Z * Y, X), w, conv.bias).view(N, conv.out_channels, Z, Y, X)
 
 
 def modality_masks(pc: torch.Tensor, img: torch.Tensor):
@@ -131,7 +140,8 @@ class MultiModalFusion(nn.Module):
         img_voxel = img_voxel.to(pc_voxel.dtype)
         m_pc, m_img = modality_masks(pc_voxel, img_voxel)
         both = m_pc * m_img
-        fused = both * self.multifuse(torch.cat([self.act(self.multigate(pc_voxel)) * img_voxel, pc_voxel], dim=1))
+        gate = self.act(pointwise_conv3d(self.multigate, pc_voxel))
+        fused = both * pointwise_conv3d(self.multifuse, torch.cat([gate * img_voxel, pc_voxel], dim=1))
         fused = fused + pc_voxel * m_pc * (1 - m_img)
         cam_only = (1 - m_pc) * m_img
         fused = fused + img_voxel * self.img_fusion(img_voxel, pc_voxel, record_len) * cam_only

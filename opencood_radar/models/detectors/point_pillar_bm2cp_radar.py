@@ -27,6 +27,7 @@ import torch.nn as nn
 
 from ...registry import MODELS
 from ..bm2cp import Bm2cpCollaboration, ImgCamEncode, MultiModalFusion
+from ..bm2cp.modality_fusion import pointwise_conv3d
 from ..camera import LiftSplat
 from ..camera.lift_splat import grid_shape
 from ..fusion.collaborative_pipeline import PillarBranch, build_doppler_mask, grid_size_from_range
@@ -123,7 +124,7 @@ class PointPillarBm2cpRadar(nn.Module):
         P = self.pillar(batch, n_cav).view(n_cav, -1, nz, ny, nx)
         if self.radar_pillar is not None:
             R = self.radar_pillar(batch, n_cav).view(n_cav, -1, nz, ny, nx)
-            P = self.pc_merge(torch.cat([P, R], 1))
+            P = pointwise_conv3d(self.pc_merge, torch.cat([P, R], 1))
         return P
 
     def forward(self, batch: dict) -> dict:
