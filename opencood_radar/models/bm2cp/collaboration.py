@@ -8,7 +8,7 @@ the ego's Doppler mask).
 """
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import Optional
 
 import torch
 import torch.nn as nn

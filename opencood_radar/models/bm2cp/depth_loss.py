@@ -19,13 +19,13 @@ class PointPillarDepthLoss(PointPillarLoss):
     def __init__(self, args: dict):
         a = dict(args or {})
         try:
-            self_weight = float(a.pop("depth_weight", 1.0))
+            weight = float(a.pop("depth_weight", 1.0))
         except (TypeError, ValueError):
             raise ModelConfigError(f"loss.args.depth_weight: expected a number, got {args.get('depth_weight')!r}") from None
-        if self_weight < 0:
-            raise ModelConfigError(f"loss.args.depth_weight: expected >= 0, got {self_weight}")
+        if weight < 0:
+            raise ModelConfigError(f"loss.args.depth_weight: expected >= 0, got {weight}")
         super().__init__(a)
-        self.depth_weight = self_weight
+        self.depth_weight = weight
 
     def forward(self, output_dict: dict, label_dict: dict) -> torch.Tensor:
         """Detection loss (:class:`PointPillarLoss`) + ``depth_weight`` x :func:`depth_supervision_loss`."""
