@@ -71,8 +71,8 @@ class Bm2cpCollaboration(nn.Module):
                                    f"got {c['downsample_rate']}")
         if int(c["in_channels"]) != head_in:
             raise ModelConfigError(f"{w}.in_channels: expected {head_in} (the channels the head reads), got {c['in_channels']}")
-        for key, have in (("layer_nums", None), ("num_filters", self.backbone.level_channels)):
-            if key in c and have is not None and as_int_list(c[key], f"{w}.{key}") != list(have):
+        for key, have in (("layer_nums", self.backbone.layer_nums), ("num_filters", self.backbone.level_channels)):
+            if key in c and as_int_list(c[key], f"{w}.{key}") != list(have):
                 raise ModelConfigError(f"{w}.{key}: {c[key]} disagrees with the BEV backbone's {list(have)}")
         agg = dict(c["agg_operator"])
         fd = agg.get("feature_dim")

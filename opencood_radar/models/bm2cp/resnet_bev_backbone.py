@@ -70,6 +70,7 @@ class ResNetBEVBackbone(nn.Module):
             c_out = upf[-1]
         self.num_levels = n
         self.layer_strides = layer_strides
+        self.layer_nums = list(layer_nums)
         self.level_channels = list(num_filters)
         self.out_channels = int(c_out)
         s = layer_strides[0] / ups[0] if ups else float(np.prod(layer_strides))
