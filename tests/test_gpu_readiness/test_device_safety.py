@@ -19,7 +19,7 @@ COOPERATIVE = sorted(v for v in TINY if v.startswith(("where2comm", "bm2cp")))
 
 # Host syncs per forward (training mode, batch of 2 samples with 2 + 1 CAVs), measured on this code; a change
 # that adds a sync must raise the ceiling on purpose. See docs/gpu.md for the before/after table.
-SYNC_CEILING = {"where2comm": 10, "bm2cp": 40}
+SYNC_CEILING = {"where2comm": 10, "bm2cp": 8}
 
 
 @pytest.fixture(autouse=True, scope="module")
