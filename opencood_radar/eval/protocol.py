@@ -503,12 +503,23 @@ VARIANT_LABELS = {
     "where2comm_lra": "Where2comm-LRA",
     "bm2cp_rc_a": "RC + A",
     "bm2cp_rc_vel_a": "RC + Vel + A",
+    "where2comm_lr_a": "LR + A",
+    "where2comm_lr_vel_a": "LR + Vel + A",
 }
+# Table 4 baselines: Where2comm with another registered fuser (where2comm_<l|lr>_<fuser>)
+FUSER_LABELS = {"attfuse": "AttFuse", "fcooper": "F-Cooper", "s_adafusion": "S-AdaFusion"}
+for _f, _name in FUSER_LABELS.items():
+    VARIANT_LABELS[f"where2comm_l_{_f}"] = f"{_name} (LiDAR)"
+    VARIANT_LABELS[f"where2comm_lr_{_f}"] = f"{_name} (LiDAR-radar)"
 VARIANT_MODALITY = {
     "bm2cp_lc": "LiDAR-camera", "bm2cp_rc": "radar-camera", "bm2cp_rca": "radar-camera",
     "where2comm_l": "LiDAR", "where2comm_lr": "LiDAR-radar", "where2comm_lra": "LiDAR-radar",
     "bm2cp_rc_a": "radar-camera", "bm2cp_rc_vel_a": "radar-camera",
+    "where2comm_lr_a": "LiDAR-radar", "where2comm_lr_vel_a": "LiDAR-radar",
 }
+for _f in FUSER_LABELS:
+    VARIANT_MODALITY[f"where2comm_l_{_f}"] = "LiDAR"
+    VARIANT_MODALITY[f"where2comm_lr_{_f}"] = "LiDAR-radar"
 WEATHER_LABELS = {"clear": "Clear", "soft_rain": "Soft Rain", "heavy_rain": "Heavy Rain", "fog": "Fog",
                   "fog_rain": "Fog+Rain"}
 # Table 5: (label, variant, Vel, A, Temp)

@@ -45,6 +45,9 @@ ABLATIONS: Dict[str, Dict[str, Any]] = {
 }
 ABLATION_BASE = "bm2cp_rca"
 ALL_VARIANTS = PAPER_VARIANTS + tuple(ABLATIONS)
+# Table 4 baselines: Where2comm with another registered fuser, on LiDAR and LiDAR-radar; a row appears when the
+# preset's hypes folder ships ``where2comm_<l|lr>_<fuser>.yaml``
+BASELINE_FUSERS = ("attfuse", "fcooper", "s_adafusion")
 WEATHERS = ("clear", "soft_rain", "heavy_rain", "fog", "fog_rain")
 SWEEP_SET = "fog_rain"  # the paper's "combined fog and heavy rain" set
 SWEEP_VARIANTS = ("bm2cp_rca", "where2comm_lra")
@@ -207,6 +210,19 @@ def set_dotted(hypes: dict, dotted: str, value: Any, src: str = "hypes") -> None
             cur = cur[p]
 
 
+def baseline_variants(hypes_dir: str) -> List[str]:
+    """The Table 4 baseline variants whose YAML the hypes folder ships (``where2comm_l_attfuse`` ...)."""
+    return [f"where2comm_{m}_{f}" for f in BASELINE_FUSERS for m in ("l", "lr")
+            if os.path.isfile(os.path.join(hypes_dir, f"where2comm_{m}_{f}.yaml"))]
+
+
+def default_variants(preset: str) -> List[str]:
+    """Every paper and ablation variant, plus the Table 4 baselines the preset's hypes folder ships."""
+    pre = PRESETS[preset]
+    hdir = pre.hypes_dir if os.path.isabs(pre.hypes_dir) else resolve_hypes_path(pre.hypes_dir)
+    return list(ALL_VARIANTS) + baseline_variants(hdir)
+
+
 def variant_hypes(variant: str, hypes_dir: str) -> dict:
     """Load ``<hypes_dir>/<variant>.yaml``, or derive an ablation variant from ``bm2cp_rca``."""
     from opencood_radar.config import load_hypes
@@ -325,9 +341,12 @@ class Reproduction:
     def __init__(self, plan: Plan, log=print):
         if plan.preset not in PRESETS:
             raise ValueError(f"--preset: unknown {plan.preset!r}; known: {', '.join(PRESETS)}")
-        bad = [v for v in plan.variants if v not in ALL_VARIANTS]
+        pre = PRESETS[plan.preset]
+        hdir = pre.hypes_dir if os.path.isabs(pre.hypes_dir) else resolve_hypes_path(pre.hypes_dir)
+        known = list(ALL_VARIANTS) + baseline_variants(hdir)
+        bad = [v for v in plan.variants if v not in known]
         if bad:
-            raise ValueError(f"--variants: unknown {bad}; known: {', '.join(ALL_VARIANTS)}")
+            raise ValueError(f"--variants: unknown {bad}; known: {', '.join(known)}")
         badw = [w for w in plan.weathers if w not in WEATHERS]
         if badw:
             raise ValueError(f"--weathers: unknown {badw}; known: {', '.join(WEATHERS)}")
@@ -630,6 +649,7 @@ class Reproduction:
 
         # ---- tables
         paper_vars = [v for v in PAPER_VARIANTS if v in p.variants]
+        t4_vars = paper_vars + [v for v in p.variants if v not in ALL_VARIANTS]  # + registered-fuser baselines
         note1 = self.preset.note + (" (synthetic stand-in data)" if not p.data_dir else "")
         note1 += "; " + self.interval_note()
         note = note1 + ("; " + self.weather_note() if self.weather_note() else "") + \
@@ -638,7 +658,7 @@ class Reproduction:
         t3_res = {v: {w: {t: zs_cells[v][w][t] for t in ("S", "D")} for w in weathers} for v in paper_vars}
         t3 = protocol.table3(t3_res, paper_vars, weathers, note + self.density_note(wsets))
         t3r = protocol.table_ranges(range_cells, list(p.variants), weathers, bands, note)
-        t4 = protocol.table4(pooled, paper_vars, note + "; pooled = every weather set's S and D frames together; "
+        t4 = protocol.table4(pooled, t4_vars, note + "; pooled = every weather set's S and D frames together; "
                                                       "latency = mean model forward on this machine")
         t5_res = {v: pooled[v]["ap_50"] for v in p.variants}
         flags = {v: module_flags(self.hypes[v]) for v in p.variants}
@@ -867,7 +887,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--adver_dir", default=None,
                         help="clear-weather Adver-City-R root with test/ (default: a simulated set, or --data_dir's test)")
     parser.add_argument("--out", default="reproduce_out", help="output folder (default: %(default)s)")
-    parser.add_argument("--variants", nargs="+", default=list(ALL_VARIANTS), help=f"subset of {', '.join(ALL_VARIANTS)}")
+    parser.add_argument("--variants", nargs="+", default=None,
+                        help=f"subset of {', '.join(ALL_VARIANTS)} and the Table 4 baselines where2comm_<l|lr>_<fuser> "
+                             f"(fuser: {', '.join(BASELINE_FUSERS)}) the preset ships (default: all of them)")
     parser.add_argument("--weathers", nargs="+", default=list(WEATHERS), help=f"subset of {', '.join(WEATHERS)}")
     parser.add_argument("--epochs", type=int, default=None, help="override the preset's epochs")
     parser.add_argument("--seed", type=int, default=0)
@@ -898,7 +920,8 @@ def add_data_arguments(parser) -> None:
 
 
 def plan_from_args(args) -> Plan:
-    return Plan(preset=args.preset, out=args.out, variants=list(dict.fromkeys(args.variants)),
+    variants = args.variants if args.variants else default_variants(args.preset)
+    return Plan(preset=args.preset, out=args.out, variants=list(dict.fromkeys(variants)),
                 weathers=list(dict.fromkeys(args.weathers)), data_dir=args.data_dir, adver_dir=args.adver_dir,
                 seed=args.seed, device=args.device, epochs=args.epochs, sweeps=not args.no_sweeps,
                 figures=not args.no_figures, progress=not args.no_progress, seeds=args.seeds,

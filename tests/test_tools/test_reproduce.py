@@ -52,6 +52,30 @@ def test_ablation_variants_derive_from_rca():
     assert R.module_flags(R.variant_hypes("where2comm_l", TINY)) == (False, False, False)
 
 
+def test_table4_baselines_are_variants_when_their_yaml_ships(tmp_path):
+    shipped = R.baseline_variants(TINY)
+    assert "where2comm_l_attfuse" in shipped and "where2comm_lr_fcooper" in shipped
+    assert set(shipped) <= set(R.default_variants("tiny"))
+    rep = R.Reproduction(R.Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_lr_attfuse"]))
+    assert rep.hypes["where2comm_lr_attfuse"]["name"].endswith("attfuse")
+    from opencood_radar.eval import protocol
+
+    assert protocol.label("where2comm_lr_attfuse") == "AttFuse (LiDAR-radar)"
+
+
+def test_bad_seeds_bootstrap_and_split_map_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="--seeds"):
+        R.Reproduction(R.Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_l"], seeds=0))
+    with pytest.raises(ValueError, match="--bootstrap"):
+        R.Reproduction(R.Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_l"], bootstrap=-1))
+    bad = tmp_path / "map.yaml"
+    bad.write_text("scene_a: {density: medium}\n")
+    with pytest.raises(ValueError, match="map.yaml: scene_a.density"):
+        R.Reproduction(R.Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_l"], split_map=str(bad)))
+    with pytest.raises(ValueError, match="range bins"):
+        R.Reproduction(R.Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_l"], range_edges=[0, 10, 5]))
+
+
 def test_set_dotted_names_missing_key():
     with pytest.raises(KeyError, match="model.argz: key not found"):
         R.set_dotted({"model": {"args": {}}}, "model.argz.x", 1, "f.yaml")
@@ -69,9 +93,10 @@ def test_reproduce_tiny_writes_every_table_and_figure(tmp_path, capsys):
     from opencood_radar.tools.cli import main
 
     argv = ["reproduce", "--preset", "tiny", "--out", str(tmp_path), "--device", "cpu", "--no_progress",
-            "--variants", "where2comm_l", "where2comm_lra", "bm2cp_rc_a", "--weathers", "clear", "fog", "fog_rain"]
+            "--variants", "where2comm_l", "where2comm_lra", "bm2cp_rc_a", "where2comm_lr_attfuse",
+            "--weathers", "clear", "fog", "fog_rain", "--bootstrap", "100"]
     assert main(argv) == 0
-    for t in ("table1", "table3", "table4", "table5", "fig6_sweeps"):
+    for t in ("table1", "table3", "table3_ranges", "table4", "table5", "fig6_sweeps", "claims"):
         for ext in ("md", "csv"):
             assert os.path.getsize(tmp_path / "tables" / f"{t}.{ext}") > 0
     for f in ("fig1_lidar_radar_fog", "fig3_radar_history", "fig5_doppler_attention", "fig6_robustness"):
@@ -79,6 +104,11 @@ def test_reproduce_tiny_writes_every_table_and_figure(tmp_path, capsys):
             assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
     t5 = (tmp_path / "tables" / "table5.md").read_text()
     assert "| RC + A |  | x |  | n/a |" not in t5  # trained here, so a number
+    t4 = (tmp_path / "tables" / "table4.md").read_text()
+    row = next(line for line in t4.splitlines() if line.startswith("| AttFuse (LiDAR-radar) | LiDAR-radar |"))
+    assert "n/a" not in row.split("|")[3] and "[" in row  # a registered-fuser baseline, with its interval
+    claims = (tmp_path / "tables" / "claims.md").read_text()
+    assert "| LiDAR-only AP falls in fog |" in claims and "pose robustness" in claims
     out = capsys.readouterr().out
     assert "Table 3" in out
     # a rerun finds every step cached
