@@ -34,7 +34,7 @@ radar:
   frame_dt: 0.1
   dynamic_eps: &dynamic_eps 0.5
   history_compensation: true
-  ego_velocity: poses
+  ego_velocity: backward   # causal: backward difference of the poses (central: offline only)
 
 camera:
   depth_source: radar   # the point cloud whose projection guides (replaces) the predicted camera depth
