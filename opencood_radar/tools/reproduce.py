@@ -37,11 +37,14 @@ from opencood_radar.eval.sweeps import sweep_settings
 from opencood_radar.utils.atomic import atomic_path, atomic_write_text
 
 PAPER_VARIANTS = ("bm2cp_lc", "bm2cp_rc", "bm2cp_rca", "where2comm_l", "where2comm_lr", "where2comm_lra")
-# Table 5 ablation, derived from bm2cp_rca (dotted hypes key -> value). Temp = radar history frames with
-# Eq. (2) compensation; Vel = the velocity MLP of Eq. (5) in the radar PillarVFE.
+# Table 5 ablation rows. A preset folder that ships ``<variant>.yaml`` is used as is; otherwise the row is derived
+# from bm2cp_rca by these dotted-key overrides: Temp = radar history frames with Eq. (2) compensation and their
+# time lag as a PFN channel; Vel = the velocity channels and the velocity MLP of Eq. (5) in the radar PillarVFE.
+_NO_TEMP = {"radar.history_frames": 0, "model.args.pc_params.pillar_vfe.use_time_lag": False}
 ABLATIONS: Dict[str, Dict[str, Any]] = {
-    "bm2cp_rc_vel_a": {"radar.history_frames": 0},
-    "bm2cp_rc_a": {"radar.history_frames": 0, "model.args.pc_params.pillar_vfe.use_velocity_mlp": False},
+    "bm2cp_rc_vel_a": dict(_NO_TEMP),
+    "bm2cp_rc_a": dict(_NO_TEMP, **{"model.args.pc_params.pillar_vfe.use_velocity": False,
+                                    "model.args.pc_params.pillar_vfe.use_velocity_mlp": False}),
 }
 ABLATION_BASE = "bm2cp_rca"
 ALL_VARIANTS = PAPER_VARIANTS + tuple(ABLATIONS)
@@ -224,15 +227,17 @@ def default_variants(preset: str) -> List[str]:
 
 
 def variant_hypes(variant: str, hypes_dir: str) -> dict:
-    """Load ``<hypes_dir>/<variant>.yaml``, or derive an ablation variant from ``bm2cp_rca``."""
+    """Load ``<hypes_dir>/<variant>.yaml``, or (an ablation row the folder does not ship) derive it from
+    ``bm2cp_rca`` by :data:`ABLATIONS`."""
     from opencood_radar.config import load_hypes
 
-    base = ABLATION_BASE if variant in ABLATIONS else variant
+    shipped = os.path.isfile(os.path.join(hypes_dir, f"{variant}.yaml"))
+    base = ABLATION_BASE if variant in ABLATIONS and not shipped else variant
     path = os.path.join(hypes_dir, f"{base}.yaml")
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: hypes YAML of variant {variant!r} not found")
     hypes = load_hypes(path)
-    if variant in ABLATIONS:
+    if variant in ABLATIONS and not shipped:
         for k, v in ABLATIONS[variant].items():
             set_dotted(hypes, k, v, path)
         hypes["name"] = f"{hypes['name']}__{variant}"

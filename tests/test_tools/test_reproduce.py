@@ -40,15 +40,23 @@ def test_interrupted_step_resumes_same_config(tmp_path):
     assert seen == [(True, False)]  # other config: wiped
 
 
-def test_ablation_variants_derive_from_rca():
-    rca = R.variant_hypes("bm2cp_rca", TINY)
-    a = R.variant_hypes("bm2cp_rc_a", TINY)
-    va = R.variant_hypes("bm2cp_rc_vel_a", TINY)
-    assert R.module_flags(rca) == (True, True, True)
-    assert R.module_flags(va) == (True, True, False)
-    assert R.module_flags(a) == (False, True, False)
-    assert a["radar"]["history_frames"] == 0 and a["name"].endswith("__bm2cp_rc_a")
-    assert a["model"]["args"]["pc_params"]["pillar_vfe"]["use_velocity_mlp"] is False
+def test_ablation_variants_shipped_or_derived_from_rca(tmp_path):
+    import shutil
+
+    for hdir in (TINY, str(tmp_path)):
+        if hdir != TINY:  # a folder that ships only the full model: the rows are derived by key overrides
+            shutil.copy(os.path.join(TINY, "bm2cp_rca.yaml"), tmp_path / "bm2cp_rca.yaml")
+        rca = R.variant_hypes("bm2cp_rca", hdir)
+        a = R.variant_hypes("bm2cp_rc_a", hdir)
+        va = R.variant_hypes("bm2cp_rc_vel_a", hdir)
+        assert R.module_flags(rca) == (True, True, True)
+        assert R.module_flags(va) == (True, True, False)
+        assert R.module_flags(a) == (False, True, False)
+        assert a["radar"]["history_frames"] == 0 and a["name"].endswith("bm2cp_rc_a")
+        vfe = a["model"]["args"]["pc_params"]["pillar_vfe"]
+        assert vfe["use_velocity_mlp"] is False and vfe["use_velocity"] is False and vfe["use_time_lag"] is False
+        assert va["model"]["args"]["pc_params"]["pillar_vfe"]["use_velocity_mlp"] is True
+    assert a["name"].endswith("__bm2cp_rc_a")  # the derived one says so
     assert R.module_flags(R.variant_hypes("where2comm_l", TINY)) == (False, False, False)
 
 
