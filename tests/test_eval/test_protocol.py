@@ -137,3 +137,17 @@ def test_densities_from_adver_city_labels_and_split_map(tmp_path):
     rows = {r["scenario"]: r for r in P.scenario_rows(str(split), str(smap))}
     assert rows["scene_x"]["weather"] == "fog" and rows["scene_x"]["density_source"] == "split_map"
     assert rows["ui_fd_d"]["weather"] == "fog" and rows["ui_fd_d"]["weather_source"] == "label"
+
+
+def test_interval_cells_in_markdown_and_csv():
+    cell = {"value": 0.871, "lo": 0.80, "hi": 0.90, "n": 100, "n_scenarios": 12}
+    seeds = {"value": 0.5, "lo": 0.4, "hi": 0.62, "std": 0.031, "n_seeds": 3, "n": 100, "n_scenarios": 12}
+    few = {"value": 0.5, "lo": 0.5, "hi": 0.5, "n": 100, "n_scenarios": 2}
+    t = P.table1({"where2comm_l": {"ap_30": cell, "ap_50": seeds, "ap_70": few}}, ["where2comm_l"])
+    assert t.rows[0] == ["Where2comm (LiDAR)", "87.10 [80.00, 90.00]", "50.00 +- 3.10 [40.00, 62.00]",
+                         "50.00 [2 scenarios: no interval]"]
+    rows = list(csv.reader(io.StringIO(t.csv())))
+    assert rows[1][1] == "87.10 [80.00, 90.00]"
+    assert P.fmt_cell({"value": float("nan")}) == "n/a" and P.fmt_cell(None) == "n/a"
+    r = P.table_ranges({"where2comm_l": {"fog": {"0-10": cell}}}, ["where2comm_l"], ["fog"], ["0-10", "10-20"])
+    assert r.rows == [["Where2comm (LiDAR)", "Fog", "87.10 [80.00, 90.00]", "n/a"]]
