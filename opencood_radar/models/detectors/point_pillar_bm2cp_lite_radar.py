@@ -90,7 +90,8 @@ class PointPillarBm2cpLiteRadar(nn.Module):
         M = None
         if self.doppler is not None:
             r = batch["processed_radar"]
-            M = self.doppler(r["voxel_features"], r["voxel_num_points"], r["voxel_coords"], n_cav)
+            M = self.doppler(r["voxel_features"], r["voxel_num_points"], r["voxel_coords"], n_cav,
+                             r.get("voxel_dynamic"))
         out = self.pipeline(S, M, record_len, batch["pairwise_t_matrix"])
         out["depth_prob"] = cam["depth_prob"]
         if M is not None:

@@ -147,7 +147,8 @@ class PointPillarBm2cpRadar(nn.Module):
         M = None
         if self.doppler is not None:
             r = batch["processed_radar"]
-            M = self.doppler(r["voxel_features"], r["voxel_num_points"], r["voxel_coords"], n_cav)
+            M = self.doppler(r["voxel_features"], r["voxel_num_points"], r["voxel_coords"], n_cav,
+                             r.get("voxel_dynamic"))
         out = self.pipeline(mm["fused"], mm["thres_map"], M, record_len, batch["pairwise_t_matrix"])
         out["thres_map"] = mm["thres_map"]
         out["modality_mask"] = mm["modality_mask"]
