@@ -116,26 +116,30 @@ PRESETS: Dict[str, Preset] = {
                    {"train": SimSpec(1, 1, 3, 2), "validate": SimSpec(1, 0, 2, 2), "test": SimSpec(1, 1, 2, 2)},
                    SimSpec(1, 1, 2, 2), 1, (0.0, 0.6), (0.0, 300.0),
                    note="tiny preset: 1 epoch on 6 frames; a plumbing check, not a result", range_edges=TINY_RANGES),
-    # what runs on a 2-core CPU in about 15-30 min
-    # every variant of the paper at the tiny geometry: 24 epochs on 48 frames (the demo's learning recipe,
-    # scaled to fit ~30 CPU-min for all eight variants); fog at 30 m visibility for the same reason as the demo
+    # what runs on a 2-core CPU in about 25-40 min (every variant, Table 4 baselines included). Recipe: compute
+    # spent on more simulated scenarios, not more epochs (scripts/recipe_compare.py, docs/reproduce.md): 24
+    # scenarios x 6 frames = 144 frames x 8 epochs (the 1,152 sample passes of the former 48 frames x 24 epochs);
+    # 12 test scenarios so that the intervals rest on more than a handful of clusters; fog at 30 m as the demo
     "small": Preset("hypes_yaml/tiny",
-                    {"train": SimSpec(3, 3, 8, 2), "validate": SimSpec(1, 1, 2, 2), "test": SimSpec(2, 2, 5, 2)},
-                    SimSpec(2, 2, 5, 2), 24, (0.0, 0.3, 0.6), (0.0, 300.0, 600.0),
-                    note="small preset: tiny CPU models, 24 epochs on 48 synthetic frames", fog_visibility=30.0,
-                    range_edges=TINY_RANGES),
-    # the demo's two models (where2comm_l / where2comm_lra), more data per model. Epochs and frames were chosen
-    # on a separately simulated validate set (never the test sets): on 48 frames the validate AP@0.5 of the
-    # LiDAR-only model stopped rising after ~30 epochs while the models still overfit, so the demo trains on
-    # 80 frames for 36 epochs (about 1,440 iterations; ~6 CPU-min of training for both models, one thread).
+                    {"train": SimSpec(12, 12, 6, 2), "validate": SimSpec(2, 2, 2, 2), "test": SimSpec(6, 6, 3, 2)},
+                    SimSpec(6, 6, 3, 2), 8, (0.0, 0.3, 0.6), (0.0, 300.0, 600.0),
+                    note="small preset: tiny CPU models, 8 epochs on 144 synthetic frames (24 scenarios)",
+                    fog_visibility=30.0, range_edges=TINY_RANGES),
+    # the demo's two models (where2comm_l / where2comm_lra). Recipe chosen by an equal-CPU comparison on a held-out
+    # simulated set (never the test sets; scripts/recipe_compare.py, numbers in docs/reproduce.md): at equal sample
+    # passes, 40 scenarios x 8 frames for 3 epochs beat 10 scenarios x 8 frames for 12 epochs by +15 AP@0.5 points
+    # (clear) and +14 (fog), the small-data run overfitting (its validation loss was best at epoch 6 of 12). So the
+    # demo trains on 40 scenarios x 8 frames = 320 frames for 8 epochs (2,560 sample passes per model, a little
+    # fewer than the former 80 frames x 36 epochs, paying for the longer simulation), with the checkpoint chosen by
+    # validation loss on 12 validate frames; 12 test scenarios x 3 frames.
     # fog_visibility: the fog set's MOR (m); at the tiny x +-32 m range the default fog (~160 m) keeps ~98 %
     # of the LiDAR returns, a 30 m fog (chosen from the LISA retention curve, docs/reproduce.md) drops nearly
     # all returns beyond ~20 m.
     "demo": Preset("hypes_yaml/tiny",
-                   {"train": SimSpec(5, 5, 8, 2), "validate": SimSpec(1, 1, 2, 2), "test": SimSpec(2, 2, 5, 2)},
-                   SimSpec(2, 2, 5, 2), 36, (0.0, 0.6), (0.0, 600.0),
-                   note="demo preset: tiny CPU models, 36 epochs on 80 synthetic frames", fog_visibility=30.0,
-                   range_edges=TINY_RANGES),
+                   {"train": SimSpec(20, 20, 8, 2), "validate": SimSpec(3, 3, 2, 2), "test": SimSpec(6, 6, 3, 2)},
+                   SimSpec(6, 6, 3, 2), 8, (0.0, 0.6), (0.0, 600.0),
+                   note="demo preset: tiny CPU models, 8 epochs on 320 synthetic frames (40 scenarios)",
+                   fog_visibility=30.0, range_edges=TINY_RANGES),
     # the paper's settings (real OPV2V-R / Adver-City-R, a GPU); not run on a CPU
     "paper": Preset("hypes_yaml/opv2v_r", None, None, None, (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6),
                     (0.0, 100.0, 200.0, 300.0, 400.0, 500.0, 600.0), note="paper preset"),
@@ -236,7 +240,7 @@ def variant_hypes(variant: str, hypes_dir: str) -> dict:
     path = os.path.join(hypes_dir, f"{base}.yaml")
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: hypes YAML of variant {variant!r} not found")
-    hypes = load_hypes(path)
+    hypes = copy.deepcopy(load_hypes(path))  # never edit what a loader may share with a later call
     if variant in ABLATIONS and not shipped:
         for k, v in ABLATIONS[variant].items():
             set_dotted(hypes, k, v, path)
