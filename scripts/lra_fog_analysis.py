@@ -583,6 +583,30 @@ def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot
             rows.append(row)
         T.table("vs_lr", "Paired AP@0.5 difference (points) variant - LR, same scenarios, seeds pooled",
                 ["variant", "clear", "fog 30 m", "fog default"], rows)
+    # ---- relative drop, and how it compares with LR's (the "collapses more than LR")
+    from opencood_radar.eval.bootstrap import bootstrap_statistic
+
+    def ratio(x, a, b):
+        return x[b] / x[a] - 1.0 if x[a] > 0 else float("nan")
+
+    rows = []
+    for v in variants:
+        row = [VARIANTS[v][2]]
+        for c in ("fog30", "fogdef"):
+            arms = {"c": T.arm(v, "clear"), "f": T.arm(v, c)}
+            row.append(_cell(bootstrap_statistic(arms, lambda x: ratio(x, "c", "f"), 0.5, n=n_boot, seed=0)
+                             if all(arms.values()) else None))
+            if v != "lr" and "lr" in variants:
+                arms.update(lc=T.arm("lr", "clear"), lf=T.arm("lr", c))
+                ok = all(arms.values())
+                row.append(_cell(bootstrap_statistic(
+                    arms, lambda x: ratio(x, "c", "f") - ratio(x, "lc", "lf"), 0.5, n=n_boot, seed=0) if ok else None))
+            else:
+                row.append("-")
+        rows.append(row)
+    T.table("relative_drop", "Relative AP@0.5 change in fog (fog / clear - 1, %) and its difference from LR's "
+            "(points of %; < 0: loses a larger share than LR); scenarios paired, seeds resampled",
+            ["variant", "fog 30 m", "minus LR's", "fog default", "minus LR's"], rows)
     # ---- ranges
     bands = [band_label(b) for b in range_bands(list(RANGE_EDGES))]
     rows = []
