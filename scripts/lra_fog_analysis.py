@@ -510,6 +510,22 @@ class Tables:
             return None
         return bootstrap_effect(a, b, "diff", 0.5, n=self.n, seed=0)
 
+    def within(self, va, ca, ma, vb, cb, mb):
+        """Effect (b - a) of a test-time change on the *same* trained models: per seed AP_b - AP_a, averaged over
+        the seeds both have; scenarios resampled (one draw for all arms), seeds held fixed (each seed is paired
+        with itself). The interval is the test-set uncertainty of the effect on these trained models."""
+        from opencood_radar.eval.bootstrap import bootstrap_statistic
+
+        common = [s for s in self.seeds_of(va, ca, ma) if s in self.seeds_of(vb, cb, mb)]
+        if not common:
+            return None
+        arms = {}
+        for s in common:
+            arms[f"a{s}"] = self.arm(va, ca, ma, seeds=[s])[0]
+            arms[f"b{s}"] = self.arm(vb, cb, mb, seeds=[s])[0]
+        return bootstrap_statistic(arms, lambda x: float(np.mean([x[f"b{s}"] - x[f"a{s}"] for s in common])),
+                                   0.5, n=self.n, seed=0)
+
     def paired(self, va, ca, ma, vb, cb, mb, band=None):
         """Paired effect (b - a) over the seeds both arms have (seed k of a paired with seed k of b)."""
         common = [s for s in self.seeds_of(va, ca, ma) if s in self.seeds_of(vb, cb, mb)]
@@ -545,14 +561,15 @@ def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot
     for v in variants:
         arms = {c: T.arm(v, c) for c in CONDITIONS}
         cells = {c: T.ap(arms[c]) for c in CONDITIONS}
-        d30, ddef = T.paired(v, "clear", "full", v, "fog30", "full"), T.paired(v, "clear", "full", v, "fogdef", "full")
+        d30, ddef = T.within(v, "clear", "full", v, "fog30", "full"), T.within(v, "clear", "full", v, "fogdef", "full")
         nseed = len(arms["clear"] or [])
         per = cells["clear"].get("per_seed") if cells["clear"] else None
         rows.append([VARIANTS[v][2], str(nseed), _cell(cells["clear"]), _cell(cells["fog30"]), _cell(d30),
                      _cell(cells["fogdef"]), _cell(ddef)])
         js[v] = {"cells": cells, "drop_fog30": d30, "drop_fogdef": ddef, "per_seed_clear": per}
     T.js["ladder"] = js
-    T.table("ladder", "AP@0.5 (%) clear vs fog, 95 % scenario-bootstrap interval (seeds pooled), paired fog - clear",
+    T.table("ladder", "AP@0.5 (%) clear vs fog, 95 % scenario-bootstrap interval (seeds pooled and resampled); fog - clear: "
+            "the drop of the same trained models (per seed, averaged; scenarios paired, seeds held fixed)",
             ["variant", "seeds", "clear", "fog 30 m", "fog30 - clear", "fog default", "fogdef - clear"], rows)
     # ---- per seed
     rows = []
@@ -581,7 +598,8 @@ def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot
             for c in CONDITIONS:
                 row.append(_cell(T.paired("lr", c, "full", v, c, "full")))
             rows.append(row)
-        T.table("vs_lr", "Paired AP@0.5 difference (points) variant - LR, same scenarios, seeds pooled",
+        T.table("vs_lr", "AP@0.5 difference (points) variant - LR: scenarios paired, seeds of each model resampled "
+            "(between-model comparison: the interval covers training-seed variation)",
                 ["variant", "clear", "fog 30 m", "fog default"], rows)
     # ---- relative drop, and how it compares with LR's (the issue's "collapses more than LR")
     from opencood_radar.eval.bootstrap import bootstrap_statistic
@@ -632,7 +650,7 @@ def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot
             continue
         for c in CONDITIONS:
             rows.append([VARIANTS[v][2], COND_LABEL[c], _cell(T.ap(T.arm(v, c))), _cell(T.ap(T.arm(v, c, "gates_off"))),
-                         _cell(T.paired(v, c, "full", v, c, "gates_off"))])
+                         _cell(T.within(v, c, "full", v, c, "gates_off"))])
     T.table("gates_off", "What A contributes: AP@0.5 (%) as trained vs every learned gain set to 0 at test time "
             "(the three gates then are exactly the identity)", ["variant", "set", "as trained", "gains = 0", "effect"], rows)
     # ---- norm
@@ -644,7 +662,7 @@ def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot
             row = [VARIANTS[v][2], COND_LABEL[c], _cell(T.ap(T.arm(v, c)))]
             for m in ("adabn_att", "adabn_all"):
                 a = T.arm(v, c, m)
-                row += [_cell(T.ap(a)), _cell(T.paired(v, c, "full", v, c, m))]
+                row += [_cell(T.ap(a)), _cell(T.within(v, c, "full", v, c, m))]
             rows.append(row)
     for v in ("lra_gn", "lra_nonorm", "lra_g1"):
         if v in variants:

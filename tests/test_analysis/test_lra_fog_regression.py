@@ -29,3 +29,30 @@ def test_reproduce_weather_note_names_the_real_default_fog(tmp_path):
     stated = [float(x) for x in re.findall(r"~\s*(\d+(?:\.\d+)?)\s*m", note)]
     assert stated, note
     assert all(abs(v - _default_fog_mor()) < 5.0 for v in stated), (note, _default_fog_mor())
+
+
+def _scen(rng, n_scen: int, quality: float) -> dict:
+    """Scenario stats of one hand-made 'model': per scenario 10 GT, 12 detections, each a TP with
+    probability ``quality`` (scores descending)."""
+    out = {}
+    for k in range(n_scen):
+        tp = (rng.random(12) < quality).astype(int).tolist()
+        rec = {"tp": tp, "fp": [1 - t for t in tp], "gt": 10, "score": sorted(rng.random(12).tolist(), reverse=True)}
+        out[f"scene_{k:02d}"] = {0.3: dict(rec), 0.5: dict(rec), 0.7: dict(rec)}
+    return out
+
+
+@pytest.mark.xfail(strict=True, reason="bootstrap_statistic draws each arm's seeds independently, so an effect "
+                                       "between two evaluations of the same trained models (fog - clear, a "
+                                       "test-time intervention) carries the between-seed spread of the AP level")
+def test_effect_of_identical_arms_is_exactly_zero_with_several_seeds():
+    import numpy as np
+
+    from opencood_radar.eval.bootstrap import bootstrap_effect
+
+    rng = np.random.default_rng(0)
+    seeds = [_scen(rng, 6, 0.3), _scen(rng, 6, 0.8)]  # two training seeds of very different quality
+    eff = bootstrap_effect(seeds, list(seeds), "diff", 0.5, n=200, seed=0)
+    assert eff["value"] == 0.0
+    # the same models on the same scenarios: every replicate's difference is 0
+    assert eff["lo"] == 0.0 and eff["hi"] == 0.0, eff

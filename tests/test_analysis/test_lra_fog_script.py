@@ -27,8 +27,8 @@ def test_quick_run_writes_every_table(tmp_path):
     out = str(tmp_path / "lra")
     assert mod.main(["--out", out, "--quick", "--variants", "lr", "lra", "--bootstrap", "20"]) == 0
     t = os.path.join(out, "tables")
-    for name in ("ladder", "per_seed", "vs_lr", "ranges", "modality", "gates_off", "norm", "attention", "gains", "relative_drop",
-                 "retention"):
+    for name in ("ladder", "per_seed", "vs_lr", "relative_drop", "ranges", "modality", "gates_off", "norm",
+                 "attention", "gains", "retention"):
         assert os.path.isfile(os.path.join(t, f"{name}.csv")), name
     assert os.path.getsize(os.path.join(out, "figures", "attention_clear_vs_fog.png")) > 1000
     ladder = _rows(os.path.join(t, "ladder.csv"))
