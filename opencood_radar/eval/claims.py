@@ -16,6 +16,7 @@ here, fixed before any run):
 - ``lidar_fog``: LiDAR-only AP falls in fog: relative change fog vs clear of Where2comm (LiDAR) < 0;
 - ``rc_fog`` / ``rca_fog``: radar-camera holds in fog: relative change of BM2CP-RC / -RCA > -10 %;
 - ``lra_vs_lr@<w>`` / ``rca_vs_rc@<w>``: LRA >= LR and RCA >= RC in every weather w: AP difference > 0;
+- ``lra_vs_l@<w>``: the LiDAR-radar model LRA >= LiDAR-only Where2comm in every weather (Table 3): difference > 0;
 - ``ladder_<k>``: the Table 5 ladder is monotone: each row minus the row above > 0 (pooled sets);
 - ``pose_<v>`` / ``latency_<v>``: robustness degrades gracefully: AP at the largest pose error (latency)
   keeps more than half of the AP at zero (relative change > -50 %);
@@ -102,6 +103,8 @@ CLAIMS = (LIDAR_FOG, RC_FOG, FUSION_GE, LADDER, ROBUST, LATENCY)
 
 # (attention variant, plain variant) pairs of the per-weather claims
 FUSION_PAIRS = (("where2comm_lra", "where2comm_lr"), ("bm2cp_rca", "bm2cp_rc"))
+# (radar variant, LiDAR-only variant): the paper's LiDAR-radar model above LiDAR-only in every weather (Table 3)
+RADAR_PAIRS = (("where2comm_lra", "where2comm_l"),)
 LADDER_ORDER = ("bm2cp_lc", "bm2cp_rc", "bm2cp_rc_a", "bm2cp_rc_vel_a", "bm2cp_rca")
 RC_VARIANTS = ("bm2cp_rc", "bm2cp_rca")
 LIDAR_VARIANTS = ("where2comm_l",)
@@ -143,6 +146,11 @@ def compute_claims(stats: StatsFn, weathers: Sequence[str], label: Callable[[str
             spec = ClaimSpec(f"{att}_vs_{plain}@{w}", f"{label(att)} >= {label(plain)}", ">", 0.0, "pts")
             out.append(result_from_interval(spec, f"{w}: {label(att)} - {label(plain)}, AP@0.5 C",
                                             effect(stats(plain, w), stats(att, w), "diff")))
+    for rad, lid in RADAR_PAIRS:
+        for w in weathers:
+            spec = ClaimSpec(f"{rad}_vs_{lid}@{w}", f"{label(rad)} >= {label(lid)}", ">", 0.0, "pts")
+            out.append(result_from_interval(spec, f"{w}: {label(rad)} - {label(lid)}, AP@0.5 C",
+                                            effect(stats(lid, w), stats(rad, w), "diff")))
     # --- Table 5 ladder, pooled
     for lo_v, hi_v in zip(LADDER_ORDER, LADDER_ORDER[1:]):
         out.append(result_from_interval(ClaimSpec(f"ladder_{hi_v}", LADDER.text, ">", 0.0, "pts"),

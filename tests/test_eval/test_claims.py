@@ -90,3 +90,12 @@ def test_sweep_and_latency_claims():
     assert res["doppler_cost_bm2cp_rca"].verdict == "fails"  # ~100 %
     cells = res["doppler_cost_bm2cp_rca"].cells()
     assert cells[-1] == "fails" and cells[2].endswith(" %") and cells[4] == "< +25 %"
+
+
+def test_radar_over_lidar_claim_per_weather():
+    good, bad = scen_set(12, seed=1, quality=0.9), scen_set(12, seed=1, quality=0.25)
+    table = {("where2comm_lra", "fog"): good, ("where2comm_l", "fog"): bad,
+             ("where2comm_lra", "clear"): bad, ("where2comm_l", "clear"): good}
+    res = {r.key: r.verdict for r in C.compute_claims(_stats(table), ["clear", "fog"], n=200)}
+    assert res["where2comm_lra_vs_where2comm_l@fog"] == "holds"
+    assert res["where2comm_lra_vs_where2comm_l@clear"] == "fails"
