@@ -65,13 +65,15 @@ VARIANTS: Dict[str, Tuple[str, Dict[str, Any], str]] = {
     # the three gains start at 1 instead of 0 (ReZero start): is a gate that stays at g ~ 0 the reason A does nothing?
     "lra_g1": ("where2comm_lra", {f"{_A}.pre_fusion_gate.init_gamma": 1.0, f"{_A}.channel_gate.init_gamma": 1.0,
                                   f"{_A}.spatial_attention.init_gamma": 1.0}, "LRA, gains start at 1"),
+    "lr_a_g1": ("where2comm_lr_a", {f"{_A}.pre_fusion_gate.init_gamma": 1.0, f"{_A}.channel_gate.init_gamma": 1.0,
+                                    f"{_A}.spatial_attention.init_gamma": 1.0}, "LR+A, gains start at 1"),
 }
-DEFAULT_VARIANTS = ("lr", "lr_a", "lr_vel_a", "lra", "lr_pre", "lr_ch", "lr_sp", "lra_gn", "lra_g1")
+DEFAULT_VARIANTS = ("lr", "lr_a", "lr_vel_a", "lra", "lr_sp", "lra_gn", "lra_g1", "lr_a_g1")
 CONDITIONS = ("clear", "fog30", "fogdef")
 COND_LABEL = {"clear": "clear", "fog30": "fog 30 m", "fogdef": "fog (converter default)"}
 RANGE_EDGES = (0.0, 15.0, 25.0, 40.0)
 MODALITY_VARIANTS = ("lr", "lra")
-GATES_OFF_VARIANTS = ("lr_a", "lra", "lra_g1")
+GATES_OFF_VARIANTS = ("lr_a", "lra", "lra_g1", "lr_a_g1")
 
 # data sizes: {split: (sparse scenarios, dense scenarios, frames, cavs)}
 FULL_DATA = {"train": (6, 6, 5, 2), "validate": (2, 2, 3, 2), "test": (4, 4, 4, 2)}
@@ -664,7 +666,7 @@ def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot
                 a = T.arm(v, c, m)
                 row += [_cell(T.ap(a)), _cell(T.within(v, c, "full", v, c, m))]
             rows.append(row)
-    for v in ("lra_gn", "lra_nonorm", "lra_g1"):
+    for v in ("lra_gn", "lra_nonorm", "lra_g1", "lr_a_g1"):
         if v in variants:
             for c in CONDITIONS:
                 rows.append([VARIANTS[v][2], COND_LABEL[c], _cell(T.ap(T.arm(v, c)))] + ["-"] * 4)
@@ -745,6 +747,37 @@ def attention_figure(out: str, probe: dict, path: str, label: str = "LRA") -> No
     fig.tight_layout()
     os.makedirs(os.path.dirname(path), exist_ok=True)
     fig.savefig(path, dpi=70)
+    plt.close(fig)
+
+
+def ladder_figure(ladder: Dict[str, Any], path: str) -> None:
+    """AP@0.5 of every variant in clear / fog 30 m / default fog with the 95 % intervals (bars)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    vs = [v for v in ladder if ladder[v]["cells"]["clear"]]
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * len(vs) + 1.5), 2.6))
+    w = 0.27
+    for k, (c, col) in enumerate(zip(CONDITIONS, ("tab:blue", "tab:gray", "tab:orange"))):
+        xs, ys, lo, hi = [], [], [], []
+        for i, v in enumerate(vs):
+            cell = ladder[v]["cells"][c]
+            if not cell:
+                continue
+            xs.append(i + (k - 1) * w)
+            ys.append(100 * cell["value"])
+            lo.append(100 * (cell["value"] - cell["lo"]) if np.isfinite(cell["lo"]) else 0.0)
+            hi.append(100 * (cell["hi"] - cell["value"]) if np.isfinite(cell["hi"]) else 0.0)
+        ax.bar(xs, ys, w, yerr=[lo, hi], color=col, label=COND_LABEL[c], capsize=2, error_kw={"lw": 0.8})
+    ax.set_xticks(range(len(vs)))
+    ax.set_xticklabels([VARIANTS[v][2].replace(", ", "\n").replace(" (", "\n(") for v in vs], fontsize=6)
+    ax.set_ylabel("AP@0.5 (%)", fontsize=7)
+    ax.tick_params(labelsize=6)
+    ax.legend(fontsize=6, ncol=3)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    fig.savefig(path, dpi=80)
     plt.close(fig)
 
 
@@ -833,6 +866,7 @@ def main(argv=None) -> int:
             ["set"] + [f"{b} m" for b in bands], [[COND_LABEL[c]] + [f"{100 * ret[c][b]:.0f} %" for b in bands]
                                                   for c in ret])
     T.write()
+    ladder_figure(T.js["ladder"], os.path.join(a.out, "figures", "ladder_clear_vs_fog.png"))
     log(f"tables: {os.path.join(a.out, 'tables', 'tables.md')}")
     return 0
 

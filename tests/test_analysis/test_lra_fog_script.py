@@ -30,7 +30,8 @@ def test_quick_run_writes_every_table(tmp_path):
     for name in ("ladder", "per_seed", "vs_lr", "relative_drop", "ranges", "modality", "gates_off", "norm",
                  "attention", "gains", "retention"):
         assert os.path.isfile(os.path.join(t, f"{name}.csv")), name
-    assert os.path.getsize(os.path.join(out, "figures", "attention_clear_vs_fog.png")) > 1000
+    for fig in ("attention_clear_vs_fog.png", "ladder_clear_vs_fog.png"):
+        assert os.path.getsize(os.path.join(out, "figures", fig)) > 1000, fig
     ladder = _rows(os.path.join(t, "ladder.csv"))
     assert [r[0] for r in ladder[1:]] == ["LR", "LRA"]
     assert ladder[0][2:4] == ["clear", "fog 30 m"]
