@@ -57,11 +57,11 @@ WEATHER_MIX = [{"NAME": "lisa_weather", "CAMERA": False, "CONDITIONS": [
 FOGS = {"fog30": 30.0, "fogdef": None}
 SETS_LABEL = {"clear": "clear", "fog30": "fog 30 m", "fogdef": "fog (converter default)"}
 
-FULL = dict(data={"train": (3, 3, 6, 2), "validate": (1, 1, 3, 2), "test": (3, 3, 4, 3)}, epochs=16, eval_freq=4,
+FULL = dict(data={"train": (3, 3, 8, 2), "validate": (1, 1, 3, 2), "test": (6, 6, 4, 3)}, epochs=24, eval_freq=4,
             shares=(0.0, 0.5, 1.0), thresholds=(0.0, 0.01, 0.03, 0.1, 0.2, 0.3, 0.5),
-            noise=(0.0, 0.25, 0.5, 1.0, 2.0, 4.0), dropout=(0.0, 0.25, 0.5, 0.75, 0.9), bootstrap=1000)
+            noise=(0.0, 0.25, 0.5, 1.0, 2.0, 4.0), dropout=(0.0, 0.25, 0.5, 0.75, 0.9), bootstrap=1000, seeds=2)
 QUICK = dict(data={"train": (1, 0, 2, 2), "validate": (1, 0, 1, 2), "test": (1, 1, 1, 3)}, epochs=1, eval_freq=1,
-             shares=(0.0, 0.5, 1.0), thresholds=(0.01, 0.3), noise=(0.0, 1.0), dropout=(0.5,), bootstrap=50)
+             shares=(0.0, 0.5, 1.0), thresholds=(0.01, 0.3), noise=(0.0, 1.0), dropout=(0.5,), bootstrap=50, seeds=1)
 FIGURES = ("beyond_peers_fleet.png", "beyond_peers_volume.png", "beyond_peers_weather.png",
            "beyond_peers_artefacts.png")
 
@@ -131,15 +131,15 @@ def model_hypes(key: str, data_root: str, epochs: int, eval_freq: int) -> dict:
     return h
 
 
-def run_dir(out: str, key: str) -> str:
-    return os.path.join(out, "runs", key)
+def run_dir(out: str, key: str, seed: int = 0) -> str:
+    return os.path.join(out, "runs", f"{key}_s{seed}")
 
 
 def train_model(out: str, key: str, data_root: str, epochs: int, eval_freq: int, seed: int = 0) -> dict:
     from opencood_radar import train_utils
     from opencood_radar.training.selection import selected_epoch
 
-    rd = run_dir(out, key)
+    rd = run_dir(out, key, seed)
     marker = os.path.join(rd, "done.json")
     if os.path.isfile(marker):
         with open(marker) as fh:
@@ -215,30 +215,35 @@ def infer(model, hypes: dict, split_dir: str, test_augment: Optional[List[dict]]
 class Evaluator:
     """Cached evaluations: ``get(name, model key, set, **options)`` -> the :func:`infer` record."""
 
-    def __init__(self, out: str, sets: Dict[str, str], max_frames: Optional[int] = None):
-        self.out, self.sets, self.max_frames = out, sets, max_frames
-        self._models: Dict[str, Any] = {}
+    def __init__(self, out: str, sets: Dict[str, str], seeds: Sequence[int], max_frames: Optional[int] = None):
+        self.out, self.sets, self.seeds, self.max_frames = out, sets, list(seeds), max_frames
+        self._models: Dict[tuple, Any] = {}
 
-    def model(self, key: str):
-        if key not in self._models:
+    def model(self, key: str, seed: int):
+        if (key, seed) not in self._models:
             from opencood_radar.tools.inference import load_trained
 
-            hypes, model, ep = load_trained(run_dir(self.out, key), "cpu")
-            self._models[key] = (hypes, model, ep)
-        return self._models[key]
+            self._models = {}  # one model in memory at a time
+            self._models[(key, seed)] = load_trained(run_dir(self.out, key, seed), "cpu")
+        return self._models[(key, seed)]
 
     def get(self, key: str, set_name: str = "clear", fleet: Optional[dict] = None,
-            test_augment: Optional[List[dict]] = None, threshold: Optional[float] = None) -> dict:
+            test_augment: Optional[List[dict]] = None, threshold: Optional[float] = None) -> List[dict]:
+        """One evaluation per training seed (a list of :meth:`get_one` records)."""
+        return [self.get_one(key, seed, set_name, fleet, test_augment, threshold) for seed in self.seeds]
+
+    def get_one(self, key: str, seed: int, set_name: str = "clear", fleet: Optional[dict] = None,
+                test_augment: Optional[List[dict]] = None, threshold: Optional[float] = None) -> dict:
         """One evaluation, cached under a name made of its settings (the same settings are evaluated once:
         the model's own threshold counts as no threshold, a fleet in which every vehicle has radar as none)."""
         import zlib
 
-        hypes, model, ep = self.model(key)
+        hypes, model, ep = self.model(key, seed)
         if threshold is not None and abs(float(threshold) - float(model.comm_threshold)) < 1e-12:
             threshold = None
         if fleet == {"random": {"radar": 1.0}, "seed": 0}:
             fleet = None  # every vehicle radar-equipped (the simulated set has no RSU): the plain dataset
-        name = f"{key}__{set_name}"
+        name = f"{key}_s{seed}__{set_name}"
         if threshold is not None:
             name += f"__t{threshold:g}"
         for tag, opt in (("fleet", fleet), ("aug", test_augment)):
@@ -254,25 +259,38 @@ class Evaluator:
             h["fleet"] = fleet
         t0 = time.time()
         rec = infer(model, h, self.sets[set_name], test_augment, threshold, self.max_frames)
-        rec.update(model=key, set=set_name, epoch=ep, fleet=fleet, test_augment=test_augment, threshold=threshold,
+        rec.update(model=key, seed=seed, set=set_name, epoch=ep, fleet=fleet, test_augment=test_augment, threshold=threshold,
                    seconds=round(time.time() - t0, 1))
         _dump_pickle(path, rec)
         return rec
 
 
-def ap_ci(rec: dict, n: int, iou: float = 0.5) -> dict:
+def _arm(recs: List[dict]):
+    stats = [r["scenario_stats"] for r in recs]
+    return stats[0] if len(stats) == 1 else stats
+
+
+def ap_ci(recs: List[dict], n: int, iou: float = 0.5) -> dict:
+    """AP (mean over the training seeds) with its 95 % bootstrap interval (scenarios and seeds resampled)."""
     from opencood_radar.eval.bootstrap import bootstrap_ap
 
-    b = bootstrap_ap(rec["scenario_stats"], iou, n=n, seed=0)
-    return {"ap": b["value"], "lo": b["lo"], "hi": b["hi"]}
+    b = bootstrap_ap(_arm(recs), iou, n=n, seed=0)
+    out = {"ap": b["value"], "lo": b["lo"], "hi": b["hi"]}
+    if "per_seed" in b:
+        out["per_seed"] = b["per_seed"]
+    return out
 
 
-def effect_ci(a: dict, b: dict, n: int, iou: float = 0.5) -> dict:
-    """AP(a) - AP(b), paired over the same scenarios, with its bootstrap interval."""
+def effect_ci(a: List[dict], b: List[dict], n: int, iou: float = 0.5) -> dict:
+    """AP(a) - AP(b), paired over the same scenarios (and seeds), with its bootstrap interval."""
     from opencood_radar.eval.bootstrap import bootstrap_effect
 
-    e = bootstrap_effect(a["scenario_stats"], b["scenario_stats"], "diff", iou, n=n, seed=0)
+    e = bootstrap_effect(_arm(b), _arm(a), "diff", iou, n=n, seed=0)  # bootstrap_effect(x, y) is y - x
     return {"diff": e["value"], "lo": e["lo"], "hi": e["hi"]}
+
+
+def _mean(recs: List[dict], key: str) -> float:
+    return float(np.mean([r[key] for r in recs]))
 
 
 def fmt(c: dict, key: str = "ap") -> str:
@@ -289,7 +307,7 @@ def sweep_fleet(E: Evaluator, shares: Sequence[float], n: int) -> dict:
     rows = []
     for p in shares:
         rec = E.get("lra", "clear", fleet={"random": {"radar": float(p)}, "seed": 0})
-        rows.append(dict(share=float(p), **ap_ci(rec, n), frames=rec["frames"]))
+        rows.append(dict(share=float(p), **ap_ci(rec, n), frames=rec[0]["frames"]))
     ref = E.get("l", "clear")
     return {"rows": rows, "reference_l": ap_ci(ref, n)}
 
@@ -300,8 +318,9 @@ def sweep_volume(E: Evaluator, thresholds: Sequence[float], n: int) -> dict:
         rows = []
         for t in thresholds:
             rec = E.get(key, "clear", threshold=float(t))
-            rows.append(dict(threshold=float(t), mbit_per_s=rec["mbit_per_s"], bytes_per_frame=rec["bytes_per_frame"],
-                             comm_rate=rec["comm_rate"], **ap_ci(rec, n)))
+            rows.append(dict(threshold=float(t), mbit_per_s=_mean(rec, "mbit_per_s"),
+                             bytes_per_frame=_mean(rec, "bytes_per_frame"), comm_rate=_mean(rec, "comm_rate"),
+                             **ap_ci(rec, n)))
         out[key] = rows
     return out
 
@@ -384,12 +403,16 @@ def figure_fleet(res: dict, path: str) -> None:
 def figure_volume(res: dict, path: str) -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(4.8, 3.3))
+    sent = [r["mbit_per_s"] for key in ("l", "lr", "lra") for r in res[key] if r["mbit_per_s"] > 0]
+    floor = 10 ** np.floor(np.log10(min(sent) / 3.0)) if sent else 1e-3  # where "nothing sent" is drawn
     for key, m in (("l", "o"), ("lr", "s"), ("lra", "^")):
         rows = sorted(res[key], key=lambda r: r["mbit_per_s"])
-        x = np.array([max(r["mbit_per_s"], 1e-4) for r in rows])
+        x = np.array([r["mbit_per_s"] if r["mbit_per_s"] > 0 else floor for r in rows])
         v, e = _err(rows)
-        ax.errorbar(x, v, yerr=e, marker=m, capsize=3, label=MODELS[key][2])
+        ax.errorbar(x, v, yerr=e, marker=m, capsize=3, label=MODELS[key][2], alpha=0.85)
     ax.axvline(27.0, color="grey", ls=":", label="27 Mbit/s link")
+    ax.axvline(floor, color="lightgrey", lw=6, alpha=0.5, zorder=0)
+    ax.text(floor, ax.get_ylim()[0], " no message", fontsize=7, rotation=90, va="bottom")
     ax.set_xscale("log")
     ax.set_xlabel("communication volume (Mbit/s at 10 Hz)")
     ax.set_ylabel("AP@0.5 (%)")
@@ -488,11 +511,12 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="plumbing run: tiny data, 1 epoch, few sweep points")
     ap.add_argument("--sweeps", nargs="+", default=["fleet", "volume", "weather", "artefacts"],
                     choices=["fleet", "volume", "weather", "artefacts"])
-    ap.add_argument("--epochs", type=int, default=None, help="epochs per model (default 16; --quick 1)")
+    ap.add_argument("--epochs", type=int, default=None, help="epochs per model (default 24; --quick 1)")
     ap.add_argument("--bootstrap", type=int, default=None, help="bootstrap replicates (default 1000; --quick 50)")
     ap.add_argument("--max_frames", type=int, default=None, help="evaluate at most N frames per set")
     ap.add_argument("--figures_dir", default=None, help="also copy the figures here (e.g. docs/figures)")
-    ap.add_argument("--seed", type=int, default=0, help="training seed")
+    ap.add_argument("--seeds", type=int, default=None, help="training seeds 0..N-1 per model (default 2; --quick 1)")
+    ap.add_argument("--seed_list", type=int, nargs="+", default=None, help="explicit training seeds")
     ap.add_argument("--train_only", nargs="*", default=None, choices=list(MODELS),
                     help="make the data, train these models (none: just the data) and stop (to spread the training "
                          "over several processes; a later full run reuses them)")
@@ -503,17 +527,19 @@ def main(argv=None) -> int:
     n_boot = a.bootstrap if a.bootstrap is not None else cfg["bootstrap"]
     t0, c0 = time.time(), time.process_time()
     sets = make_data(a.out, cfg["data"], seed=11)
+    seeds = a.seed_list if a.seed_list else list(range(a.seeds if a.seeds is not None else cfg["seeds"]))
     if a.train_only is not None:
         for k in a.train_only:
-            train_model(a.out, k, sets["root"], epochs, min(cfg["eval_freq"], epochs), a.seed)
+            for sd in seeds:
+                train_model(a.out, k, sets["root"], epochs, min(cfg["eval_freq"], epochs), sd)
         return 0
     need = set()
     for s in a.sweeps:
         need |= {"fleet": {"l", "lra"}, "volume": {"l", "lr", "lra"}, "weather": {"l", "l_w", "lra", "lra_w"},
                  "artefacts": {"l", "lra"}}[s]
-    train = {k: train_model(a.out, k, sets["root"], epochs, min(cfg["eval_freq"], epochs), a.seed)
-             for k in MODELS if k in need}
-    E = Evaluator(a.out, sets, a.max_frames)
+    train = {f"{k}_s{sd}": train_model(a.out, k, sets["root"], epochs, min(cfg["eval_freq"], epochs), sd)
+             for k in MODELS if k in need for sd in seeds}
+    E = Evaluator(a.out, sets, seeds, a.max_frames)
     R: Dict[str, Any] = {}
     if "fleet" in a.sweeps:
         R["fleet"] = sweep_fleet(E, cfg["shares"], n_boot)
@@ -533,7 +559,7 @@ def main(argv=None) -> int:
     R["budget"] = {"wall_s_this_process": round(time.time() - t0, 1),
                    "cpu_s_this_process": round(time.process_time() - c0, 1),
                    "train_cpu_s": round(sum(r["cpu_s"] for r in train.values()), 1)}
-    R["settings"] = {"quick": a.quick, "epochs": epochs, "bootstrap": n_boot, "weather_mix": WEATHER_MIX,
+    R["settings"] = {"quick": a.quick, "epochs": epochs, "bootstrap": n_boot, "weather_mix": WEATHER_MIX, "seeds": seeds,
                      **{k: list(v) for k, v in cfg.items() if k in ("shares", "thresholds", "noise", "dropout")}}
     atomic_write_text(os.path.join(a.out, "results.json"), json.dumps(R, indent=1, default=float))
     atomic_write_text(os.path.join(a.out, "tables.md"), tables_md(R))

@@ -50,14 +50,18 @@ def test_quick_run_writes_every_sweep(tmp_path):
     assert set(R["weather"]["effect"]) >= {"l/clear", "lra/fog30", "lra/fogdef", "lra_w/fog30-clear"}
     for e in R["weather"]["effect"].values():
         assert e["lo"] - 1e-9 <= e["diff"] <= e["hi"] + 1e-9
+    W = R["weather"]
+    # the paired effects are "weather-trained minus plain" and "fog minus clear" (the sign is what one reads)
+    assert W["effect"]["lra/fog30"]["diff"] == pytest.approx(W["ap"]["lra_w/fog30"]["ap"] - W["ap"]["lra/fog30"]["ap"])
+    assert W["effect"]["l/fog30-clear"]["diff"] == pytest.approx(W["ap"]["l/fog30"]["ap"] - W["ap"]["l/clear"]["ap"])
     # artefacts
     assert [r["strength"] for r in R["artefacts"]["noise"]] == [0.0, 1.0]
     assert [r["strength"] for r in R["artefacts"]["dropout"]] == [0.5]
     # the sweeps change the inputs: the test-time artefacts and the fleet change the LRA scores
     evals = {os.path.basename(p)[:-4]: pickle.load(open(p, "rb")) for p in glob.glob(os.path.join(out, "evals", "*.pkl"))}
-    clean = evals["lra__clear"]
-    aug = [r for k, r in evals.items() if k.startswith("lra__clear__aug")]
-    fleet = [r for k, r in evals.items() if k.startswith("lra__clear__fleet")]
+    clean = evals["lra_s0__clear"]
+    aug = [r for k, r in evals.items() if k.startswith("lra_s0__clear__aug")]
+    fleet = [r for k, r in evals.items() if k.startswith("lra_s0__clear__fleet")]
     assert len(aug) == 2 and len(fleet) == 2
     for r in aug + fleet:
         s0, s1 = _scores(clean), _scores(r)
