@@ -144,9 +144,7 @@ def train_model(out: str, key: str, data_root: str, epochs: int, eval_freq: int,
     if os.path.isfile(marker):
         with open(marker) as fh:
             return json.load(fh)
-    if os.path.isdir(rd):
-        shutil.rmtree(rd)  # an unfinished run: start again (the recipe is short)
-    os.makedirs(rd)
+    os.makedirs(rd, exist_ok=True)  # an unfinished run resumes from its newest checkpoint (train(model_dir=...))
     h = model_hypes(key, data_root, epochs, eval_freq)
     t0, c0 = time.time(), time.process_time()
     train_utils.train(h, model_dir=rd, epochs=epochs, seed=seed, device="cpu", progress=False, log=lambda *a: None)
