@@ -771,7 +771,7 @@ def ladder_figure(ladder: Dict[str, Any], path: str) -> None:
             hi.append(100 * (cell["hi"] - cell["value"]) if np.isfinite(cell["hi"]) else 0.0)
         ax.bar(xs, ys, w, yerr=[lo, hi], color=col, label=COND_LABEL[c], capsize=2, error_kw={"lw": 0.8})
     ax.set_xticks(range(len(vs)))
-    ax.set_xticklabels([VARIANTS[v][2].replace(", ", "\n").replace(" (", "\n(") for v in vs], fontsize=6)
+    ax.set_xticklabels([VARIANTS[v][2].replace(", ", "\n").replace(" only", "\nonly") for v in vs], fontsize=6)
     ax.set_ylabel("AP@0.5 (%)", fontsize=7)
     ax.tick_params(labelsize=6)
     ax.legend(fontsize=6, ncol=3)
