@@ -13,8 +13,8 @@ is a paired bootstrap over scenarios (and training seeds, when several were trai
 The claims (ids, margins and wording in :data:`CLAIMS`; margins are the reading of the paper's words stated
 here, fixed before any run):
 
-- ``lidar_fog``: LiDAR-only AP falls in fog: relative change fog vs clear of Where2comm (LiDAR) < 0;
-- ``rc_fog`` / ``rca_fog``: radar-camera holds in fog: relative change of BM2CP-RC / -RCA > -10 %;
+- ``lidar_fog_<v>``: LiDAR-only AP falls in fog: relative change fog vs clear of Where2comm (LiDAR) < 0;
+- ``rc_fog_<v>``: radar-camera holds in fog: relative change of BM2CP-RC / -RCA > -10 %;
 - ``lra_vs_lr@<w>`` / ``rca_vs_rc@<w>``: LRA >= LR and RCA >= RC in every weather w: AP difference > 0;
 - ``lra_vs_l@<w>``: the LiDAR-radar model LRA >= LiDAR-only Where2comm in every weather (Table 3): difference > 0;
 - ``ladder_<k>``: the Table 5 ladder is monotone: each row minus the row above > 0 (pooled sets);
@@ -135,10 +135,12 @@ def compute_claims(stats: StatsFn, weathers: Sequence[str], label: Callable[[str
     # --- fog: LiDAR falls, radar-camera holds
     if "clear" in weathers and fog in weathers:
         for v in LIDAR_VARIANTS:
-            out.append(result_from_interval(LIDAR_FOG, f"{label(v)}: {fog} vs clear, AP@0.5 C",
+            spec = ClaimSpec(f"{LIDAR_FOG.key}_{v}", LIDAR_FOG.text, LIDAR_FOG.direction, LIDAR_FOG.margin, LIDAR_FOG.unit)
+            out.append(result_from_interval(spec, f"{label(v)}: {fog} vs clear, AP@0.5 C",
                                             effect(stats(v, "clear"), stats(v, fog), "rel")))
         for v in RC_VARIANTS:
-            out.append(result_from_interval(RC_FOG, f"{label(v)}: {fog} vs clear, AP@0.5 C",
+            spec = ClaimSpec(f"{RC_FOG.key}_{v}", RC_FOG.text, RC_FOG.direction, RC_FOG.margin, RC_FOG.unit)
+            out.append(result_from_interval(spec, f"{label(v)}: {fog} vs clear, AP@0.5 C",
                                             effect(stats(v, "clear"), stats(v, fog), "rel")))
     # --- attention variants >= plain per weather
     for att, plain in FUSION_PAIRS:

@@ -53,7 +53,7 @@ def test_compute_claims_clear_holds_fails_and_overlap():
     res = {r.key + "|" + r.measured: r for r in C.compute_claims(_stats(table), ["clear", "fog"], n=300)}
     by = lambda key, what: next(r for k, r in res.items() if k.startswith(key) and what in k)  # noqa: E731
     assert by("lidar_fog", "where2comm_l").verdict == "holds"
-    assert by("rc_fog", "bm2cp_rc:").verdict == "fails"
+    assert by("rc_fog_bm2cp_rc", "bm2cp_rc:").verdict == "fails"
     assert by("where2comm_lra_vs_where2comm_lr@clear", "clear").verdict == "holds"
     assert by("where2comm_lra_vs_where2comm_lr@fog", "fog").verdict == "fails"
     assert by("bm2cp_rca_vs_bm2cp_rc@fog", "fog").verdict == "inconclusive"  # identical arms: [0, 0]
@@ -69,7 +69,7 @@ def test_compute_claims_clear_holds_fails_and_overlap():
 def test_too_few_scenarios_give_no_verdict():
     good, bad = scen_set(2, seed=1, quality=0.9), scen_set(2, seed=1, quality=0.2)
     (r,) = [x for x in C.compute_claims(lambda v, s: [{"clear": good, "fog": bad}[s]] if v == "where2comm_l" else None,
-                                        ["clear", "fog"], n=100) if x.key == "lidar_fog"]
+                                        ["clear", "fog"], n=100) if x.key == "lidar_fog_where2comm_l"]
     assert r.value < 0 and r.hi < 0  # the degenerate interval is clear ...
     assert r.verdict == "inconclusive" and "2 scenarios: too few" in r.measured  # ... but says nothing
 
