@@ -303,9 +303,10 @@ def fmt(c: dict, key: str = "ap") -> str:
 # --------------------------------------------------------------------------------------------------------
 def sweep_fleet(E: Evaluator, shares: Sequence[float], n: int) -> dict:
     rows = []
+    full = E.get("lra", "clear")  # every agent radar-equipped
     for p in shares:
         rec = E.get("lra", "clear", fleet={"random": {"radar": float(p)}, "seed": 0})
-        rows.append(dict(share=float(p), **ap_ci(rec, n), frames=rec[0]["frames"]))
+        rows.append(dict(share=float(p), **ap_ci(rec, n), frames=rec[0]["frames"], vs_full=effect_ci(rec, full, n)))
     ref = E.get("l", "clear")
     return {"rows": rows, "reference_l": ap_ci(ref, n)}
 
@@ -340,14 +341,15 @@ def sweep_weather(E: Evaluator, n: int) -> dict:
 
 def sweep_artefacts(E: Evaluator, noise: Sequence[float], dropout: Sequence[float], n: int) -> dict:
     out: Dict[str, list] = {"noise": [], "dropout": []}
+    clean = E.get("lra", "clear")
     for s in noise:
         aug = [{"NAME": "radar_artefacts", "DOPPLER_NOISE_STD": float(s)}] if s > 0 else None
         rec = E.get("lra", "clear", test_augment=aug)
-        out["noise"].append(dict(strength=float(s), **ap_ci(rec, n)))
+        out["noise"].append(dict(strength=float(s), **ap_ci(rec, n), vs_clean=effect_ci(rec, clean, n)))
     for p in dropout:
         aug = [{"NAME": "radar_artefacts", "DROPOUT_PROB": float(p)}] if p > 0 else None
         rec = E.get("lra", "clear", test_augment=aug)
-        out["dropout"].append(dict(strength=float(p), **ap_ci(rec, n)))
+        out["dropout"].append(dict(strength=float(p), **ap_ci(rec, n), vs_clean=effect_ci(rec, clean, n)))
     ref = E.get("l", "clear")
     out["reference_l"] = ap_ci(ref, n)
     return out
@@ -462,10 +464,10 @@ def tables_md(R: dict) -> str:
     L: List[str] = []
     f = R.get("fleet")
     if f:
-        L += ["## Fleet sweep (Where2comm-LRA, clear test)", "", "| radar-equipped agents | AP@0.5 % [95 % CI] |",
-              "|---|---|"]
-        L += [f"| {100 * r['share']:.0f} % | {fmt(r)} |" for r in f["rows"]]
-        L += [f"| Where2comm-L (reference) | {fmt(f['reference_l'])} |", ""]
+        L += ["## Fleet sweep (Where2comm-LRA, clear test)", "",
+              "| radar-equipped agents | AP@0.5 % [95 % CI] | minus 100 %, paired (points) |", "|---|---|---|"]
+        L += [f"| {100 * r['share']:.0f} % | {fmt(r)} | {fmt(r['vs_full'], 'diff')} |" for r in f["rows"]]
+        L += [f"| Where2comm-L (reference) | {fmt(f['reference_l'])} | |", ""]
     v = R.get("volume")
     if v:
         L += ["## AP vs communication volume (clear test)", "",
@@ -494,11 +496,12 @@ def tables_md(R: dict) -> str:
         L.append("")
     a = R.get("artefacts")
     if a:
-        L += ["## Radar artefacts at test time (Where2comm-LRA, clear test)", "", "| artefact | strength | AP@0.5 % [95 % CI] |",
-              "|---|---|---|"]
-        L += [f"| Doppler noise std (m/s) | {r['strength']:g} | {fmt(r)} |" for r in a["noise"]]
-        L += [f"| point dropout probability | {r['strength']:g} | {fmt(r)} |" for r in a["dropout"]]
-        L += [f"| Where2comm-L (reference) | - | {fmt(a['reference_l'])} |", ""]
+        L += ["## Radar artefacts at test time (Where2comm-LRA, clear test)", "",
+              "| artefact | strength | AP@0.5 % [95 % CI] | minus clean, paired (points) |", "|---|---|---|---|"]
+        L += [f"| Doppler noise std (m/s) | {r['strength']:g} | {fmt(r)} | {fmt(r['vs_clean'], 'diff')} |" for r in a["noise"]]
+        L += [f"| point dropout probability | {r['strength']:g} | {fmt(r)} | {fmt(r['vs_clean'], 'diff')} |"
+              for r in a["dropout"]]
+        L += [f"| Where2comm-L (reference) | - | {fmt(a['reference_l'])} | |", ""]
     return "\n".join(L)
 
 
