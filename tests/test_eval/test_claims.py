@@ -43,12 +43,11 @@ def test_compute_claims_clear_holds_fails_and_overlap():
     noisy_b = dict(noisy_a, scene_005=scen_set(6, seed=2, quality=1.0)["scene_005"])
     table = {
         ("where2comm_l", "clear"): good, ("where2comm_l", "fog"): bad,            # LiDAR falls: holds
-        ("bm2cp_rc", "clear"): good, ("bm2cp_rc", "fog"): bad,                    # RC does not hold: fails
+        ("bm2cp_rc", "fog"): bad,                                                  # RC does not hold: fails
         ("where2comm_lr", "clear"): bad, ("where2comm_lra", "clear"): good,      # LRA >= LR: holds
         ("where2comm_lr", "fog"): good, ("where2comm_lra", "fog"): bad,          # fails
         ("bm2cp_rc", "clear"): noisy_a, ("bm2cp_rca", "clear"): noisy_b,
     }
-    table[("bm2cp_rc", "fog")] = bad
     table[("bm2cp_rca", "fog")] = bad
     res = {r.key + "|" + r.measured: r for r in C.compute_claims(_stats(table), ["clear", "fog"], n=300)}
     by = lambda key, what: next(r for k, r in res.items() if k.startswith(key) and what in k)  # noqa: E731
