@@ -136,8 +136,10 @@ def bootstrap_statistic(arms: Mapping[str, Arm], statistic: Callable[[Dict[str, 
     ``arms[name]`` is ``{scenario_id: result_stat}`` (one seed) or a list of them (one per seed). When every
     arm holds the same scenario ids, each replicate draws scenarios with replacement once for all arms
     (paired); otherwise (e.g. a clear and a fog set made of different scenarios) each arm draws from its own
-    scenarios (unpaired, ``paired: False`` in the result). Per arm the seeds are drawn with replacement too; an
-    arm's AP is the mean over the drawn seeds. Replicates where the statistic is not finite (e.g. no GT
+    scenarios (unpaired, ``paired: False`` in the result). The seeds are drawn with replacement too, one draw
+    for all arms when they hold the same number of seeds (seed k of one arm goes with seed k of the other: the
+    same trained models evaluated on two sets stay paired), else per arm; an arm's AP is the mean over the drawn
+    seeds. Replicates where the statistic is not finite (e.g. no GT
     drawn) are left out and counted.
 
     Returns ``{"value", "lo", "hi", "n", "n_valid", "n_scenarios", "n_seeds", "level", "seed", "paired"}``
@@ -167,10 +169,15 @@ def bootstrap_statistic(arms: Mapping[str, Arm], statistic: Callable[[Dict[str, 
     packed = {k: [_pack(st, orders[k], iou) for st in seeds] for k, seeds in arm_seeds.items()}
     rng = np.random.default_rng(seed)
     vals = np.empty(n, np.float64)
+    n_seed = {len(ps) for ps in packed.values()}
+    same_seeds = len(n_seed) == 1  # equal seed counts: seed k of every arm drawn together (the same trained
+    # model evaluated twice stays paired; for independent models the shared index is still a valid draw)
     for b in range(n):
         if paired:
             m = len(orders[next(iter(orders))])
             shared = np.sort(rng.integers(0, m, size=m))
+        ns = next(iter(n_seed))
+        shared_pick = (rng.integers(0, ns, size=ns) if ns > 1 else (0,)) if same_seeds else None
         aps = {}
         for k, ps in packed.items():
             if paired:
@@ -178,7 +185,10 @@ def bootstrap_statistic(arms: Mapping[str, Arm], statistic: Callable[[Dict[str, 
             else:
                 m = len(orders[k])
                 idx = np.sort(rng.integers(0, m, size=m))
-            pick = rng.integers(0, len(ps), size=len(ps)) if len(ps) > 1 else (0,)
+            if same_seeds:
+                pick = shared_pick
+            else:
+                pick = rng.integers(0, len(ps), size=len(ps)) if len(ps) > 1 else (0,)
             aps[k] = float(np.mean([_ap_of_draw(ps[j], idx, global_sort) for j in pick]))
         try:
             vals[b] = float(statistic(aps))

@@ -9,7 +9,7 @@ latency) and writes the figures. Rerunning continues where it stopped. The numbe
 this run measures on synthetic data with tiny CPU models; they are printed as measured.
 
 The fog set uses the ``demo`` preset's ``fog_visibility`` (a MOR of 30 m) instead of the converter's default
-moderate advection fog (~160 m): the tiny models see only x +-32 m, y +-16 m, where the default fog keeps almost
+moderate advection fog (about 80 m MOR): the tiny models see only x +-32 m, y +-16 m, where the default fog keeps almost
 every LiDAR return; at 30 m the LISA model drops nearly all returns beyond ~20 m (docs/reproduce.md gives the
 retention by range). The caption of the printed table states it.
 """
@@ -61,8 +61,9 @@ def demo_table(summary: dict, fog_visibility=None) -> protocol.Table:
         elif all(w in zs for w in DEMO_WEATHERS):
             d = zs["fog"]["splits"]["C"]["ap_50"] - zs["clear"]["splits"]["C"]["ap_50"]
             rows.append([protocol.label(v), "Fog - Clear", "", "", f"{100.0 * d:+.2f}"])
-    fog = ("default moderate advection fog (~160 m visibility)" if fog_visibility is None else
-           f"fog of {fog_visibility:g} m visibility (MOR), denser than the converter's default (~160 m) so that the "
+    mor = reproduce.default_fog_mor()
+    fog = (f"default moderate advection fog (~{mor:.0f} m visibility)" if fog_visibility is None else
+           f"fog of {fog_visibility:g} m visibility (MOR), denser than the converter's default (~{mor:.0f} m) so that the "
            f"fog reaches into the tiny models' x +-32 m range (LiDAR retention by range: docs/reproduce.md)")
     return protocol.Table(f"Demo: zero-shot AP@0.5 (%) on the Adver-City-R-like clear and fog sets "
                           f"(fog: {fog_visibility:g} m visibility)" if fog_visibility is not None else

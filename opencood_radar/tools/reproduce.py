@@ -62,6 +62,13 @@ EVAL_VERSION = 2  # stats.pkl layout: bump to re-run cached evaluations
 STATS_KEYS = ("result_stats", "scenario_stats", "range_stats", "forward_ms", "resample_unit")
 
 
+def default_fog_mor() -> float:
+    """The MOR (m) of the weather converter's default fog (its default fog model and convention)."""
+    from opencood_radar.weather.conditions import resolve
+
+    return float(resolve("fog", None, None, None, None)["visibility"])
+
+
 def selected_checkpoint(run_dir: str):
     """The epoch inference loads from a run folder: the one ``selected.yaml`` names (checkpoint selection by
     validation) when the trainer wrote it, else the last checkpoint."""
@@ -100,7 +107,7 @@ class Preset:
     max_eval_frames: Optional[int] = None
     note: str = ""
     # fog MOR (m) of the fog / fog_rain sets; None = the converter's default (moderate advection fog,
-    # ~160 m). A small-range preset needs a denser fog for the fog to reach into its detection range.
+    # ~80 m MOR). A small-range preset needs a denser fog for the fog to reach into its detection range.
     fog_visibility: Optional[float] = None
     # edges (m) of the AP-by-range bands; None = 0 / 30 / 50 / 100 m (protocol.DEFAULT_RANGE_EDGES)
     range_edges: Optional[Tuple[float, ...]] = None
@@ -132,7 +139,7 @@ PRESETS: Dict[str, Preset] = {
     # demo trains on 40 scenarios x 8 frames = 320 frames for 8 epochs (2,560 sample passes per model, a little
     # fewer than the former 80 frames x 36 epochs, paying for the longer simulation), with the checkpoint chosen by
     # validation loss on 12 validate frames; 12 test scenarios x 3 frames.
-    # fog_visibility: the fog set's MOR (m); at the tiny x +-32 m range the default fog (~160 m) keeps ~98 %
+    # fog_visibility: the fog set's MOR (m); at the tiny x +-32 m range the default fog keeps ~98 %
     # of the LiDAR returns, a 30 m fog (chosen from the LISA retention curve, docs/reproduce.md) drops nearly
     # all returns beyond ~20 m.
     "demo": Preset("hypes_yaml/tiny",
@@ -425,7 +432,8 @@ class Reproduction:
         v = self.preset.fog_visibility
         if v is None or not any(w in ("fog", "fog_rain") for w in self.plan.weathers):
             return ""
-        return (f"fog: visibility (MOR) {v:g} m, denser than the default moderate advection fog (~160 m) so that "
+        return (f"fog: visibility (MOR) {v:g} m, denser than the default moderate advection fog "
+                f"(~{default_fog_mor():.0f} m) so that "
                 f"it reaches into this preset's {self.range_text()} detection range")
 
     def range_text(self) -> str:

@@ -18,8 +18,6 @@ def test_default_fog_is_the_lisa_moderate_advection_fog():
     assert 75.0 < _default_fog_mor() < 85.0
 
 
-@pytest.mark.xfail(strict=True, reason="reproduce.weather_note says the default fog is ~160 m (the physical "
-                                       "convention's MOR); under the default 'lisa' convention it is ~80 m")
 def test_reproduce_weather_note_names_the_real_default_fog(tmp_path):
     from opencood_radar.tools.reproduce import Plan, Reproduction
 
@@ -42,9 +40,6 @@ def _scen(rng, n_scen: int, quality: float) -> dict:
     return out
 
 
-@pytest.mark.xfail(strict=True, reason="bootstrap_statistic draws each arm's seeds independently, so an effect "
-                                       "between two evaluations of the same trained models (fog - clear, a "
-                                       "test-time intervention) carries the between-seed spread of the AP level")
 def test_effect_of_identical_arms_is_exactly_zero_with_several_seeds():
     import numpy as np
 

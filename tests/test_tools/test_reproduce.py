@@ -205,7 +205,7 @@ def test_demo_table_caption_names_the_fog(tmp_path):
     summary = {"zero_shot": {v: {w: {"splits": split} for w in demo.DEMO_WEATHERS} for v in demo.DEMO_VARIANTS}}
     md = demo.demo_table(summary, 30.0).markdown()
     assert "30 m visibility" in md and "+0.00" in md
-    assert "~160 m" in demo.demo_table(summary, None).markdown()
+    assert f"~{R.default_fog_mor():.0f} m" in demo.demo_table(summary, None).markdown()
 
 
 def test_demo_rejects_negative_threads(capsys):
