@@ -18,8 +18,8 @@ from opencood_radar.errors import CheckpointError, TrainConfigError
 from opencood_radar.training.checkpoint import (CHECKPOINT_RE, find_last_checkpoint, list_checkpoints,
                                                 load_model_weights, load_train_state, read_train_state,
                                                 resolve_resume, safe_load, save_checkpoint, stored_hypes)
-from opencood_radar.training.data import (EpochSampler, default_num_workers, make_loader, make_train_loader,
-                                          split_fingerprint)
+from opencood_radar.training.data import (EpochSampler, default_num_workers, frame_label, make_loader,
+                                          make_train_loader, read_frames, split_fingerprint)
 from opencood_radar.training.ddp import dist_env, init_distributed, resolve_device, to_device, unwrap
 from opencood_radar.training.loop import forward_loss, outputs_to_float, train, validation_ap50, validation_loss
 from opencood_radar.training.optim import (SCHEDULER_KEYS, Scheduler, cosine_warmup_factor, setup_lr_scheduler,
@@ -36,7 +36,8 @@ __all__ = [
     "CheckpointError", "TrainConfigError",
     "CHECKPOINT_RE", "find_last_checkpoint", "list_checkpoints", "load_model_weights", "load_train_state",
     "read_train_state", "resolve_resume", "safe_load", "save_checkpoint", "stored_hypes",
-    "EpochSampler", "default_num_workers", "make_loader", "make_train_loader", "split_fingerprint",
+    "EpochSampler", "default_num_workers", "frame_label", "make_loader", "make_train_loader", "read_frames",
+    "split_fingerprint",
     "dist_env", "init_distributed", "resolve_device", "to_device", "unwrap",
     "forward_loss", "outputs_to_float", "train", "validation_ap50", "validation_loss",
     "SCHEDULER_KEYS", "Scheduler", "cosine_warmup_factor", "setup_lr_scheduler", "setup_optimizer",

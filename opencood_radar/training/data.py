@@ -203,3 +203,26 @@ def make_train_loader(dataset, batch_size: int, seed: int = 0, world: int = 1, r
     return DataLoader(SeededItems(dataset, seed, skip_bad_frames), batch_size=batch_size, sampler=sampler,
                       num_workers=num_workers, collate_fn=TaggedCollate(dataset.collate_batch_train),
                       drop_last=drop_last, pin_memory=bool(pin_memory), persistent_workers=bool(num_workers > 0))
+
+
+def read_frames(dataset, collate=None, limit: Optional[int] = None, skip_bad_frames: bool = False,
+                bad_frames: Optional[List[dict]] = None) -> Iterator[Tuple[int, Any]]:
+    """``(index, batch of one frame)`` for the first ``limit`` frames of ``dataset``, read in this process with
+    ``collate`` (default: ``dataset.collate_batch_test``), for evaluation loops.
+
+    With ``skip_bad_frames`` a frame whose reading raises :class:`~opencood_radar.errors.DataError` is left
+    out and appended to ``bad_frames`` as ``{"index", "frame", "error"}``; the index stays the dataset's, so
+    per-frame bookkeeping (scenario of frame ``index``) is unaffected. Otherwise the error propagates.
+    """
+    fn = collate or dataset.collate_batch_test
+    n = len(dataset) if limit is None else min(len(dataset), int(limit))
+    for i in range(n):
+        try:
+            item = dataset[i]
+        except DataError as exc:
+            if not skip_bad_frames:
+                raise
+            if bad_frames is not None:
+                bad_frames.append({"index": i, "frame": frame_label(dataset, i), "error": f"{type(exc).__name__}: {exc}"})
+            continue
+        yield i, fn([item])

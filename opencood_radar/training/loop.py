@@ -336,7 +336,9 @@ def train(hypes: dict, model_dir: Optional[str] = None, logs_dir: str = DEFAULT_
             history.append(row)
             best_ep, _ = select_epoch(history, sel["select_by"])
             stopped = should_stop(history, sel["select_by"], sel["early_stop_patience"])
-            save = done % save_freq == 0 or done == total_epochs or best_ep == done or stopped
+            evaluated = row["val_loss"] is not None
+            new_best = sel["select_by"] != "last" and evaluated and best_ep == done
+            save = done % save_freq == 0 or done == total_epochs or new_best or stopped
             rng_ranks = _gather_rng(world) if save else None
             if rank == 0:
                 if writer is not None:
@@ -353,10 +355,11 @@ def train(hypes: dict, model_dir: Optional[str] = None, logs_dir: str = DEFAULT_
                     if rng_ranks is not None:
                         extra["rng_ranks"] = rng_ranks
                     ckpt.save_checkpoint(run_dir, done, model, optimizer, scheduler, scaler, extra=extra)
-                write_learning_curves(run_dir, history)
-                write_selected(run_dir, record)
-                if skip_bad_frames:
-                    write_bad_frames(run_dir, bad_frames)
+                if save or evaluated:  # (every epoch's row is also in the next train state)
+                    write_learning_curves(run_dir, history)
+                    write_selected(run_dir, record)
+                    if skip_bad_frames:
+                        write_bad_frames(run_dir, bad_frames)
             ddp.barrier(world)
             if stopped:
                 say(f"early stop after epoch {done}: no better {sel['select_by']} in "

@@ -291,3 +291,21 @@ def test_torchrun_finds_unused_parameters_and_shards_validation(data, tmp_path):
     assert len(rows) == 2 and all(r["val_loss"] is not None for r in rows)
     st = training.read_train_state(run, 2)
     assert len(st["rng_ranks"]) == 2 and st["world_size"] == 2
+
+
+def test_read_frames_skips_bad_frames_keeping_dataset_indices(tmp_path):
+    from opencood_radar.errors import CorruptFileError
+
+    root = toy.make_data(str(tmp_path / "d"), corrupt=[("a", 1)])
+    ds = toy.EngineToyDataset(toy.hypes(root), train=True)
+    with pytest.raises(CorruptFileError, match="frame 1 is corrupt"):
+        list(training.read_frames(ds, limit=3))
+    bad = []
+    got = [i for i, b in training.read_frames(ds, limit=4, skip_bad_frames=True, bad_frames=bad)]
+    assert got == [0, 2, 3] and [b["frame"] for b in bad] == ["a/000001"]
+
+
+def test_weights_do_not_depend_on_the_number_of_workers(data, tmp_path):
+    a = training.train(toy.hypes(data, epochs=1), logs_dir=str(tmp_path / "a"), num_workers=0, **QUIET)
+    b = training.train(toy.hypes(data, epochs=1), logs_dir=str(tmp_path / "b"), num_workers=2, **QUIET)
+    assert toy.weights_hash(os.path.join(a, "net_epoch1.pth")) == toy.weights_hash(os.path.join(b, "net_epoch1.pth"))
