@@ -301,7 +301,8 @@ def _extend(dst: dict, src: dict) -> None:
 @torch.no_grad()
 def run_inference(model: torch.nn.Module, hypes: dict, split_dir: str, device="cpu", progress: bool = True,
                   max_frames: Optional[int] = None, desc: str = "inference", timer: Optional[ForwardTimer] = None,
-                  amp: bool = False, range_edges: Optional[Sequence[float]] = None) -> Dict[str, Any]:
+                  amp: bool = False, range_edges: Optional[Sequence[float]] = None,
+                  skip_bad_frames: bool = False) -> Dict[str, Any]:
     """Run ``model`` over ``split_dir`` frame by frame (batch size 1, ``collate_batch_test``).
 
     Per frame: ``output = {'ego': model(batch['ego'])}``, ``dataset.post_process(batch, output)`` ->
@@ -332,7 +333,14 @@ def run_inference(model: torch.nn.Module, hypes: dict, split_dir: str, device="c
     timer = timer if timer is not None else ForwardTimer()
     model.eval()
     n = len(loader) if max_frames is None else min(len(loader), max_frames)
-    for i, batch in enumerate(tqdm(loader, total=n, desc=desc, disable=not progress, leave=False)):
+    bad: List[dict] = []
+    if skip_bad_frames:  # read in this process, frame by frame: a corrupt frame is listed and left out
+        from opencood_radar.training import read_frames
+
+        frames_iter = read_frames(dataset, limit=n, skip_bad_frames=True, bad_frames=bad)
+    else:
+        frames_iter = enumerate(loader)
+    for i, batch in tqdm(frames_iter, total=n, desc=desc, disable=not progress, leave=False):
         if i >= n:
             break
         sid = frame_scenario(dataset, i)
@@ -358,8 +366,8 @@ def run_inference(model: torch.nn.Module, hypes: dict, split_dir: str, device="c
         cr = out.get("comm_rate") if isinstance(out, dict) else None
         if cr is not None:
             comm.append(float(cr.detach().float().mean().item()) if torch.is_tensor(cr) else float(cr))
-    return {"result_stat": stat, "comm_rates": comm, "frames": n, "scenario_stats": scen_stats,
-            "range_stats": range_stats, "resample_unit": unit}
+    return {"result_stat": stat, "comm_rates": comm, "frames": n - len(bad), "scenario_stats": scen_stats,
+            "range_stats": range_stats, "resample_unit": unit, "bad_frames": bad}
 
 
 def _union(*dicts: dict) -> dict:
@@ -371,7 +379,8 @@ def _union(*dicts: dict) -> dict:
 
 def evaluate_split(model: torch.nn.Module, hypes: dict, split_dir: str, device="cpu", progress: bool = True,
                    global_sort: bool = False, max_frames: Optional[int] = None, amp: bool = False,
-                   range_edges: Optional[Sequence[float]] = None, split_map=None) -> Dict[str, Any]:
+                   range_edges: Optional[Sequence[float]] = None, split_map=None,
+                   skip_bad_frames: bool = False) -> Dict[str, Any]:
     """Evaluate one split folder: S, D and C when both densities exist, else C (and S or D if uniform).
 
     Returns ``{"splits": {tag: {ap_30, ap_50, ap_70, frames}}, "comm_rate", "latency_ms", "frames",
@@ -386,10 +395,11 @@ def evaluate_split(model: torch.nn.Module, hypes: dict, split_dir: str, device="
         if views:
             for tag in ("S", "D"):
                 runs[tag] = run_inference(model, hypes, views[tag], device, progress, max_frames,
-                                          desc=f"inference {tag}", timer=timer, amp=amp, range_edges=range_edges)
+                                          desc=f"inference {tag}", timer=timer, amp=amp, range_edges=range_edges,
+                                          skip_bad_frames=skip_bad_frames)
         else:
             runs["C"] = run_inference(model, hypes, split_dir, device, progress, max_frames, timer=timer, amp=amp,
-                                      range_edges=range_edges)
+                                      range_edges=range_edges, skip_bad_frames=skip_bad_frames)
     stats = {tag: r["result_stat"] for tag, r in runs.items()}
     scen = {tag: r["scenario_stats"] for tag, r in runs.items()}
     rng = {tag: r["range_stats"] for tag, r in runs.items()}
@@ -422,6 +432,7 @@ def evaluate_split(model: torch.nn.Module, hypes: dict, split_dir: str, device="
         "forward_ms": list(timer.times_ms),
         "resample_unit": "frame" if any(r["resample_unit"] == "frame" for r in runs.values()) else "scenario",
         "global_sort": bool(global_sort),
+        "bad_frames": [b for r in runs.values() for b in r.get("bad_frames", [])],
     }
 
 

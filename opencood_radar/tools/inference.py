@@ -32,6 +32,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--max_frames", type=_positive_int, default=None, metavar="N",
                         help="evaluate only the first N >= 1 frames (per split)")
     parser.add_argument("--no_progress", action="store_true")
+    parser.add_argument("--skip_bad_frames", action="store_true",
+                        help="leave out frames that cannot be read (counted, listed in eval.yaml: bad_frames); "
+                             "default: stop at the first one")
+    parser.add_argument("--save_vis", type=int, default=0, metavar="N",
+                        help="also write BEV pictures of the first N frames to <model_dir>/vis/ (see `visualize`)")
     # --- uncertainty and AP by range (opencood_radar.eval.bootstrap / protocol.eval_record)
     parser.add_argument("--bootstrap", type=int, default=1000, metavar="N",
                         help="bootstrap replicates of the 95%% AP interval, resampling scenarios (0 = none; "
@@ -121,15 +126,24 @@ def run(args) -> int:
     split_dir = args.split_dir or split_folder(hypes, args.split, args.data_dir)
     res = protocol.evaluate_split(model, hypes, split_dir, device, progress=not args.no_progress,
                                   global_sort=args.global_sort, max_frames=args.max_frames,
-                                  range_edges=getattr(args, "range_bins", None))
+                                  range_edges=getattr(args, "range_bins", None),
+                                  skip_bad_frames=getattr(args, "skip_bad_frames", False))
     rec = protocol.eval_record(res, bootstrap=getattr(args, "bootstrap", 1000),
                                bootstrap_seed=getattr(args, "bootstrap_seed", 0),
                                split=None if args.split_dir else args.split,
                                split_dir=os.path.abspath(split_dir), epoch=ep, wild=wild,
                                global_sort=bool(args.global_sort), **checkpoint_record(args.model_dir, ep, how))
+    if res.get("bad_frames"):
+        rec["bad_frames"] = res["bad_frames"]
+        print(f"skipped {len(res['bad_frames'])} unreadable frame(s) (listed in eval.yaml: bad_frames)")
     out = args.output or os.path.join(args.model_dir, "eval.yaml")
     protocol.write_eval_yaml(out, rec)
-    # --- optional outputs after the evaluation (e.g. visualisations of the first frames) go here
+    if getattr(args, "save_vis", 0):
+        from opencood_radar.tools.visualize import save_first_frames
+
+        paths = save_first_frames(args.model_dir, split_dir, args.save_vis, os.path.join(args.model_dir, "vis"),
+                                  device=str(device))
+        print(f"wrote {len(paths)} picture(s) to {os.path.join(args.model_dir, 'vis')}")
     for tag, s in rec["splits"].items():
         print(f"{tag}: AP@0.3 {protocol.fmt_ap_ci(s['ap_30'], s.get('ap_30_ci'))}  "
               f"AP@0.5 {protocol.fmt_ap_ci(s['ap_50'], s.get('ap_50_ci'))}  "

@@ -36,3 +36,30 @@ def test_wild_overrides_reach_the_dataset(toy_data, toy_run):
     noisy = P.evaluate_split(model, P.apply_wild(hypes, P.parse_wild(["xyz_std=3.0"])), split, "cpu",
                              progress=False)["splits"]["C"]["ap_50"]
     assert clean > 0.5 and noisy == 0.0
+
+
+def test_skip_bad_frames_lists_them_and_evaluates_the_rest(toy_data, toy_run, monkeypatch):
+    """Default: the first unreadable frame stops the evaluation; --skip_bad_frames leaves it out and lists it."""
+    import pytest
+
+    from opencood_radar.errors import CorruptFileError
+    from toy_grid import ToyGridDataset
+
+    hypes, run = toy_run
+    model = create_model(hypes)
+    tu.load_model_weights(model, run)
+    split = os.path.join(toy_data, "test")
+    clean = P.evaluate_split(model, hypes, split, "cpu", progress=False)
+    orig = ToyGridDataset.__getitem__
+
+    def broken(self, i):
+        if i == 1:
+            raise CorruptFileError("frame 1 is corrupt (planted by the test)")
+        return orig(self, i)
+
+    monkeypatch.setattr(ToyGridDataset, "__getitem__", broken)
+    with pytest.raises(CorruptFileError, match="planted"):
+        P.evaluate_split(model, hypes, split, "cpu", progress=False)
+    res = P.evaluate_split(model, hypes, split, "cpu", progress=False, skip_bad_frames=True)
+    assert res["frames"] == clean["frames"] - len(res["bad_frames"]) and len(res["bad_frames"]) >= 1
+    assert all("planted" in b["error"] for b in res["bad_frames"])

@@ -99,3 +99,12 @@ def test_bad_frames_and_layers_fail_clearly(runs, tiny_opv2v, tmp_path, capsys):
     assert cli.main(["visualize", "--model_dir", runs[0], "--split_dir", split, "--layers", "nope",
                      "--out", str(tmp_path)]) == 2
     assert "unknown" in capsys.readouterr().err
+
+
+def test_inference_save_vis_writes_pictures(runs, tiny_opv2v):
+    run = runs[0]
+    rc = cli.main(["inference", "--model_dir", run, "--split_dir", os.path.join(str(tiny_opv2v), "test"),
+                   "--bootstrap", "0", "--no_progress", "--save_vis", "2"])
+    assert rc == 0
+    pngs = sorted(p for p in os.listdir(os.path.join(run, "vis")) if p.endswith(".png"))
+    assert len(pngs) == 2 and all(Image.open(os.path.join(run, "vis", p)).size[0] >= 800 for p in pngs)
