@@ -72,8 +72,9 @@ DEFAULT_VARIANTS = ("lr", "lr_a", "lr_vel_a", "lra", "lr_sp", "lra_gn", "lra_g1"
 CONDITIONS = ("clear", "fog30", "fogdef")
 COND_LABEL = {"clear": "clear", "fog30": "fog 30 m", "fogdef": "fog (converter default)"}
 RANGE_EDGES = (0.0, 15.0, 25.0, 40.0)
-MODALITY_VARIANTS = ("lr", "lra")
+MODALITY_VARIANTS = ("lr", "lra", "lra_g1")
 GATES_OFF_VARIANTS = ("lr_a", "lra", "lra_g1", "lr_a_g1")
+ADABN_VARIANTS = ("lra", "lr_sp", "lr_a", "lr", "lra_g1")
 
 # data sizes: {split: (sparse scenarios, dense scenarios, frames, cavs)}
 FULL_DATA = {"train": (6, 6, 5, 2), "validate": (2, 2, 3, 2), "test": (4, 4, 4, 2)}
@@ -603,7 +604,7 @@ def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot
         T.table("vs_lr", "AP@0.5 difference (points) variant - LR: scenarios paired, seeds of each model resampled "
             "(between-model comparison: the interval covers training-seed variation)",
                 ["variant", "clear", "fog 30 m", "fog default"], rows)
-    # ---- relative drop, and how it compares with LR's (the "collapses more than LR")
+    # ---- relative drop, and how it compares with LR's ("does LRA lose more than LR?")
     from opencood_radar.eval.bootstrap import bootstrap_statistic
 
     def ratio(x, a, b):
@@ -657,7 +658,7 @@ def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot
             "(the three gates then are exactly the identity)", ["variant", "set", "as trained", "gains = 0", "effect"], rows)
     # ---- norm
     rows = []
-    for v in ("lra", "lr_sp", "lr_a", "lr"):
+    for v in ADABN_VARIANTS:
         if v not in variants:
             continue
         for c in ("fog30", "fogdef"):
@@ -666,7 +667,7 @@ def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot
                 a = T.arm(v, c, m)
                 row += [_cell(T.ap(a)), _cell(T.within(v, c, "full", v, c, m))]
             rows.append(row)
-    for v in ("lra_gn", "lra_nonorm", "lra_g1", "lr_a_g1"):
+    for v in ("lra_gn", "lra_nonorm", "lr_a_g1"):
         if v in variants:
             for c in CONDITIONS:
                 rows.append([VARIANTS[v][2], COND_LABEL[c], _cell(T.ap(T.arm(v, c)))] + ["-"] * 4)
@@ -746,7 +747,7 @@ def attention_figure(out: str, probe: dict, path: str, label: str = "LRA") -> No
                  f"g_spatial = {gs:.3g}", fontsize=8)
     fig.tight_layout()
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    fig.savefig(path, dpi=70)
+    fig.savefig(path, dpi=60)
     plt.close(fig)
 
 
@@ -833,7 +834,7 @@ def main(argv=None) -> int:
                             eval_one(a.out, v, s, c, m, sets)
                     if v in GATES_OFF_VARIANTS:
                         eval_one(a.out, v, s, c, "gates_off", sets)
-                    if c != "clear" and not a.no_adabn and v in ("lra", "lr_sp", "lr_a", "lr"):
+                    if c != "clear" and not a.no_adabn and v in ADABN_VARIANTS:
                         for m in (("adabn_all",) if v == "lr" else ("adabn_att", "adabn_all")):
                             eval_one(a.out, v, s, c, m, sets)
             log(f"evaluated seed {s}")

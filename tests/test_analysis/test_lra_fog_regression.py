@@ -1,7 +1,6 @@
 """Regressions found by the LRA-in-fog analysis (docs/analysis/lra_fog.md) in files other helpers own.
 
-Each test fails on the current behaviour and is marked ``xfail(strict=True)``: once the fix lands the test
-passes, strict xfail turns that into a failure, and the marker is removed."""
+Each test failed on the behaviour before its fix (they were written as ``xfail(strict=True)`` first)."""
 import re
 
 import pytest
