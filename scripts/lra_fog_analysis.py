@@ -37,7 +37,7 @@ import os
 import pickle
 import sys
 import time
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -571,7 +571,8 @@ def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot
                      _cell(cells["fogdef"]), _cell(ddef)])
         js[v] = {"cells": cells, "drop_fog30": d30, "drop_fogdef": ddef, "per_seed_clear": per}
     T.js["ladder"] = js
-    T.table("ladder", "AP@0.5 (%) clear vs fog, 95 % scenario-bootstrap interval (seeds pooled and resampled); fog - clear: "
+    T.table("ladder", "AP@0.5 (%) clear vs fog, 95 % scenario-bootstrap interval (seeds pooled and resampled); "
+            "fog - clear: "
             "the drop of the same trained models (per seed, averaged; scenarios paired, seeds held fixed)",
             ["variant", "seeds", "clear", "fog 30 m", "fog30 - clear", "fog default", "fogdef - clear"], rows)
     # ---- per seed
@@ -655,7 +656,8 @@ def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot
             rows.append([VARIANTS[v][2], COND_LABEL[c], _cell(T.ap(T.arm(v, c))), _cell(T.ap(T.arm(v, c, "gates_off"))),
                          _cell(T.within(v, c, "full", v, c, "gates_off"))])
     T.table("gates_off", "What A contributes: AP@0.5 (%) as trained vs every learned gain set to 0 at test time "
-            "(the three gates then are exactly the identity)", ["variant", "set", "as trained", "gains = 0", "effect"], rows)
+            "(the three gates then are exactly the identity)",
+            ["variant", "set", "as trained", "gains = 0", "effect"], rows)
     # ---- norm
     rows = []
     for v in ADABN_VARIANTS:
@@ -743,7 +745,8 @@ def attention_figure(out: str, probe: dict, path: str, label: str = "LRA") -> No
             ax.legend(fontsize=6)
         ax.tick_params(labelsize=6)
         ax.set_title("histogram of A", fontsize=7)
-    fig.suptitle(f"{label}: g_pre = {g.get('pre', float('nan')):.3g}, g_channel = {g.get('channel', float('nan')):.3g}, "
+    nan = float("nan")
+    fig.suptitle(f"{label}: g_pre = {g.get('pre', nan):.3g}, g_channel = {g.get('channel', nan):.3g}, "
                  f"g_spatial = {gs:.3g}", fontsize=8)
     fig.tight_layout()
     os.makedirs(os.path.dirname(path), exist_ok=True)
