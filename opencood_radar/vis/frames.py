@@ -101,7 +101,7 @@ class RunFrames:
         if score_threshold is not None:
             h["postprocess"]["target_args"]["score_threshold"] = float(score_threshold)
         self.dataset = build_dataset(h, visualize=True, train=False)
-        self.name = os.path.basename(os.path.normpath(model_dir))
+        self.name = str(self.hypes.get("name") or os.path.basename(os.path.normpath(model_dir)))
         self.layers = list(layers)
         self.proj_first = bool((h.get("fusion", {}).get("args") or {}).get("proj_first", True))
         self.comm_range = float((h.get("fusion", {}).get("args") or {}).get("comm_range", 70.0))
