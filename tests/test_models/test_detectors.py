@@ -99,6 +99,9 @@ def test_gated_variant_at_zero_gain_equals_plain_variant_with_same_weights(plain
     assert missing and all(k.startswith("pipeline.attention.") for k in missing)
     batch = make_batch(hp, record_len=(2,), proj_first=False, seed=3)
     with torch.no_grad():
+        for m in mg.modules():  # every gain at 0 (the shipped tiny recipes start them at 1)
+            if hasattr(m, "gamma_raw"):
+                m.gamma_raw.fill_(0.0)
         op, og = mp(batch), mg(batch)
         for k in ("psm", "rm", "comm_rate", "doppler_mask"):
             assert torch.allclose(op[k], og[k], atol=1e-6), k

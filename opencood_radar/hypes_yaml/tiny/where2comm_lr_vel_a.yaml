@@ -107,14 +107,14 @@ model:
       dilation: 3
     attention:
       pre_fusion_gate:
-        init_gamma: 0.0
+        init_gamma: 1.0   # tiny recipe: a zero-start gain never leaves 0 on small data (docs/analysis/lra_fog.md)
       channel_gate:
         reduction: 4
-        init_gamma: 0.0
+        init_gamma: 1.0   # tiny recipe: a zero-start gain never leaves 0 on small data (docs/analysis/lra_fog.md)
       spatial_attention:
         kernel_size: 7
         norm: bn
-        init_gamma: 0.0
+        init_gamma: 1.0   # tiny recipe: a zero-start gain never leaves 0 on small data (docs/analysis/lra_fog.md)
     base_bev_backbone:
       resnet: true   # Where2comm's ResNet BEV backbone (BasicBlock stages)
       layer_nums: [1, 1, 1]
