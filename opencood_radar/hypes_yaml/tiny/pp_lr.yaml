@@ -9,7 +9,7 @@ name: tiny_pp_lr
 root_dir: data/tiny/train
 validate_dir: data/tiny/validate
 test_dir: data/tiny/test
-yaml_parser: load_point_pillar_params
+yaml_parser: load_radar_point_pillar_params   # ours (registered into OpenCOOD): also fills the lidar_pillar / radar_pillar grids
 
 modality: &modality
   lidar: true

@@ -9,7 +9,7 @@ name: truckscenes_pp_l
 root_dir: data/truckscenes/train
 validate_dir: data/truckscenes/validate
 test_dir: data/truckscenes/test
-yaml_parser: load_point_pillar_params
+yaml_parser: load_radar_point_pillar_params   # ours (registered into OpenCOOD): also fills the lidar_pillar / radar_pillar grids
 
 modality: &modality
   lidar: true
