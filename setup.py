@@ -1,4 +1,4 @@
-from setuptools import find_packages, setup
+from setuptools import find_namespace_packages, setup
 
 with open("README.md", encoding="utf-8") as fh:
     long_description = fh.read()
@@ -10,7 +10,9 @@ setup(
     long_description=long_description,
     long_description_content_type="text/markdown",
     license="MIT",
-    packages=find_packages(include=["opencood_radar", "opencood_radar.*"]),
+    # namespace discovery so the YAML folders (opencood_radar/hypes_yaml/<group>/, data only) are packages too:
+    # setuptools then ships their files without its "Package would be ignored" warnings
+    packages=find_namespace_packages(include=["opencood_radar", "opencood_radar.*"], exclude=["*.__pycache__"]),
     python_requires=">=3.9",
     # why each one: docs/dependencies.md
     install_requires=[

@@ -4,7 +4,7 @@ Drop-in radar dataset, velocity-conditioned PillarVFE, Doppler mask and attentio
 Where2comm (LiDAR-radar) and BM2CP (radar-camera) pipelines; LISA-style LiDAR weather; a synthetic
 OPV2V-R generator. Importing the package is cheap: parts register themselves when first used.
 """
-__version__ = "0.1.0"
+from opencood_radar.version import __version__
 
 
 def register_opencood(*args, **kwargs):

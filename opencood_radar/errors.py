@@ -5,14 +5,14 @@ built-in type a caller would naturally catch (``ValueError`` for bad values, ``K
 registry names, ``FileNotFoundError`` for missing files), so both ``except OpencoodRadarError`` and
 ``except ValueError`` keep working. Messages name the file and/or key and say what was expected.
 
-The old import paths (``opencood_radar.config.ConfigError``, ``opencood_radar.models.vfe.args.ModelConfigError``,
-``opencood_radar.data.io.CorruptFileError`` ...) re-export these same classes.
+Import them from here: the 0.x redesign removed the old re-exports (``opencood_radar.config.ConfigError``,
+``opencood_radar.models.vfe.args.ModelConfigError`` ...).
 """
 from __future__ import annotations
 
 __all__ = [
     "OpencoodRadarError",
-    "ConfigError", "ModelConfigError", "TrainConfigError", "PostprocessConfigError",
+    "ConfigError", "ConfigKeyError", "ModelConfigError", "TrainConfigError", "PostprocessConfigError",
     "RegistryError",
     "DataError", "CorruptFileError", "CorruptFrameError", "MissingRadar", "TruckScenesError",
     "SimulationError", "TruckScenesWriterError", "ConvertError", "CheckpointError",
@@ -26,6 +26,13 @@ class OpencoodRadarError(Exception):
 # ---------------------------------------------------------------- configuration (hypes YAML)
 class ConfigError(OpencoodRadarError, ValueError):
     """A hypes YAML is missing a key or has a value of the wrong type/shape (message: file, key path, expected)."""
+
+
+class ConfigKeyError(ConfigError, KeyError):
+    """A dotted hypes key (``a.b.c``) that is not there (message: where, the key, which part is missing)."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it readable
+        return str(self.args[0]) if self.args else ""
 
 
 class ModelConfigError(ConfigError):

@@ -27,11 +27,16 @@ class Registry:
     on the first lookup so that ``import opencood_radar`` stays cheap.
     """
 
-    def __init__(self, kind: str, modules: Iterable[str] = ()):  # noqa: D401
+    def __init__(self, kind: str, modules: Iterable[str] = (), locations: Optional[Dict[str, str]] = None):
         self.kind = kind
         self._items: Dict[str, Any] = {}
         self._modules = list(modules)
         self._loaded = False
+        self._locations: Dict[str, str] = {}
+        self._tags: Dict[str, frozenset] = {}
+        self._order: list = []
+        for key, location in (locations or {}).items():
+            self.register_location(key, location)
 
     # -- filling -----------------------------------------------------------------------------
     def register(self, name: Optional[str] = None) -> Callable[[Any], Any]:
@@ -45,9 +50,43 @@ class Registry:
             ):
                 raise RegistryError(f"{self.kind} registry: name {key!r} is already registered to {old!r}")
             self._items[key] = obj
+            if key not in self._order:
+                self._order.append(key)
             return obj
 
         return deco
+
+    def register_location(self, name: str, location: str, tags: Iterable[str] = ()) -> None:
+        """Register ``name`` by its lazy location ``"package.module:Attr"`` (mmdetection3d style): the module
+        is imported by importlib on the first :meth:`get` of that name, so listing names imports nothing.
+        ``tags`` are plain words a caller can filter :meth:`ordered` by."""
+        module, sep, attr = str(location).partition(":")
+        if not sep or not module or not attr:
+            raise RegistryError(f"{self.kind} registry: location of {name!r} must read 'package.module:Name', "
+                                f"got {location!r}")
+        old = self._locations.get(name)
+        if old is not None and old != location:
+            raise RegistryError(f"{self.kind} registry: name {name!r} is already registered at {old!r}")
+        self._locations[name] = location
+        self._tags[name] = frozenset(tags)
+        if name not in self._order:
+            self._order.append(name)
+
+    def location(self, name: str) -> Optional[str]:
+        """The lazy location ``"package.module:Attr"`` of ``name`` (None when registered by the decorator)."""
+        return self._locations.get(name)
+
+    def ordered(self, tag: Optional[str] = None) -> list:
+        """Names in registration order (lazy locations included, nothing imported); only those tagged ``tag``
+        when given."""
+        self._load()
+        return [n for n in self._order if tag is None or tag in self._tags.get(n, ())]
+
+    def _resolve(self, name: str) -> Any:
+        if name not in self._items:
+            module, _, attr = self._locations[name].partition(":")
+            self._items[name] = getattr(importlib.import_module(module), attr)
+        return self._items[name]
 
     def add_module(self, module: str) -> None:
         if module not in self._modules:
@@ -64,50 +103,73 @@ class Registry:
     # -- lookup ------------------------------------------------------------------------------
     def names(self) -> list:
         self._load()
-        return sorted(self._items)
+        return sorted(set(self._items) | set(self._locations))
 
     def items(self) -> Dict[str, Any]:
         self._load()
+        for name in self._locations:
+            self._resolve(name)
         return dict(self._items)
 
     def __contains__(self, name: str) -> bool:
         self._load()
-        return name in self._items
+        return name in self._items or name in self._locations
+
+    def __iter__(self):
+        """Names in registration order (see :meth:`ordered`)."""
+        return iter(self.ordered())
 
     def get(self, name: str, what: str = "name") -> Any:
         """Exact lookup; unknown names raise :class:`RegistryError` listing the known ones."""
         self._load()
-        if name not in self._items:
+        if name not in self._items and name not in self._locations:
             raise RegistryError(
                 f"unknown {self.kind} {what} {name!r}; registered {self.kind} names: "
-                + (", ".join(sorted(self._items)) or "(none)")
+                + (", ".join(self.names()) or "(none)")
             )
-        return self._items[name]
+        return self._resolve(name)
 
     def get_core_method(self, core_method: str) -> Any:
         """OpenCOOD's ``core_method`` rule: match class names case-insensitively without underscores."""
         self._load()
         want = normalise_core_method(core_method)
-        for key, obj in self._items.items():
+        for key in self.ordered():
             if normalise_core_method(key) == want:
-                return obj
+                return self._resolve(key)
         raise RegistryError(
             f"unknown {self.kind} core_method {core_method!r} (looked for a class named like "
             f"{want!r} ignoring case and underscores); registered {self.kind} names: "
-            + ", ".join(sorted(self._items))
+            + ", ".join(self.names())
         )
 
 
 MODELS = Registry("model", ["opencood_radar.models"])
-LOSSES = Registry("loss", ["opencood_radar.loss", "opencood_radar.models.bm2cp.depth_loss"])
-DATASETS = Registry("dataset", ["opencood_radar.data", "opencood_radar.data.truckscenes_dataset"])
+LOSSES = Registry("loss", ["opencood_radar.loss"])
+DATASETS = Registry("dataset", ["opencood_radar.data.fusion.intermediate", "opencood_radar.data.sources.truckscenes"])
 PREPROCESSORS = Registry("preprocessor", ["opencood_radar.data"])
 POSTPROCESSORS = Registry("postprocessor", ["opencood_radar.postprocess"])
-RADAR_READERS = Registry("radar reader", ["opencood_radar.data"])
-YAML_PARSERS = Registry("yaml parser", ["opencood_radar.config"])
+RADAR_READERS = Registry("radar reader", ["opencood_radar.data.io.radar"])
+YAML_PARSERS = Registry("yaml parser", ["opencood_radar.config.grid"])
+#: functions of higher layers that ``config/`` calls by name, never importing them (lazy locations): the hypes
+#: converter keeps and checks a source's ``data_augment`` list with the augmentations of ``data/``
+CONFIG_HOOKS = Registry("config hook")
+CONFIG_HOOKS.register_location("augmentation_schema", "opencood_radar.data.augment:augmentation_schema")
+CONFIG_HOOKS.register_location("check_data_augment", "opencood_radar.data.augment:check_data_augment")
 #: agent fusers of the cooperative models (``model.args.fusion_args.fuser.core_method``); contract in
 #: docs/extending.md, checked by :func:`opencood_radar.testing.check_fuser`
 FUSERS = Registry("fuser", ["opencood_radar.models.fusion.fusers"])
+#: weather conditions (``--condition`` of the converter, ``lisa_weather``, the weather test sets): the one list of
+#: weather names, in display order, each the lazy location of its class (one file per condition in
+#: ``weather/conditions/``). Tag ``split``: a fixed condition that names a weather copy of a dataset (the paper's
+#: test sets; ``rain`` takes a free rate and names none). A new effect: one file + one line here.
+CONDITIONS = Registry("weather condition")
+_WEATHER = "opencood_radar.weather.conditions."
+CONDITIONS.register_location("clear", _WEATHER + "clear:Clear", tags=("split",))
+CONDITIONS.register_location("soft_rain", _WEATHER + "soft_rain:SoftRain", tags=("split",))
+CONDITIONS.register_location("heavy_rain", _WEATHER + "heavy_rain:HeavyRain", tags=("split",))
+CONDITIONS.register_location("rain", _WEATHER + "rain:Rain")
+CONDITIONS.register_location("fog", _WEATHER + "fog:Fog", tags=("split",))
+CONDITIONS.register_location("fog_rain", _WEATHER + "fog_rain:FogRain", tags=("split",))
 
 
 def _section(hypes: dict, key: str) -> dict:

@@ -2,12 +2,12 @@
 anchor head in the autocast dtype (before) and in fp32 (after), with paper-range anchors (x up to 140 m).
 Run: python scripts/amp_precision_table.py"""
 import torch, numpy as np
-from opencood_radar.bench.synthetic_batch import make_batch
+from opencood_radar.testing.synthetic_batch import make_batch
 from opencood_radar.config import load_hypes
-from opencood_radar.hypes import shipped_hypes
+from opencood_radar.config.hypes_files import shipped_hypes
 from opencood_radar.registry import create_model, create_loss, build_postprocessor
 from opencood_radar.models.heads.anchor_head import AnchorHead
-from opencood_radar.postprocess.voxel_postprocessor import decode_boxes
+from opencood_radar.ops.box_coding import decode_boxes
 torch.set_num_threads(1)
 def plain_head(self, x): return self.cls_head(x), self.reg_head(x)
 fp32_head = AnchorHead.forward

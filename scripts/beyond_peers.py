@@ -37,6 +37,7 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 import torch
 
+from opencood_radar.paper.figures import pyplot, save_png
 from opencood_radar.utils.atomic import atomic_path, atomic_write_text
 
 #: model key -> (tiny YAML, lisa_weather at train time, label)
@@ -83,7 +84,8 @@ def _dump_pickle(path: str, obj) -> None:
 def make_data(out: str, sizes: Dict[str, Sequence[int]], seed: int) -> Dict[str, str]:
     """Simulated clear train / validate / test and fog copies of test (LiDAR degraded, radar untouched).
     Returns ``{set name: split folder}`` (``clear``, ``fog30``, ``fogdef``) plus ``root``."""
-    from opencood_radar.tools.reproduce import SimSpec, simulate_root
+    from opencood_radar.paper.datasets import simulate_root
+    from opencood_radar.paper.presets import SimSpec
     from opencood_radar.weather.convert import convert_dataset
 
     root = os.path.join(out, "data", "opv2v_r")
@@ -117,8 +119,8 @@ def make_data(out: str, sizes: Dict[str, Sequence[int]], seed: int) -> Dict[str,
 # --------------------------------------------------------------------------------------------------------
 def model_hypes(key: str, data_root: str, epochs: int, eval_freq: int) -> dict:
     from opencood_radar.config import load_hypes
-    from opencood_radar.hypes import resolve_hypes_path
-    from opencood_radar.train_utils import override_data_dirs
+    from opencood_radar.config.hypes_files import resolve_hypes_path
+    from opencood_radar.training.run_folder import override_data_dirs
 
     base, weather, _ = MODELS[key]
     h = load_hypes(resolve_hypes_path(f"tiny/{base}.yaml"))
@@ -136,8 +138,9 @@ def run_dir(out: str, key: str, seed: int = 0) -> str:
 
 
 def train_model(out: str, key: str, data_root: str, epochs: int, eval_freq: int, seed: int = 0) -> dict:
-    from opencood_radar import train_utils
-    from opencood_radar.training.selection import selected_epoch
+    from opencood_radar import training
+    from opencood_radar.eval.runner import validation_ap50
+    from opencood_radar.training.select import selected_epoch
 
     rd = run_dir(out, key, seed)
     marker = os.path.join(rd, "done.json")
@@ -147,7 +150,8 @@ def train_model(out: str, key: str, data_root: str, epochs: int, eval_freq: int,
     os.makedirs(rd, exist_ok=True)  # an unfinished run resumes from its newest checkpoint (train(model_dir=...))
     h = model_hypes(key, data_root, epochs, eval_freq)
     t0, c0 = time.time(), time.process_time()
-    train_utils.train(h, model_dir=rd, epochs=epochs, seed=seed, device="cpu", progress=False, log=lambda *a: None)
+    training.train(h, model_dir=rd, epochs=epochs, seed=seed, device="cpu", progress=False, log=lambda *a: None,
+                   val_ap=validation_ap50)
     rec = {"model": key, "epochs": epochs, "seed": seed, "selected_epoch": selected_epoch(rd),
            "wall_s": round(time.time() - t0, 1), "cpu_s": round(time.process_time() - c0, 1)}
     atomic_write_text(marker, json.dumps(rec, indent=1))
@@ -161,15 +165,17 @@ def train_model(out: str, key: str, data_root: str, epochs: int, eval_freq: int,
 @torch.no_grad()
 def infer(model, hypes: dict, split_dir: str, test_augment: Optional[List[dict]] = None,
           threshold: Optional[float] = None, max_frames: Optional[int] = None) -> dict:
-    """Frame-by-frame inference like :func:`opencood_radar.eval.protocol.run_inference` (batch 1, the
+    """Frame-by-frame inference like :func:`opencood_radar.eval.runner.run_inference` (batch 1, the
     dataset's post-processing, TP/FP at IoU 0.3 / 0.5 / 0.7 per scenario), plus what the sweeps need:
     ``test_augment`` (a ``data_augment`` list applied to the *test* frames, seeded per frame like training),
     ``threshold`` (Where2comm's confidence threshold for this run) and the per-frame communication volume.
 
     Returns ``{scenario_stats, frames, mbit_per_s (mean over frames), bytes_per_frame, comm_rate}``."""
     from opencood_radar.data.augment import dataset_augmentor
-    from opencood_radar.eval.protocol import IOU_THRESHOLDS, _ap, _extend, _post_process, build_eval_dataset, frame_scenario
-    from opencood_radar.train_utils import make_loader
+    from opencood_radar.eval.metrics import IOU_THRESHOLDS, _ap, _extend
+    from opencood_radar.eval.runner import _post_process, build_eval_dataset
+    from opencood_radar.eval.splits import frame_scenario
+    from opencood_radar.training.data import make_loader
 
     h = copy.deepcopy(hypes)
     h["data_augment"] = copy.deepcopy(test_augment or [])  # never the training-time list (lisa_weather)
@@ -219,7 +225,7 @@ class Evaluator:
 
     def model(self, key: str, seed: int):
         if (key, seed) not in self._models:
-            from opencood_radar.tools.inference import load_trained
+            from opencood_radar.training.checkpoint import load_trained
 
             self._models = {}  # one model in memory at a time
             self._models[(key, seed)] = load_trained(run_dir(self.out, key, seed), "cpu")
@@ -358,15 +364,6 @@ def sweep_artefacts(E: Evaluator, noise: Sequence[float], dropout: Sequence[floa
 # --------------------------------------------------------------------------------------------------------
 # figures and tables
 # --------------------------------------------------------------------------------------------------------
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _err(rows, key="ap"):
     v = np.array([100 * (r[key] if r[key] is not None else np.nan) for r in rows])
     lo = np.array([100 * r["lo"] for r in rows])
@@ -376,13 +373,11 @@ def _err(rows, key="ap"):
 
 def _save(fig, path: str) -> None:
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=80, format="png")
-    _plt().close(fig)
+    save_png(fig, path, dpi=80, bbox_inches=None)
 
 
 def figure_fleet(res: dict, path: str) -> None:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(4.6, 3.2))
     rows = res["rows"]
     x = np.array([100 * r["share"] for r in rows])
@@ -401,7 +396,7 @@ def figure_fleet(res: dict, path: str) -> None:
 
 
 def figure_volume(res: dict, path: str) -> None:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(4.8, 3.3))
     sent = [r["mbit_per_s"] for key in ("l", "lr", "lra") for r in res[key] if r["mbit_per_s"] > 0]
     floor = 10 ** np.floor(np.log10(min(sent) / 3.0)) if sent else 1e-3  # where "nothing sent" is drawn
@@ -423,7 +418,7 @@ def figure_volume(res: dict, path: str) -> None:
 
 
 def figure_weather(res: dict, path: str) -> None:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.4, 3.3))
     sets = ("clear",) + tuple(FOGS)
     keys = ("l", "l_w", "lra", "lra_w")
@@ -443,7 +438,7 @@ def figure_weather(res: dict, path: str) -> None:
 
 
 def figure_artefacts(res: dict, path: str) -> None:
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(6.4, 3.0), sharey=True)
     ref = res["reference_l"]
     for ax, key, xl in ((axes[0], "noise", "Doppler noise std (m/s)"), (axes[1], "dropout", "point dropout probability")):

@@ -46,7 +46,7 @@ stamp "installed"
 
 cd "$WORK"
 "$BIN/python" - <<'PY'
-import opencood_radar, opencood_radar.hypes as h
+import opencood_radar, opencood_radar.config.hypes_files as h
 assert "site-packages" in opencood_radar.__file__, opencood_radar.__file__
 assert "tiny" in h.hypes_groups() and h.shipped_hypes("tiny"), h.hypes_root()
 print("installed package:", opencood_radar.__file__, "| hypes groups:", h.hypes_groups())

@@ -42,6 +42,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import torch
 
+from opencood_radar.config.validate import delete_dotted, set_dotted
 from opencood_radar.utils.atomic import atomic_path, atomic_write_text
 
 _DELETE = object()
@@ -89,31 +90,21 @@ def log(*a):
 # hypes
 # --------------------------------------------------------------------------------------------------------
 def edit_hypes(hypes: dict, edits: Dict[str, Any], where: str) -> dict:
-    """Apply ``{dotted key: value}`` to a copy of ``hypes``; ``_DELETE`` removes the key. Every key but the
-    last must exist (a clear error naming it otherwise)."""
+    """Apply ``{dotted key: value}`` to a copy of ``hypes``; ``_DELETE`` removes the key. Every key must exist
+    (a clear error naming the first missing part otherwise)."""
     h = copy.deepcopy(hypes)
     for dotted, value in edits.items():
-        cur = h
-        parts = dotted.split(".")
-        for i, p in enumerate(parts[:-1]):
-            if not isinstance(cur, dict) or p not in cur:
-                raise KeyError(f"{where}: {'.'.join(parts[:i + 1])}: key not found (edit {dotted!r})")
-            cur = cur[p]
         if value is _DELETE:
-            if parts[-1] not in cur:
-                raise KeyError(f"{where}: {dotted}: key not found (edit: delete)")
-            del cur[parts[-1]]
+            delete_dotted(h, dotted, where, note="edit: delete")
         else:
-            if parts[-1] not in cur:
-                raise KeyError(f"{where}: {dotted}: key not found (edit: set)")
-            cur[parts[-1]] = value
+            set_dotted(h, dotted, value, where, note="edit: set")
     return h
 
 
 def variant_hypes(variant: str, data_root: str, epochs: int, eval_freq: int) -> dict:
     from opencood_radar.config import load_hypes
-    from opencood_radar.hypes import resolve_hypes_path
-    from opencood_radar.train_utils import override_data_dirs
+    from opencood_radar.config.hypes_files import resolve_hypes_path
+    from opencood_radar.training.run_folder import override_data_dirs
 
     if variant not in VARIANTS:
         raise ValueError(f"--variants: unknown {variant!r}; known: {', '.join(VARIANTS)}")
@@ -133,8 +124,10 @@ def variant_hypes(variant: str, data_root: str, epochs: int, eval_freq: int) -> 
 def make_data(out: str, sizes: Dict[str, Tuple[int, int, int, int]], seed: int) -> Dict[str, str]:
     """Simulated clear set + fog copies; returns {name: split folder} with names clear, fog30, fogdef
     (test) and val_fog30, val_fogdef (validate, unlabelled use only: AdaBN)."""
-    from opencood_radar.tools.reproduce import SimSpec, simulate_root
-    from opencood_radar.weather.convert import convert_dataset, resolve
+    from opencood_radar.paper.datasets import simulate_root
+    from opencood_radar.paper.presets import SimSpec
+    from opencood_radar.weather.conditions import resolve
+    from opencood_radar.weather.convert import convert_dataset
 
     root = os.path.join(out, "data", "opv2v_r")
     marker = os.path.join(out, "data", "done.json")
@@ -169,7 +162,7 @@ def make_data(out: str, sizes: Dict[str, Tuple[int, int, int, int]], seed: int) 
 
 def lidar_retention(clear_dir: str, fog_dir: str, edges=RANGE_EDGES + (200.0,)) -> Dict[str, float]:
     """Share of LiDAR returns a fog copy keeps, by horizontal range from the sensor (every CAV's ``.pcd``)."""
-    from opencood_radar.data.pcd import read_pcd_fields
+    from opencood_radar.data.io.pcd import read_pcd_fields
 
     n_c = np.zeros(len(edges) - 1)
     n_f = np.zeros(len(edges) - 1)
@@ -194,7 +187,8 @@ def run_dir_of(out: str, variant: str, seed: int) -> str:
 
 
 def train_run(out: str, variant: str, seed: int, epochs: int, eval_freq: int) -> str:
-    from opencood_radar import train_utils
+    from opencood_radar import training
+    from opencood_radar.eval.runner import validation_ap50
 
     rd = run_dir_of(out, variant, seed)
     marker = os.path.join(rd, "done.json")
@@ -203,8 +197,9 @@ def train_run(out: str, variant: str, seed: int, epochs: int, eval_freq: int) ->
     h = variant_hypes(variant, os.path.join(out, "data", "opv2v_r"), epochs, eval_freq)
     os.makedirs(rd, exist_ok=True)
     t0, c0 = time.time(), time.process_time()
-    train_utils.train(h, model_dir=rd, epochs=epochs, seed=seed, device="cpu", progress=False, log=lambda *a: None)
-    from opencood_radar.training.selection import selected_epoch
+    training.train(h, model_dir=rd, epochs=epochs, seed=seed, device="cpu", progress=False, log=lambda *a: None,
+                   val_ap=validation_ap50)
+    from opencood_radar.training.select import selected_epoch
     rec = {"variant": variant, "seed": seed, "epochs": epochs, "selected_epoch": selected_epoch(rd),
            "wall_s": time.time() - t0, "cpu_s": time.process_time() - c0}
     atomic_write_text(marker, json.dumps(rec, indent=1))
@@ -256,8 +251,9 @@ def adabn(model, hypes: dict, split_dir: str, scope: str, max_frames: int = 64) 
     """AdaBN: reset the running statistics of the ``scope`` BatchNorms and re-estimate them (cumulative
     average) from unlabelled frames of ``split_dir`` -- those modules in train mode, everything else in eval
     mode (Where2comm's training-time random communication stays off). Returns the frames used."""
-    from opencood_radar.eval.protocol import build_eval_dataset
-    from opencood_radar.train_utils import make_loader, to_device
+    from opencood_radar.eval.runner import build_eval_dataset
+    from opencood_radar.training.data import make_loader
+    from opencood_radar.training.ddp import to_device
 
     bns = bn_modules(model, scope)
     if not bns:
@@ -285,8 +281,8 @@ def adabn(model, hypes: dict, split_dir: str, scope: str, max_frames: int = 64) 
 def eval_one(out: str, variant: str, seed: int, cond: str, mode: str, sets: Dict[str, str]) -> dict:
     """Cached AP stats of one run on one set under one test-time mode (``full``, ``lidar0``, ``radar0``,
     ``adabn_att``, ``adabn_all``)."""
-    from opencood_radar.eval.protocol import evaluate_split
-    from opencood_radar.tools.inference import load_trained
+    from opencood_radar.eval.runner import evaluate_split
+    from opencood_radar.training.checkpoint import load_trained
 
     path = os.path.join(out, "evals", f"{variant}_s{seed}__{cond}__{mode}.pkl")
     if os.path.isfile(path):
@@ -377,9 +373,10 @@ def gt_cells(batch_ego: dict, hw: Tuple[int, int], lidar_range) -> np.ndarray:
 def probe_run(out: str, variant: str, seed: int, sets: Dict[str, str], max_frames: int = 16,
               conds: Sequence[str] = CONDITIONS) -> dict:
     """Attention statistics of one run on the same test frames in each condition (cached)."""
-    from opencood_radar.eval.protocol import build_eval_dataset
-    from opencood_radar.tools.inference import load_trained
-    from opencood_radar.train_utils import make_loader, to_device
+    from opencood_radar.eval.runner import build_eval_dataset
+    from opencood_radar.training.checkpoint import load_trained
+    from opencood_radar.training.data import make_loader
+    from opencood_radar.training.ddp import to_device
 
     path = os.path.join(out, "probes", f"{variant}_s{seed}.pkl")
     if os.path.isfile(path):
@@ -556,7 +553,7 @@ class Tables:
 
 def build_tables(out: str, variants: Sequence[str], seeds: Sequence[int], n_boot: int,
                  probes: Dict[str, List[dict]]) -> Tables:
-    from opencood_radar.eval.protocol import band_label, range_bands
+    from opencood_radar.eval.metrics import band_label, range_bands
 
     T = Tables(out, seeds, n_boot)
     # ---- ladder
@@ -711,9 +708,9 @@ def attention_figure(out: str, probe: dict, path: str, label: str = "LRA") -> No
     """One test frame (the ego CAV), each condition a row: |F| (channel sum of the Eq. (7) input), the Doppler
     mask M, the attention map A (GT centre cells dotted) and the histogram of A against clear, with the
     learned gain g and the resulting Eq. (8) factor 1 + g A in the titles."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from opencood_radar.paper.figures import pyplot
+
+    plt = pyplot()
 
     ex = probe["example"]
     g = probe["gains"]
@@ -756,9 +753,9 @@ def attention_figure(out: str, probe: dict, path: str, label: str = "LRA") -> No
 
 def ladder_figure(ladder: Dict[str, Any], path: str) -> None:
     """AP@0.5 of every variant in clear / fog 30 m / default fog with the 95 % intervals (bars)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from opencood_radar.paper.figures import pyplot
+
+    plt = pyplot()
 
     vs = [v for v in ladder if ladder[v]["cells"]["clear"]]
     fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * len(vs) + 1.5), 2.6))

@@ -50,23 +50,26 @@ def main(argv=None) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    from opencood_radar import train_utils
+    from opencood_radar import training
     from opencood_radar.eval import bootstrap as B
-    from opencood_radar.eval import protocol
-    from opencood_radar.tools import reproduce as R
+    from opencood_radar.eval import runner, tables
+    from opencood_radar.config.hypes_files import resolve_hypes_path
+    from opencood_radar.paper.datasets import convert_weather, simulate_root
+    from opencood_radar.paper.presets import SimSpec
+    from opencood_radar.paper.variants import uses_camera, variant_hypes
 
     os.makedirs(args.out, exist_ok=True)
-    hypes_dir = R.resolve_hypes_path("hypes_yaml/tiny")
-    cams = R.uses_camera(R.variant_hypes(args.model, hypes_dir))
+    hypes_dir = resolve_hypes_path("hypes_yaml/tiny")
+    cams = uses_camera(variant_hypes(args.model, hypes_dir))
 
     # held-out comparison set (seeds far from the recipes' and from reproduce's) + its fog copy
     hs, hf = parse_recipe(args.heldout)
     held = os.path.join(args.out, "heldout")
     if not os.path.isdir(os.path.join(held, "test")):
-        R.simulate_root(held, {"test": R.SimSpec(hs, hs, hf, 2)}, 900 + args.seed, (96, 64), cams, False)
+        simulate_root(held, {"test": SimSpec(hs, hs, hf, 2)}, 900 + args.seed, (96, 64), cams, False)
     fog = os.path.join(args.out, "heldout_fog")
     if not os.path.isdir(os.path.join(fog, "test")):
-        R.convert_weather(held, fog, "fog", args.seed, False, True, args.fog, "on")
+        convert_weather(held, fog, "fog", args.seed, False, True, args.fog, "on")
     sets = {"clear": os.path.join(held, "test"), "fog": os.path.join(fog, "test")}
 
     rows, arms = [], {}
@@ -78,30 +81,30 @@ def main(argv=None) -> int:
         data = os.path.join(rdir, "data")
         t0 = time.process_time()
         if not os.path.isdir(os.path.join(data, "train")):
-            R.simulate_root(data, {"train": R.SimSpec(scen, scen, frames, 2), "validate": R.SimSpec(1, 1, 2, 2)},
+            simulate_root(data, {"train": SimSpec(scen, scen, frames, 2), "validate": SimSpec(1, 1, 2, 2)},
                             100 + args.seed, (96, 64), cams, False)
         sim_cpu = time.process_time() - t0
-        h = train_utils.override_data_dirs(R.variant_hypes(args.model, hypes_dir), data)
+        h = training.override_data_dirs(variant_hypes(args.model, hypes_dir), data)
         freq = max(1, epochs // 6)
         h["train_params"].update(eval_freq=freq, save_freq=freq, select_by="val_loss")
         run = os.path.join(rdir, "run")
         os.makedirs(run, exist_ok=True)
         t0, w0 = time.process_time(), time.time()
-        train_utils.train(h, model_dir=run, epochs=epochs, seed=args.seed, device="cpu", progress=False,
+        training.train(h, model_dir=run, epochs=epochs, seed=args.seed, device="cpu", progress=False,
                           log=lambda *_: None)
         train_cpu, train_wall = time.process_time() - t0, time.time() - w0
-        from opencood_radar.tools.inference import load_trained
+        from opencood_radar.training.checkpoint import load_trained
 
         hy, model, ep = load_trained(run, torch.device("cpu"))
         res = {}
         for w, d in sets.items():
-            r = protocol.evaluate_split(model, hy, d, "cpu", progress=False)
+            r = runner.evaluate_split(model, hy, d, "cpu", progress=False)
             arms[(text, w)] = r["scenario_stats"]["C"]
             res[w] = B.bootstrap_ap(arms[(text, w)], 0.5, n=args.bootstrap, seed=0)
         rows.append({"recipe": text, "train_frames": n_train, "scenarios": 2 * scen, "epochs": epochs,
                      "selected_epoch": ep, "sim_cpu_s": round(sim_cpu, 1), "train_cpu_s": round(train_cpu, 1),
                      "train_wall_s": round(train_wall, 1), "clear": res["clear"], "fog": res["fog"]})
-        print(json.dumps({k: (v if not isinstance(v, dict) else protocol.fmt_cell(v)) for k, v in rows[-1].items()}),
+        print(json.dumps({k: (v if not isinstance(v, dict) else tables.fmt_cell(v)) for k, v in rows[-1].items()}),
               flush=True)
 
     base = args.recipes[0]
@@ -118,8 +121,8 @@ def main(argv=None) -> int:
             e = B.bootstrap_effect(arms[(base, w)], arms[(r["recipe"], w)], "diff", n=args.bootstrap, seed=0)
             eff.append(f"{100 * e['value']:+.2f} [{100 * e['lo']:+.2f}, {100 * e['hi']:+.2f}]")
         lines.append(f"| {r['recipe']} | {r['train_frames']} | {r['scenarios']} | {r['epochs']} | {r['selected_epoch']} | "
-                     f"{r['sim_cpu_s']} | {r['train_cpu_s']} | {protocol.fmt_cell(r['clear'])} | "
-                     f"{protocol.fmt_cell(r['fog'])} | {eff[0]} | {eff[1]} |")
+                     f"{r['sim_cpu_s']} | {r['train_cpu_s']} | {tables.fmt_cell(r['clear'])} | "
+                     f"{tables.fmt_cell(r['fog'])} | {eff[0]} | {eff[1]} |")
     lines += ["", f"held-out set: {2 * hs} scenarios x {hf} frames (clear, and fog of {args.fog:g} m visibility), "
                   f"simulated with other seeds; intervals: 95 % bootstrap over the held-out scenarios (paired for the "
                   f"differences); CPU = process time, {args.threads} torch thread(s)"]

@@ -5,7 +5,7 @@ Sections of ``opencood-radar bench`` (each run in its own child process, see :mo
 shared timing and targets in :mod:`.common`, printing in :mod:`.report`. Stand-alone micro-benchmarks:
 :mod:`.data_getitem`, :mod:`.postprocess`, :mod:`.detectors`, :mod:`.weather_reference` (also LISA-style
 point-by-point rain, the reference the vectorised rain is checked against). Synthetic model inputs without a
-dataset on disk: :mod:`.synthetic_batch`.
+dataset on disk: :mod:`opencood_radar.testing.synthetic_batch`.
 
 No part of the package imports this package: parts do not know they are timed.
 """

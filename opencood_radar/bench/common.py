@@ -128,7 +128,7 @@ def _simulate(out: str, cavs: int, frames: int, cameras: bool, seed: int = 0, de
 
 
 def _hypes_root() -> str:
-    from opencood_radar.hypes import hypes_root
+    from opencood_radar.config.hypes_files import hypes_root
     return hypes_root()
 
 

@@ -22,7 +22,7 @@ def loader_wait(hypes: dict, num_workers: int, steps: int, device: str, warmup_s
     import torch
 
     from opencood_radar.registry import build_dataset, create_loss, create_model
-    from opencood_radar.train_utils import setup_optimizer
+    from opencood_radar.training.optim import setup_optimizer
 
     ds = build_dataset(hypes, visualize=False, train=True)
     bs = int(hypes["train_params"].get("batch_size", 2))

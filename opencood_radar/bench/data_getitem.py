@@ -14,7 +14,7 @@ from typing import Dict, Optional
 import numpy as np
 import torch
 
-from opencood_radar.data.radar_fusion_dataset import PAPER_RANGE, PAPER_VOXEL
+from opencood_radar.data.fusion.base import PAPER_RANGE, PAPER_VOXEL
 
 
 def paper_hypes(split_dir: str, history_frames: int = 3, max_cav: int = 5, lidar: bool = True, radar: bool = True,
@@ -51,8 +51,8 @@ def bench_getitem(root: str, n: int = 20, split: str = "train", history_frames: 
     the worst case of shuffled access to a large split). ``voxelize_on: device``: the sample keeps the points
     (the point counts are then the points handed over, not the points kept in voxels); ``mb_per_sample`` is
     the size of ``processed_lidar`` + ``processed_radar``."""
-    from opencood_radar.data.device_voxelize import is_deferred
-    from opencood_radar.data.radar_fusion_dataset import RadarIntermediateFusionDataset
+    from opencood_radar.ops.device_voxelize import is_deferred
+    from opencood_radar.data.fusion.intermediate import RadarIntermediateFusionDataset
 
     old = torch.get_num_threads()
     torch.set_num_threads(int(threads))
@@ -94,17 +94,17 @@ def bench_getitem(root: str, n: int = 20, split: str = "train", history_frames: 
 def bench_step_voxelize(root: str, n_batches: int = 4, batch_size: int = 2, device: str = "cpu",
                         repeats: int = 3, history_frames: int = 3, max_cav: int = 5) -> Dict[str, float]:
     """``voxelize_on: device``: ms per batch of the voxelisation at the top of the model's forward
-    (:func:`~opencood_radar.data.device_voxelize.voxelize_batch_inputs`, LiDAR + radar, paper geometry) on
+    (:func:`~opencood_radar.ops.device_voxelize.voxelize_batch_inputs`, LiDAR + radar, paper geometry) on
     ``device`` (CPU: the compiled numpy voxeliser agent by agent; CUDA: one batched torch pass, timed with
     synchronisation), next to the same batches' voxelisation in ``__getitem__`` + collate (``dataset`` route:
     the per-agent voxeliser calls and ``collate_voxels``, CPU) and, on the CPU, the batched torch pass too.
     Median over ``repeats``."""
     import statistics
 
-    from opencood_radar.data.collate import collate_voxels
+    from opencood_radar.ops.collate import collate_voxels
 
-    from opencood_radar.data.device_voxelize import voxelize_batch_entry
-    from opencood_radar.data.radar_fusion_dataset import RadarIntermediateFusionDataset
+    from opencood_radar.ops.device_voxelize import voxelize_batch_entry
+    from opencood_radar.data.fusion.intermediate import RadarIntermediateFusionDataset
 
     ds = RadarIntermediateFusionDataset(paper_hypes(_split_dir(root, "train"), history_frames, max_cav,
                                                     voxelize_on="device"), train=True)
@@ -153,7 +153,7 @@ def bench_step_voxelize(root: str, n_batches: int = 4, batch_size: int = 2, devi
         ts.append(time.perf_counter() - t0)
     out["dataset_ms_per_batch"] = 1000 * statistics.median(ts) / n_batches
     if dev.type == "cpu":
-        from opencood_radar.data.voxelize import voxelize_torch_ops
+        from opencood_radar.ops.voxelize import voxelize_torch_ops
 
         def torch_ops(e):
             a = e["voxelize"]
@@ -167,7 +167,7 @@ def bench_step_voxelize(root: str, n_batches: int = 4, batch_size: int = 2, devi
 def bench_voxeliser(n_points: int = 120000, repeats: int = 5, threads: int = 1, seed: int = 0) -> Dict[str, float]:
     """ms per call of our voxeliser (``voxelize_numpy``; ``voxelize_torch`` on CPU tensors wraps it) vs spconv's
     PointToVoxel (if importable) at the paper geometry."""
-    from opencood_radar.data.voxelize import voxelize_numpy, voxelize_spconv, voxelize_torch
+    from opencood_radar.ops.voxelize import voxelize_numpy, voxelize_spconv, voxelize_torch
 
     rng = np.random.default_rng(seed)
     pts = torch.from_numpy(rng.uniform([-140, -40, -3, 0], [140, 40, 1, 1], (n_points, 4)).astype(np.float32))

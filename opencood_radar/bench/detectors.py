@@ -2,7 +2,7 @@
 
 ``python -m opencood_radar.bench.detectors [--geometry tiny opv2v_r] [--cavs 2] [--reps 3]``
 prints, per variant and geometry, the median forward latency (eval mode, no grad, synthetic batch of
-``--cavs`` CAVs, see :mod:`.synthetic_batch`) and the parameter count, then the ratios LRA/LR and RCA/RC
+``--cavs`` CAVs, see :mod:`opencood_radar.testing.synthetic_batch`) and the parameter count, then the ratios LRA/LR and RCA/RC
 measured in the same run. Figures are for reporting; nothing asserts on them.
 """
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Dict, List
 import torch
 
 VARIANTS = ["where2comm_l", "where2comm_lr", "where2comm_lra", "bm2cp_lc", "bm2cp_rc", "bm2cp_rca"]
-from opencood_radar.hypes import hypes_root
+from opencood_radar.config.hypes_files import hypes_root
 
 HYPES_ROOT = hypes_root()
 
@@ -55,7 +55,7 @@ def run(geometries: List[str], cavs: int, reps: int, device: str, n_pillars: Dic
 
     from opencood_radar.config import load_hypes
     from opencood_radar.registry import create_model
-    from opencood_radar.bench.synthetic_batch import make_batch
+    from opencood_radar.testing.synthetic_batch import make_batch
 
     res = {}
     jobs = [(g, v) for g in geometries for v in VARIANTS]

@@ -14,11 +14,10 @@ voxeliser needs) the section reports ``skipped`` with the reason.
 """
 from __future__ import annotations
 
-import os
 import statistics
 import tempfile
 import time
-from typing import Dict
+from typing import Callable, Dict, Optional
 
 from .common import _simulate, interleaved_times
 
@@ -89,7 +88,7 @@ def bench_getitem(split_dir: str, repeats: int) -> Dict:
     import torch
     from opencood.data_utils.datasets import build_dataset as oc_build_dataset
 
-    from opencood_radar.data.radar_fusion_dataset import RadarIntermediateFusionDataset
+    from opencood_radar.data.fusion.intermediate import RadarIntermediateFusionDataset
 
     theirs = oc_build_dataset(opencood_hypes(split_dir), visualize=False, train=True)
     ours = RadarIntermediateFusionDataset(our_hypes(split_dir), train=True)
@@ -122,17 +121,20 @@ def bench_getitem(split_dir: str, repeats: int) -> Dict:
             "mean_lidar_points_ours": statistics.mean(lid_ours), "mean_lidar_points_opencood": statistics.mean(lid_theirs)}
 
 
-def bench_train_step(split_dir: str, repeats: int) -> Dict:
+def bench_train_step(split_dir: str, repeats: int, register_host: Callable[[], object]) -> Dict:
+    """One optimisation step through OpenCOOD's training utilities and through ours; ``register_host``
+    registers our parts into OpenCOOD first (:func:`opencood_radar.host.opencood.register_opencood`, passed in by
+    the CLI: the host layer sits above this one)."""
     import torch
     from opencood.tools import train_utils as oc
 
-    from opencood_radar import register_opencood
     from opencood_radar.config import load_hypes
-    from opencood_radar.hypes import resolve_hypes_path
+    from opencood_radar.config.hypes_files import resolve_hypes_path
     from opencood_radar.registry import build_dataset, create_loss, create_model
-    from opencood_radar.train_utils import setup_optimizer, to_device
+    from opencood_radar.training.ddp import to_device
+    from opencood_radar.training.optim import setup_optimizer
 
-    register_opencood()
+    register_host()
     hypes = load_hypes(resolve_hypes_path(TINY_VARIANT))
     hypes["root_dir"] = hypes["validate_dir"] = split_dir
     ds = build_dataset(hypes, train=True)
@@ -163,15 +165,20 @@ def bench_train_step(split_dir: str, repeats: int) -> Dict:
             "ratio_wall": mo / mt, "ratio_cpu": statistics.median(cpu["ours"]) / statistics.median(cpu["opencood"])}
 
 
-def section_host(quick: bool, device: str, repeats: int, **_) -> Dict:
+def section_host(quick: bool, device: str, repeats: int, register_host: Optional[Callable[[], object]] = None,
+                 **_) -> Dict:
+    """``register_host``: registers our parts into OpenCOOD (``opencood-radar bench`` passes
+    :func:`opencood_radar.host.opencood.register_opencood`)."""
     reason = host_available()
+    if not reason and register_host is None:
+        reason = "no host registration given (register_host: run the section through opencood-radar bench)"
     if reason:
         return {"skipped": reason, "rows": []}
     with tempfile.TemporaryDirectory() as tmp:
         root = _simulate(tmp, cavs=3, frames=3 if quick else 8, cameras=False, seed=0, density="dense")
         split = root  # _simulate returns the split folder
         g = bench_getitem(split, repeats=1 if quick else 2)
-        s = bench_train_step(split, repeats=repeats)
+        s = bench_train_step(split, repeats=repeats, register_host=register_host)
     rows = [{"figure": "getitem (cold, LiDAR only, one thread)", "ours": g["ours_samples_per_s"],
              "opencood": g["opencood_samples_per_s"], "unit": "samples/s",
              "ours/opencood time (wall)": g["ratio_wall"], "ours/opencood time (cpu)": g["ratio_cpu"]},

@@ -33,7 +33,7 @@ def _best_ms(fn, repeats: int) -> float:
 
 def run(repeats: int = 5, seed: int = 0) -> dict:
     from opencood_radar.postprocess.voxel_postprocessor import VoxelPostprocessor
-    from opencood_radar.utils import box_utils as bu
+    from opencood_radar.ops import boxes as bu
 
     rng = np.random.default_rng(seed)
     pp = VoxelPostprocessor(PAPER_POSTPROCESS, train=True)

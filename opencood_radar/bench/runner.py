@@ -67,3 +67,23 @@ def run_section(name: str, opts: dict, timeout: float = 1800.0) -> Dict:
     proc.join(timeout=30)
     return res
 
+
+
+def run_sections(sections, opts: dict, timeout: float = 1800.0) -> Dict:
+    """Run ``sections`` one after the other (each in its own process), print each section's report as it
+    finishes, then the targets table; returns ``{section: result, ..., "targets": rows, "failed": count}``."""
+    from .report import evaluate_targets, print_table, report_section
+
+    results: Dict = {}
+    failed = 0
+    for name in sections:
+        t0 = time.perf_counter()
+        res = run_section(name, opts, timeout=timeout)
+        res["section_seconds"] = time.perf_counter() - t0
+        results[name] = res
+        failed += "error" in res
+        report_section(name, res)
+    results["targets"] = evaluate_targets(results)
+    print_table("targets", results["targets"])
+    results["failed"] = failed
+    return results

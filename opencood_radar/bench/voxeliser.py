@@ -88,7 +88,7 @@ def section_voxeliser(quick: bool, device: str, repeats: int, **_) -> Dict:
     """Ours vs spconv ``PointToVoxel`` at the paper geometry (0.4 x 0.4 x 4 m, 32 points, 32000 voxels)."""
     import torch
 
-    from opencood_radar.data.voxelize import grid_size_of, voxelize_torch
+    from opencood_radar.ops.voxelize import grid_size_of, voxelize_torch
 
     sizes = (10_000, 50_000, 120_000) if quick else (10_000, 50_000, 120_000, 250_000)
     kinds = ("uniform",) if quick else ("uniform", "lidar")

@@ -14,10 +14,11 @@ import time
 
 import numpy as np
 
-from opencood_radar.weather import physics as ph
+import opencood_radar.weather.physics as ph
+from opencood_radar.registry import CONDITIONS
 from opencood_radar.weather.lidar import KEPT, LOST, MOVED, LidarParams
 
-BENCH_CONDITIONS = ("clear", "soft_rain", "heavy_rain", "fog", "fog_rain")
+BENCH_CONDITIONS = tuple(CONDITIONS.ordered("split"))  # clear, soft_rain, heavy_rain, fog, fog_rain
 
 
 def rain_point_by_point(points: np.ndarray, rain_rate: float, rng: np.random.Generator,

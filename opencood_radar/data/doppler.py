@@ -20,8 +20,8 @@ except Exception:  # pragma: no cover
     torch = None
 
 #: Radar point feature layout produced by :func:`radar_point_features` (design.md, batch dict). The order
-#: lives in :mod:`opencood_radar.data.schema`; code reads indices through ``schema.radar_columns()``.
-from opencood_radar.data.schema import RADAR_FEATURES, radar_columns, scan_columns  # noqa: E402,F401
+#: lives in :mod:`opencood_radar.config.radar_schema`; code reads indices through ``schema.radar_columns()``.
+from opencood_radar.config.radar_schema import RADAR_FEATURES, radar_columns, scan_columns  # noqa: E402,F401
 
 RADAR_FEATURE_DIM = len(RADAR_FEATURES)
 

@@ -3,7 +3,7 @@
 Layouts (docs/data.md): OPV2V-R (``<split>/<scenario>/<cav>/<ts>.yaml`` + ``<ts>.pcd``) and Adver-City /
 Adver-City-R (scenario folders labelled ``<road>_<weather+daytime>_<density>``, e.g. ``unj_cn_d``, LiDAR in
 ``<ts>_lidar.ply``, RSU folders with negative ids; a release nests the scenarios one level deeper, in a folder
-per generation run, which the index follows). Frame-yaml parsing lives in :mod:`opencood_radar.data.frame_yaml`.
+per generation run, which the index follows). Frame-yaml parsing lives in :mod:`opencood_radar.data.io.frame_yaml`.
 """
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ from typing import Dict, List, Optional
 
 import yaml
 
-from opencood_radar.data.frame_yaml import clear_yaml_memo, load_yaml_text, read_frame_yaml  # noqa: F401 (re-export)
 from opencood_radar.errors import DataError
+from opencood_radar.registry import CONDITIONS
 
 _TS = re.compile(r"^(\d+)\.yaml$")
 #: LiDAR file names tried for a frame ``ts``, in order (OPV2V ``.pcd`` first, Adver-City ``_lidar.ply``)
@@ -124,7 +124,8 @@ WEATHER_CODES = {"cd": ("clear", "day"), "cn": ("clear", "night"), "srd": ("soft
                  "fhrn": ("fog_rain", "night"), "gd": ("glare", "day")}
 DENSITY_CODES = {"d": "dense", "s": "sparse"}
 DENSITIES = ("sparse", "dense")
-WEATHERS = ("clear", "soft_rain", "heavy_rain", "fog", "fog_rain", "glare")
+#: scenario weather labels: the fixed conditions of registry.CONDITIONS (tag split) and Adver-City's glare (not simulated)
+WEATHERS = tuple(CONDITIONS.ordered("split")) + ("glare",)
 DAYTIMES = ("day", "night")
 # weather words of data_protocol.yaml (simulator: ours; Adver-City dataset_config.weather: <condition>_<daytime>)
 _WEATHER_WORDS = {"clear": "clear", "soft_rain": "soft_rain", "hard_rain": "heavy_rain", "heavy_rain": "heavy_rain",

@@ -163,7 +163,7 @@ def eval_final_results(result_stat: dict, save_path: Optional[str] = None,
 def gt_within_range(gt_corners, limit_range):
     """GT (G, 8, 3) corners restricted to those whose corners all lie, in x-y, inside ``limit_range``
     ([xmin, ymin, zmin, xmax, ymax, zmax]; OpenCOOD ``get_mask_for_boxes_within_range_torch``)."""
-    from opencood_radar.utils.box_utils import mask_corners_within_range
+    from opencood_radar.ops.boxes import mask_corners_within_range
 
     if gt_corners is None:
         return None

@@ -9,7 +9,7 @@ records in dataset order (a scenario drawn twice appears twice) and computes AP 
 
 Inputs are *scenario stats*: ``{scenario_id: result_stat}`` with ``result_stat`` in OpenCOOD's layout
 (``{0.3: {'tp', 'fp', 'score', 'gt'}, 0.5: ..., 0.7: ...}``) holding that scenario's frames only.
-:func:`opencood_radar.eval.protocol.run_inference` records them.
+:func:`opencood_radar.eval.runner.run_inference` records them.
 
 Several arms (models, weather sets, sweep settings) evaluated on the same scenarios are resampled with the
 same scenario draw, so differences between arms are *paired* (:func:`bootstrap_effect`). An arm may hold
@@ -24,6 +24,7 @@ from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Uni
 import numpy as np
 
 from opencood_radar.eval import ap as _ap
+from opencood_radar.eval.metrics import merge_result_stats
 
 DEFAULT_N = 1000
 DEFAULT_SEED = 0
@@ -97,8 +98,6 @@ def _ap_of_draw(p: _Packed, idx: np.ndarray, global_sort: bool) -> float:
 
 def point_ap(scen_stats: ScenarioStats, iou: float = 0.5, global_sort: bool = False) -> float:
     """AP of the scenarios in their order, by ``opencood_radar.eval.ap.calculate_ap`` (OpenCOOD)."""
-    from opencood_radar.eval.protocol import merge_result_stats
-
     if not scen_stats:
         return float("nan")
     merged = merge_result_stats(*scen_stats.values())
@@ -259,8 +258,6 @@ def bootstrap_mean_ratio(a: Sequence[float], b: Sequence[float], n: int = DEFAUL
 def merge_scenario_stats(*many: ScenarioStats) -> Dict[str, dict]:
     """Union of scenario stats; a scenario id present in several (e.g. the same source scenario in two
     weather copies) gets its records concatenated, so it stays one resampling cluster."""
-    from opencood_radar.eval.protocol import merge_result_stats
-
     out: Dict[str, dict] = {}
     for st in many:
         for s, r in st.items():

@@ -57,13 +57,3 @@ class _Span:
             self.timer.add((time.perf_counter() - self.t0) * 1000.0)
         return False
 
-
-@torch.no_grad()
-def benchmark_forward(model: torch.nn.Module, batch_ego: dict, device, iters: int = 100, warmup: int = 5) -> float:
-    """Mean forward latency (ms) of ``model(batch_ego)`` over ``iters`` repeated calls on one input."""
-    model.eval()
-    timer = ForwardTimer(warmup=warmup)
-    for _ in range(iters + warmup):
-        with timer.measure(device):
-            model(batch_ego)
-    return timer.mean_ms

@@ -22,6 +22,8 @@ from typing import Any, Dict, Iterator, List, Optional
 
 import numpy as np
 
+from opencood_radar.eval import ap
+from opencood_radar.eval.metrics import IOU_THRESHOLDS, final_aps
 from opencood_radar.utils.atomic import atomic_write_bytes, atomic_write_text
 
 INDEX = "index.yaml"
@@ -42,7 +44,7 @@ def _safe(name: str) -> str:
 
 
 class PredictionWriter:
-    """Callable sink for :func:`opencood_radar.eval.protocol.run_inference`: ``writer(record)`` saves one frame,
+    """Callable sink for :func:`opencood_radar.eval.runner.run_inference`: ``writer(record)`` saves one frame,
     ``writer.finish(meta)`` writes ``index.yaml``. ``root`` must not already hold predictions (refused, so an
     earlier evaluation is never mixed with or overwritten by this one) unless ``overwrite``."""
 
@@ -113,16 +115,13 @@ def read_predictions(root: str, split: Optional[str] = None) -> Iterator[Dict[st
 
 def ap_from_predictions(root: str, splits=None, global_sort: bool = False) -> Dict[str, float]:
     """``{ap_30, ap_50, ap_70}`` recomputed from saved frames (all of them, or the split tags ``splits``) with the
-    evaluation's own matching (:func:`opencood_radar.eval.protocol.final_aps`)."""
-    from opencood_radar.eval import protocol
-
-    ap = protocol._ap()
+    evaluation's own matching (:func:`opencood_radar.eval.metrics.final_aps`)."""
     stat = ap.new_result_stat()
     want = None if splits is None else set(splits)
     for fr in read_predictions(root):
         if want is not None and fr["split"] not in want:
             continue
-        for thr in protocol.IOU_THRESHOLDS:
+        for thr in IOU_THRESHOLDS:
             ap.calculate_tp_fp(fr["pred_corners"] if len(fr["pred_corners"]) else None,
                                fr["pred_scores"] if len(fr["pred_scores"]) else None, fr["gt_corners"], stat, thr)
-    return protocol.final_aps(stat, global_sort)
+    return final_aps(stat, global_sort)

@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from opencood_radar.errors import ModelConfigError
-from ..models.vfe.args import check_keys
+from opencood_radar.config.model_args import check_args
 from ..registry import LOSSES
 
 POINT_PILLAR_LOSS_KEYS = ("cls_weight", "reg", "alpha", "gamma", "smooth_l1_beta")
@@ -54,7 +54,7 @@ class PointPillarLoss(nn.Module):
 
     def __init__(self, args: dict):
         super().__init__()
-        a = check_keys(args, "loss.args", POINT_PILLAR_LOSS_KEYS, ("cls_weight", "reg"))
+        a = check_args(args, "loss.args", POINT_PILLAR_LOSS_KEYS, ("cls_weight", "reg"))
         try:
             self.cls_weight = float(a["cls_weight"])
             self.reg_coe = float(a["reg"])

@@ -11,7 +11,7 @@ import math
 import torch
 
 from opencood_radar.errors import ModelConfigError
-from ..models.vfe.args import check_keys
+from opencood_radar.config.model_args import check_args
 from ..registry import LOSSES
 from .point_pillar_loss import POINT_PILLAR_LOSS_KEYS, PointPillarLoss
 
@@ -43,7 +43,7 @@ class PointPillarLossMDD(PointPillarLoss):
     """
 
     def __init__(self, args: dict):
-        a = check_keys(args, "loss.args", POINT_PILLAR_LOSS_KEYS + MDD_LOSS_KEYS, ("cls_weight", "reg"))
+        a = check_args(args, "loss.args", POINT_PILLAR_LOSS_KEYS + MDD_LOSS_KEYS, ("cls_weight", "reg"))
         super().__init__({k: v for k, v in a.items() if k in POINT_PILLAR_LOSS_KEYS})
         try:
             self.diff_max_weight = float(a.get("diff_max_weight", 3.0))

@@ -1,7 +1,6 @@
-"""Anchor generation, target assignment, box coding, decoding and rotated NMS (OpenCOOD semantics)."""
-from opencood_radar.postprocess.voxel_postprocessor import (  # noqa: F401
-    PostprocessConfigError,
-    VoxelPostprocessor,
-    decode_boxes,
-    encode_boxes,
-)
+"""Anchor post-processing (OpenCOOD semantics): :class:`.voxel_postprocessor.VoxelPostprocessor` holds the anchor
+configuration and the decode / NMS flow; the kernels (box coding, rotated IoU, NMS) are in :mod:`opencood_radar.ops`.
+Importing this package fills the POSTPROCESSORS registry."""
+from opencood_radar.postprocess.voxel_postprocessor import VoxelPostprocessor  # noqa: F401
+
+__all__ = ["VoxelPostprocessor"]

@@ -26,30 +26,20 @@ from typing import Dict, List, Sequence, Tuple
 import numpy as np
 import torch
 
+from opencood_radar.config.validate import check_keys
+from opencood_radar.errors import PostprocessConfigError
+from opencood_radar.ops import boxes as boxes_np
+from opencood_radar.ops import boxes_torch as tg
+from opencood_radar.ops.anchor_iou import candidate_pairs, exact_iou_where_needed, pairwise_standup_iou_plus1
+from opencood_radar.ops.box_coding import decode_boxes, dim_index, encode_boxes
 from opencood_radar.registry import POSTPROCESSORS
-from opencood_radar.utils import box_utils
-from opencood_radar.postprocess import torch_geometry as tg
 
 NMS_PRE_MAX = 1000  # OpenCOOD's nms_rotated keeps the 1000 best-scored candidates
-_TINY_IOU = 1e-12  # stands for "IoU below neg_threshold, not computed" in generate_label
 
 _TOP_KEYS = {"core_method", "anchor_args", "target_args", "order", "max_num", "nms_thresh", "gt_range", "dir_args"}
 _ANCHOR_KEYS = {"cav_lidar_range", "l", "w", "h", "r", "feature_stride", "num", "W", "H", "D", "vw", "vh", "vd", "z"}
 _TARGET_KEYS = {"pos_threshold", "neg_threshold", "score_threshold", "iou_mode"}
 IOU_MODES = ("rotated", "standup")
-
-
-from opencood_radar.errors import PostprocessConfigError  # noqa: F401  (re-exported)
-
-
-def _check_keys(section: dict, allowed: set, where: str) -> None:
-    if not isinstance(section, dict):
-        raise PostprocessConfigError(f"{where}: expected a mapping, got {type(section).__name__}")
-    stray = sorted(set(section) - allowed)
-    if stray:
-        raise PostprocessConfigError(
-            f"{where}: unknown key(s) {stray}; allowed keys: {sorted(allowed)}"
-        )
 
 
 def _number(section: dict, key: str, where: str, default=None) -> float:
@@ -61,124 +51,6 @@ def _number(section: dict, key: str, where: str, default=None) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise PostprocessConfigError(f"{where}.{key}: expected a number, got {v!r}")
     return float(v)
-
-
-def _dim_index(order: str) -> Tuple[int, int, int]:
-    """Column indices (h, w, l) of a centre box in ``order``."""
-    if order == "hwl":
-        return 3, 4, 5
-    if order == "lwh":
-        return 5, 4, 3
-    raise PostprocessConfigError(f"postprocess.order: expected 'hwl' or 'lwh', got {order!r}")
-
-
-def encode_boxes(gt: np.ndarray, anchors: np.ndarray, order: str = "hwl") -> np.ndarray:
-    """OpenCOOD box encoding, (N, 7) GT and (N, 7) matched anchors -> (N, 7) regression targets:
-    ``((x-xa)/d, (y-ya)/d, (z-za)/ha, log(h/ha), log(w/wa), log(l/la), yaw-yaw_a)``, d = sqrt(la^2+wa^2);
-    the size logs are taken column by column (positions 3, 4, 5 in ``order``)."""
-    ih, iw, il = _dim_index(order)
-    gt = np.asarray(gt, dtype=np.float64)
-    an = np.asarray(anchors, dtype=np.float64)
-    d = np.sqrt(an[:, il] ** 2 + an[:, iw] ** 2)
-    out = np.empty_like(gt)
-    out[:, 0] = (gt[:, 0] - an[:, 0]) / d
-    out[:, 1] = (gt[:, 1] - an[:, 1]) / d
-    out[:, 2] = (gt[:, 2] - an[:, 2]) / an[:, ih]
-    out[:, 3:6] = np.log(gt[:, 3:6] / an[:, 3:6])
-    out[:, 6] = gt[:, 6] - an[:, 6]
-    return out
-
-
-def decode_boxes(deltas: torch.Tensor, anchors: torch.Tensor, order: str = "hwl") -> torch.Tensor:
-    """Inverse of :func:`encode_boxes`: (..., 7) deltas and broadcastable (..., 7) anchors -> boxes."""
-    ih, iw, il = _dim_index(order)
-    anchors = anchors.to(deltas.dtype)
-    d = torch.sqrt(anchors[..., il] ** 2 + anchors[..., iw] ** 2)
-    x = deltas[..., 0] * d + anchors[..., 0]
-    y = deltas[..., 1] * d + anchors[..., 1]
-    z = deltas[..., 2] * anchors[..., ih] + anchors[..., 2]
-    dims = torch.exp(deltas[..., 3:6]) * anchors[..., 3:6]
-    yaw = deltas[..., 6] + anchors[..., 6]
-    return torch.cat([x[..., None], y[..., None], z[..., None], dims, yaw[..., None]], dim=-1)
-
-
-def _candidate_pairs(order_x: np.ndarray, sorted_standup: np.ndarray, standup_gt: np.ndarray):
-    """(anchor, gt) index pairs whose standup rectangles overlap. Anchors come sorted by ``xmin``
-    (``sorted_standup`` = standup[order_x]); each GT scans only the x-window that can overlap it."""
-    if sorted_standup.shape[0] == 0 or standup_gt.shape[0] == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    xmin = sorted_standup[:, 0]
-    max_w = float(np.max(sorted_standup[:, 2] - sorted_standup[:, 0]))
-    ia, ig = [], []
-    for j, (gx0, gy0, gx1, gy1) in enumerate(standup_gt):
-        lo = np.searchsorted(xmin, gx0 - max_w, side="left")
-        hi = np.searchsorted(xmin, gx1, side="left")
-        s = sorted_standup[lo:hi]
-        hit = (s[:, 2] > gx0) & (s[:, 1] < gy1) & (s[:, 3] > gy0)
-        k = order_x[lo:hi][hit]
-        ia.append(k)
-        ig.append(np.full(k.shape[0], j, dtype=np.int64))
-    return np.concatenate(ia), np.concatenate(ig)
-
-
-def _pairwise_standup_iou_plus1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of (P, 4) x (P, 4) axis-aligned ``[xmin, ymin, xmax, ymax]`` rectangles pair by pair with
-    OpenCOOD's ``box_overlaps.bbox_overlaps`` convention: every side length is ``max - min + 1``
-    (the pixel convention of Faster R-CNN, applied by OpenCOOD to metres), in float32 like OpenCOOD so
-    that near-ties break the same way."""
-    a = np.asarray(a, dtype=np.float32)
-    b = np.asarray(b, dtype=np.float32)
-    one = np.float32(1.0)
-    iw = np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]) + one
-    ih = np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]) + one
-    ok = (iw > 0) & (ih > 0)
-    inter = iw * ih
-    ua = (a[:, 2] - a[:, 0] + one) * (a[:, 3] - a[:, 1] + one) + (b[:, 2] - b[:, 0] + one) * (b[:, 3] - b[:, 1] + one) - inter
-    return np.where(ok, inter / np.where(ok, ua, one), np.float32(0.0)).astype(np.float64)
-
-
-def _exact_iou_where_needed(ax: dict, cg: np.ndarray, sg: np.ndarray, ia: np.ndarray, ig: np.ndarray,
-                            neg_threshold: float) -> np.ndarray:
-    """Rotated IoU of candidate (anchor, gt) pairs, exact wherever it can change a label.
-
-    Since the boxes' intersection lies inside their standup rectangles' intersection S,
-    ``IoU <= S / (A_a + A_g - S)``. Pairs whose bound is below ``neg_threshold`` cannot make an anchor
-    positive or non-negative, so their exact IoU is skipped (they get a tiny positive value) unless
-    they may hold the best anchor of their GT, in which case they are computed.
-    Returns per-pair IoU where every pair with IoU >= neg_threshold, and every GT's best pair, is exact;
-    other pairs hold a value in (0, neg_threshold) or 0 (no overlap).
-    """
-    if ia.size == 0:
-        return np.zeros(0)
-    sa = ax["standup"][ia]
-    s_g = sg[ig]
-    iw = np.minimum(sa[:, 2], s_g[:, 2]) - np.maximum(sa[:, 0], s_g[:, 0])
-    ih = np.minimum(sa[:, 3], s_g[:, 3]) - np.maximum(sa[:, 1], s_g[:, 1])
-    area_a = ax["area"][ia]
-    area_g = box_utils.polygon_area(cg)[ig]
-    S = np.minimum(np.clip(iw, 0, None) * np.clip(ih, 0, None), np.minimum(area_a, area_g))
-    bound = S / np.maximum(area_a + area_g - S, 1e-12)
-    need = bound >= neg_threshold
-    out = np.zeros(ia.shape[0])
-
-    def exact(sel):
-        inter = box_utils.bev_intersection_pairs(ax["corners"][ia[sel]], cg[ig[sel]])
-        union = area_a[sel] + area_g[sel] - inter
-        out[sel] = np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
-
-    exact(np.nonzero(need)[0])
-    # GTs whose best computed IoU may be beaten by a skipped pair: compute their skipped pairs too
-    n_g = cg.shape[0]
-    best_done = np.zeros(n_g)
-    np.maximum.at(best_done, ig[need], out[need])
-    best_skip = np.zeros(n_g)
-    np.maximum.at(best_skip, ig[~need], bound[~need])
-    redo = (~need) & (best_skip[ig] > 0) & (best_skip[ig] >= best_done[ig])  # >=: ties go to np.argmax's pick
-    exact(np.nonzero(redo)[0])
-    # the remaining skipped pairs: IoU < neg_threshold; keep only whether they overlap at all
-    rest = (~need) & (~redo)
-    out[rest] = np.where(S[rest] > 0, _TINY_IOU, 0.0)
-    return out
 
 
 @POSTPROCESSORS.register()
@@ -197,17 +69,17 @@ class VoxelPostprocessor:
 
     def __init__(self, postprocess_params: dict, train: bool):
         p = postprocess_params
-        _check_keys(p, _TOP_KEYS, "postprocess")
+        check_keys(p, _TOP_KEYS, "postprocess", error=PostprocessConfigError, allow_none=False)
         for key in ("anchor_args", "target_args"):
             if key not in p:
                 raise PostprocessConfigError(f"postprocess.{key}: missing (expected a mapping)")
         aa, ta = p["anchor_args"], p["target_args"]
-        _check_keys(aa, _ANCHOR_KEYS, "postprocess.anchor_args")
-        _check_keys(ta, _TARGET_KEYS, "postprocess.target_args")
+        check_keys(aa, _ANCHOR_KEYS, "postprocess.anchor_args", error=PostprocessConfigError, allow_none=False)
+        check_keys(ta, _TARGET_KEYS, "postprocess.target_args", error=PostprocessConfigError, allow_none=False)
         self.params = p
         self.train = bool(train)
         self.order = p.get("order", "hwl")
-        _dim_index(self.order)
+        dim_index(self.order)
         rng = aa.get("cav_lidar_range")
         if not isinstance(rng, (list, tuple)) or len(rng) != 6:
             raise PostprocessConfigError(
@@ -292,7 +164,7 @@ class VoxelPostprocessor:
         out[..., 0] = cx[..., None]
         out[..., 1] = cy[..., None]
         out[..., 2] = self.anchor_z
-        ih, iw, il = _dim_index(self.order)
+        ih, iw, il = dim_index(self.order)
         out[..., ih], out[..., iw], out[..., il] = self.anchor_h, self.anchor_w, self.anchor_l
         out[..., 6] = np.asarray(self.anchor_yaws)
         return out.astype(np.float32)
@@ -304,11 +176,11 @@ class VoxelPostprocessor:
         c = self._cache if hasattr(self, "_cache") else None
         if c is not None and c[0].shape == flat.shape and np.array_equal(c[0], flat):
             return c[1]
-        ca = box_utils.boxes_to_corners_bev(flat, self.order)
-        sa = box_utils.corners_to_standup_bev(ca)
+        ca = boxes_np.boxes_to_corners_bev(flat, self.order)
+        sa = boxes_np.corners_to_standup_bev(ca)
         order_x = np.argsort(sa[:, 0], kind="stable")
         idx = {"corners": ca, "order_x": order_x, "sorted_standup": sa[order_x], "standup": sa,
-               "area": box_utils.polygon_area(ca)}
+               "area": boxes_np.polygon_area(ca)}
         self._cache = (flat.copy(), idx)
         return idx
 
@@ -336,19 +208,19 @@ class VoxelPostprocessor:
         neg = np.ones(n_a, dtype=bool)
         targets = np.zeros((n_a, 7), dtype=np.float32)
         if gt.shape[0]:
-            ih, iw, il = _dim_index(self.order)
+            ih, iw, il = dim_index(self.order)
             if np.any(gt[:, [ih, iw, il]] <= 0):
                 raise ValueError("generate_label: gt_box_center has a non-positive box size")
             ax = self._anchor_index(flat)
-            cg = box_utils.boxes_to_corners_bev(gt, self.order)
-            sg = box_utils.corners_to_standup_bev(cg)
+            cg = boxes_np.boxes_to_corners_bev(gt, self.order)
+            sg = boxes_np.corners_to_standup_bev(cg)
             if self.iou_mode == "rotated":
-                ia, ig = _candidate_pairs(ax["order_x"], ax["sorted_standup"], sg)
-                iou = _exact_iou_where_needed(ax, cg, sg, ia, ig, self.neg_threshold)
+                ia, ig = candidate_pairs(ax["order_x"], ax["sorted_standup"], sg)
+                iou = exact_iou_where_needed(ax, cg, sg, ia, ig, self.neg_threshold)
             else:  # OpenCOOD: IoU of the standup rectangles, sides + 1 (pairs up to 1 m apart overlap)
                 grown = sg + np.array([-1.0, -1.0, 1.0, 1.0])
-                ia, ig = _candidate_pairs(ax["order_x"], ax["sorted_standup"], grown)
-                iou = _pairwise_standup_iou_plus1(ax["standup"][ia], sg[ig])
+                ia, ig = candidate_pairs(ax["order_x"], ax["sorted_standup"], grown)
+                iou = pairwise_standup_iou_plus1(ax["standup"][ia], sg[ig])
             nz = iou > 0
             ia, ig, iou = ia[nz], ig[nz], iou[nz]
             # best GT per anchor (over candidate pairs)
@@ -410,7 +282,7 @@ class VoxelPostprocessor:
     def _nms(self, corners: torch.Tensor, scores: torch.Tensor, bidx: torch.Tensor):
         """Batched rotated NMS -> (kept indices, their sample index), sample-major, best first.
 
-        On CUDA the all-pairs torch NMS (:func:`.torch_geometry.batched_rotated_nms`, no per-box loop, no host
+        On CUDA the all-pairs torch NMS (:func:`opencood_radar.ops.boxes_torch.batched_rotated_nms`, no per-box loop, no host
         round trip); on the CPU the numpy NMS per sample, which computes the exact IoU lazily for dense clusters
         (~4x less CPU time there). Both give the same indices (tested)."""
         if corners.device.type != "cpu":
@@ -420,7 +292,7 @@ class VoxelPostprocessor:
         idx_l, b_l = [], []
         for b in torch.unique(bidx).tolist():
             sel = torch.nonzero(bidx == b).reshape(-1)
-            k = box_utils.rotated_nms(corners[sel], scores[sel], self.nms_thresh, pre_max=NMS_PRE_MAX)
+            k = boxes_np.rotated_nms(corners[sel], scores[sel], self.nms_thresh, pre_max=NMS_PRE_MAX)
             idx_l.append(sel[k])
             b_l.append(torch.full((k.numel(),), b, dtype=bidx.dtype))
         return torch.cat(idx_l), torch.cat(b_l)
@@ -433,7 +305,7 @@ class VoxelPostprocessor:
         ``rm`` (B, 7A, H, W). Boxes of all CAVs of one sample are merged before NMS (late fusion).
 
         Everything runs in torch on the outputs' device, batched over samples and CAVs (one decode, one
-        filter, one batched rotated NMS, :mod:`.torch_geometry`; see :meth:`_nms` for the CPU case); outputs of
+        filter, one batched rotated NMS, :mod:`opencood_radar.ops.boxes_torch`; see :meth:`_nms` for the CPU case); outputs of
         any float dtype (AMP fp16/bf16) are decoded in fp32. Only the anchors over ``score_threshold`` are decoded.
         """
         corners_l, scores_l, batch_l = [], [], []
@@ -520,11 +392,11 @@ class VoxelPostprocessor:
                     per_ids.append([])
                 valid = centre[b][mask[b] == 1]
                 corners = torch.as_tensor(
-                    box_utils.boxes_to_corners_3d(valid.detach().cpu().numpy(), self.order), dtype=torch.float32
+                    boxes_np.boxes_to_corners_3d(valid.detach().cpu().numpy(), self.order), dtype=torch.float32
                 )
                 if T is not None:
                     Tt = torch.as_tensor(T, dtype=torch.float32)
-                    corners = box_utils.project_box3d(corners, Tt[b] if Tt.dim() == 3 else Tt)
+                    corners = boxes_np.project_box3d(corners, Tt[b] if Tt.dim() == 3 else Tt)
                 per_c[b].append(corners)
                 if ids is not None:
                     bid = list(ids[b])[: corners.shape[0]]
@@ -545,7 +417,7 @@ class VoxelPostprocessor:
                     if oid is not None:
                         seen.add(oid)
             allc = allc[torch.as_tensor(sel, dtype=torch.long)] if sel else allc[:0]
-            out.append(allc[box_utils.mask_corners_within_range(allc, self.gt_range)])
+            out.append(allc[boxes_np.mask_corners_within_range(allc, self.gt_range)])
         return out
 
     def generate_gt_bbx(self, data_dict: dict):

@@ -223,8 +223,8 @@ def _tok(*parts) -> str:
 
 
 def _write_pcd(path: str, columns: Sequence[np.ndarray], fields: Sequence[str], types: Sequence) -> None:
-    """Binary PCD, atomically (alias of :func:`opencood_radar.data.pcd.write_pcd`)."""
-    from opencood_radar.data.pcd import write_pcd
+    """Binary PCD, atomically (alias of :func:`opencood_radar.data.io.pcd.write_pcd`)."""
+    from opencood_radar.data.io.pcd import write_pcd
 
     write_pcd(path, columns, fields, types, "binary")
 

@@ -57,16 +57,16 @@ def _dump_yaml(data) -> str:
 def encode_pcd(points: np.ndarray) -> bytes:
     """LiDAR points (N, 4) [x, y, z, intensity] -> binary PCD bytes with FIELDS x y z rgb (float32), where
     rgb = (uint32(round(255 * intensity)) << 16) viewed as float32 (PCL packed colour). Alias of
-    :func:`opencood_radar.data.pcd.lidar_pcd_bytes`."""
-    from opencood_radar.data.pcd import lidar_pcd_bytes
+    :func:`opencood_radar.data.io.pcd.lidar_pcd_bytes`."""
+    from opencood_radar.data.io.pcd import lidar_pcd_bytes
 
     return lidar_pcd_bytes(points, "binary")
 
 
 def decode_pcd_intensity(rgb_float: np.ndarray) -> np.ndarray:
     """Inverse of the packing in :func:`encode_pcd`: float32 rgb -> intensity in [0, 1] (R channel / 255).
-    Alias of :func:`opencood_radar.data.pcd.decode_rgb_intensity`."""
-    from opencood_radar.data.pcd import decode_rgb_intensity
+    Alias of :func:`opencood_radar.data.io.pcd.decode_rgb_intensity`."""
+    from opencood_radar.data.io.pcd import decode_rgb_intensity
 
     return decode_rgb_intensity(np.asarray(rgb_float, dtype=np.float32))
 

@@ -2,7 +2,7 @@
 
 Sections (each runs in its own child process so that its peak RSS is its own):
 
-* ``voxeliser``  ours (:func:`opencood_radar.data.voxelize.voxelize_torch`: numpy grid table on CPU) vs spconv
+* ``voxeliser``  ours (:func:`opencood_radar.ops.voxelize.voxelize_torch`: numpy grid table on CPU) vs spconv
   ``PointToVoxel`` on the same clouds of 10k/50k/120k/250k points: time ratio, and whether the voxel sets are
   equal (same coordinate set, same per-voxel point sets, and same voxel order);
 * ``models``     forward latency of each hypes_yaml variant (tiny grid, paper grid, TruckScenes grid) on a batch
@@ -27,12 +27,11 @@ import json
 import sys
 import time
 
-from opencood_radar.bench.common import (  # noqa: F401  (re-exported for users of the old module)
-    OVERHEAD_PAIRS, PAPER_RANGE, PAPER_VOXEL, SECTIONS, TARGET_DOPPLER_OVERHEAD, TARGET_LOADER_WAIT,
-    TARGET_VOXELISER_RATIO, interleaved_times, median_time, overhead_ratios, paired_ratios, time_once, variant_files)
-from opencood_radar.bench.report import describe_machine, evaluate_targets, format_table, print_table, report_section  # noqa: F401
-from opencood_radar.bench.runner import RUNNERS, run_section  # noqa: F401
-from opencood_radar.bench.voxeliser import _spconv_generator, compare_voxel_sets, make_cloud  # noqa: F401
+from opencood_radar.bench.common import SECTIONS, variant_files
+from opencood_radar.bench.report import describe_machine
+from opencood_radar.bench.runner import run_sections
+from opencood_radar.host.opencood import register_opencood
+
 
 def add_arguments(parser) -> None:
     parser.add_argument("--quick", action="store_true", help="fewer repeats and smaller inputs (smoke run)")
@@ -80,17 +79,10 @@ def run(args) -> int:
         return 2
     results["paper_repeats"] = paper_repeats
     opts = {"quick": bool(args.quick), "device": args.device, "threads": args.threads, "repeats": repeats,
-            "paper_repeats": paper_repeats, "groups": args.groups}
-    failed = 0
-    for name in args.sections:
-        t0 = time.perf_counter()
-        res = run_section(name, opts, timeout=args.section_timeout)
-        res["section_seconds"] = time.perf_counter() - t0
-        results[name] = res
-        failed += "error" in res
-        report_section(name, res)
-    results["targets"] = evaluate_targets(results)
-    print_table("targets", results["targets"])
+            "paper_repeats": paper_repeats, "groups": args.groups, "register_host": register_opencood}
+    res = run_sections(args.sections, opts, timeout=args.section_timeout)
+    failed = res.pop("failed")
+    results.update(res)
     if args.json:
         from opencood_radar.utils.atomic import atomic_write_text
 

@@ -1,28 +1,10 @@
-"""``opencood-radar demo``: the README's one-command demo, built from ``reproduce``'s cached steps.
-
-On a fresh machine it simulates a small OPV2V-R-like dataset (sparse and dense scenarios), trains the tiny
-LiDAR-only (``where2comm_l``) and LiDAR-radar (``where2comm_lra``) models on clear weather, makes clear and
-fog copies of a held-out set with the LISA-style converter, evaluates both models zero-shot on them (S / D),
-prints the table with 95 % bootstrap intervals (scenarios resampled), the claims table (what the paper claims
-that these two models can check: LiDAR-only AP falls in fog, LRA >= LR is not checkable without LR, Doppler
-latency) and writes the figures. Rerunning continues where it stopped. The numbers are whatever
-this run measures on synthetic data with tiny CPU models; they are printed as measured.
-
-The fog set uses the ``demo`` preset's ``fog_visibility`` (a MOR of 30 m) instead of the converter's default
-moderate advection fog (about 80 m MOR): the tiny models see only x +-32 m, y +-16 m, where the default fog keeps almost
-every LiDAR return; at 30 m the LISA model drops nearly all returns beyond ~20 m (docs/reproduce.md gives the
-retention by range). The caption of the printed table states it.
-"""
+"""``opencood-radar demo``: the README's one-command demo (:mod:`opencood_radar.paper.demo`), built from
+``reproduce``'s cached steps: two tiny models, clear vs fog, with intervals, the claims table and the figures."""
 from __future__ import annotations
 
 import sys
-import time
 
-from opencood_radar.eval import protocol
-from opencood_radar.tools import reproduce
-
-DEMO_VARIANTS = ["where2comm_l", "where2comm_lra"]
-DEMO_WEATHERS = ["clear", "fog"]
+from opencood_radar.paper.demo import run_demo
 
 
 def add_arguments(parser) -> None:
@@ -39,44 +21,7 @@ def add_arguments(parser) -> None:
                         help="bootstrap replicates of the 95%% intervals, resampling scenarios (default: %(default)s)")
 
 
-def demo_table(summary: dict, fog_visibility=None) -> protocol.Table:
-    """Clear vs fog AP@0.5 (S / D / C) per model, and the fog - clear change of C; ``fog_visibility``
-    (m, or None for the converter's default fog) goes into the caption."""
-    rows = []
-    cells = (summary.get("cells") or {}).get("zero_shot") or {}
-    for v in DEMO_VARIANTS:
-        zs = summary["zero_shot"].get(v, {})
-        for w in DEMO_WEATHERS:
-            sp = zs.get(w, {}).get("splits", {})
-            cv = cells.get(v, {}).get(w, {})
-            rows.append([protocol.label(v), protocol.WEATHER_LABELS[w]] +
-                        [protocol.fmt_cell(cv[t]) if cv.get(t) else protocol.fmt_ap(sp.get(t, {}).get("ap_50"))
-                         for t in ("S", "D", "C")])
-        eff = (summary.get("fog_effect") or {}).get(v)
-        if eff is not None:
-            txt = f"{100.0 * eff['value']:+.2f}"
-            if eff.get("lo") is not None and eff["lo"] == eff["lo"]:
-                txt += f" [{100.0 * eff['lo']:+.2f}, {100.0 * eff['hi']:+.2f}]"
-            rows.append([protocol.label(v), "Fog - Clear", "", "", txt])
-        elif all(w in zs for w in DEMO_WEATHERS):
-            d = zs["fog"]["splits"]["C"]["ap_50"] - zs["clear"]["splits"]["C"]["ap_50"]
-            rows.append([protocol.label(v), "Fog - Clear", "", "", f"{100.0 * d:+.2f}"])
-    mor = reproduce.default_fog_mor()
-    fog = (f"default moderate advection fog (~{mor:.0f} m visibility)" if fog_visibility is None else
-           f"fog of {fog_visibility:g} m visibility (MOR), denser than the converter's default (~{mor:.0f} m) so that the "
-           f"fog reaches into the tiny models' x +-32 m range (LiDAR retention by range: docs/reproduce.md)")
-    return protocol.Table(f"Demo: zero-shot AP@0.5 (%) on the Adver-City-R-like clear and fog sets "
-                          f"(fog: {fog_visibility:g} m visibility)" if fog_visibility is not None else
-                          "Demo: zero-shot AP@0.5 (%) on the Adver-City-R-like clear and fog sets",
-                          ["Model", "Weather", "S", "D", "C"], rows,
-                          f"tiny CPU models trained on synthetic clear-weather data; {fog}; radar untouched by the "
-                          f"weather (paper §4.1); measured, not tuned"
-                          + (f"; {summary['interval_note']}; Fog - Clear: paired over the source scenarios"
-                             if summary.get("interval_note") else ""))
-
-
 def run(args) -> int:
-    t0 = time.time()
     if args.threads < 0:
         print(f"opencood-radar demo: --threads: expected 0 (torch default) or a positive count, got {args.threads}",
               file=sys.stderr)
@@ -85,17 +30,6 @@ def run(args) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
-    plan = reproduce.Plan(preset="demo", out=args.out, variants=list(DEMO_VARIANTS), weathers=list(DEMO_WEATHERS),
-                          seed=args.seed, device=args.device, epochs=args.epochs, sweeps=False, figures=True,
-                          progress=not args.no_progress, seeds=getattr(args, "seeds", 1),
-                          bootstrap=getattr(args, "bootstrap", 1000))
-    summary = reproduce.Reproduction(plan).run()
-    t = demo_table(summary, reproduce.PRESETS[plan.preset].fog_visibility)
-    t.write(f"{args.out}/tables/demo")
-    print(summary["tables"]["table1"].markdown())
-    print(t.markdown())
-    print(summary["tables"]["claims"].markdown())
-    print("figures:", ", ".join(f for f in summary["files"] if f.endswith(".png")))
-    print(f"demo wall time {time.time() - t0:.1f} s (steps run {len(summary['steps_ran'])}, "
-          f"cached {len(summary['steps_cached'])})")
-    return 0
+    return run_demo(out=args.out, epochs=args.epochs, seed=args.seed, device=args.device,
+                    progress=not args.no_progress, seeds=getattr(args, "seeds", 1),
+                    bootstrap=getattr(args, "bootstrap", 1000))

@@ -2,7 +2,7 @@
 
 ``opencood-radar hypes convert --src opv2v_bm2cp.yaml --variant RCA --out bm2cp_rca_mine.yaml`` writes the
 converted YAML (to stdout without ``--out``) and prints the table of every key it kept, moved, changed,
-derived, added, dropped (with why) or did not understand (see :mod:`opencood_radar.config_convert`).
+derived, added, dropped (with why) or did not understand (see :mod:`opencood_radar.config.convert`).
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from opencood_radar.errors import ConfigError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from opencood_radar.config_convert import VARIANTS
+    from opencood_radar.config.convert import VARIANTS
 
     sub = parser.add_subparsers(dest="hypes_command", metavar="ACTION")
     c = sub.add_parser("convert", help="convert a Where2comm / BM2CP hypes YAML into one of ours",
@@ -37,12 +37,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "hypes_command", None) != "convert":
-        from opencood_radar.config_convert import VARIANTS
+        from opencood_radar.config.convert import VARIANTS
 
         print(f"usage: opencood-radar hypes convert --src FILE --variant {'|'.join(VARIANTS)} [--out FILE]",
               file=sys.stderr)
         return 2
-    from opencood_radar.config_convert import conversion_text, convert_file
+    from opencood_radar.config.convert import conversion_text, convert_file
     try:
         conv = convert_file(args.src, args.variant, args.template, keep_augment=not args.no_augment)
     except ConfigError as exc:

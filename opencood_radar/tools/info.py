@@ -4,11 +4,10 @@ Prints the model, the checkpoints, the selected epoch (``selected.yaml``), the p
 train state (package version and git commit, torch / spconv, hypes hash, training-split fingerprint, seed,
 command line), whether ``config.yaml`` still matches the hypes the checkpoint was trained with, the last
 learning-curve row, skipped bad frames and the ``eval.yaml`` summary. ``--format yaml`` prints the same as YAML.
-Reads files only with ``weights_only`` loading; never imports the model.
+Reads files only with ``weights_only`` loading; never imports the model (:mod:`opencood_radar.training.run_info`).
 """
 from __future__ import annotations
 
-import os
 import sys
 
 import yaml
@@ -21,111 +20,14 @@ def add_arguments(parser) -> None:
     parser.add_argument("--format", choices=("text", "yaml"), default="text", help="output format (default: text)")
 
 
-def collect_info(model_dir: str, epoch=None) -> dict:
-    """The facts :func:`run` prints, as plain data."""
-    from opencood_radar import training
-    from opencood_radar.training import provenance as prov
-
-    if not os.path.isdir(model_dir):
-        raise FileNotFoundError(f"--model_dir {model_dir}: not a folder")
-    info: dict = {"model_dir": os.path.abspath(model_dir)}
-    cfg_path = os.path.join(model_dir, "config.yaml")
-    cfg = None
-    if os.path.isfile(cfg_path):
-        with open(cfg_path, encoding="utf-8") as fh:
-            cfg = yaml.safe_load(fh)
-        info["name"] = cfg.get("name")
-        info["model"] = (cfg.get("model") or {}).get("core_method")
-    epochs = training.list_checkpoints(model_dir)
-    info["checkpoints"] = epochs
-    sel = training.read_selected(model_dir)
-    if sel:
-        info["selected"] = {k: sel.get(k) for k in ("epoch", "select_by", "value", "early_stopped", "last_epoch")}
-    ep = epoch if epoch is not None else (training.selected_epoch(model_dir) or (epochs[-1] if epochs else None))
-    info["epoch"] = ep
-    if ep is not None:
-        try:
-            ts = training.read_train_state(model_dir, ep)
-        except training.CheckpointError as exc:
-            ts = None
-            info["train_state_error"] = str(exc)
-        if ts is None:
-            info.setdefault("provenance", None)
-        else:
-            info["provenance"] = ts.get("provenance")
-            stored = training.stored_hypes(ts)
-            if cfg is not None and stored is not None:
-                info["config_matches_training"] = not prov.diff_hypes(stored, cfg, ignore=())
-                info["config_changed_keys"] = prov.diff_hypes(stored, cfg, ignore=())
-            hist = ts.get("history") or []
-            if hist:
-                info["history_last"] = hist[-1]
-    bad = os.path.join(model_dir, "bad_frames.yaml")
-    if os.path.isfile(bad):
-        with open(bad, encoding="utf-8") as fh:
-            info["bad_frames"] = (yaml.safe_load(fh) or {}).get("count")
-    ev = os.path.join(model_dir, "eval.yaml")
-    if os.path.isfile(ev):
-        with open(ev, encoding="utf-8") as fh:
-            e = yaml.safe_load(fh) or {}
-        info["eval"] = {k: e.get(k) for k in ("ap_30", "ap_50", "ap_70", "epoch", "split", "split_dir", "frames")}
-    return info
-
-
-def _text(info: dict) -> str:
-    lines = [f"run folder   {info['model_dir']}"]
-    if "name" in info:
-        lines.append(f"name         {info.get('name')}  (model {info.get('model')})")
-    eps = info.get("checkpoints") or []
-    lines.append(f"checkpoints  {len(eps)}: " + (", ".join(map(str, eps)) if len(eps) <= 12
-                                                 else f"{eps[0]} .. {eps[-1]}"))
-    s = info.get("selected")
-    if s:
-        val = "" if s.get("value") is None else f" = {s['value']:.4f}"
-        lines.append(f"selected     epoch {s['epoch']} by {s['select_by']}{val}"
-                     + (" (stopped early)" if s.get("early_stopped") else ""))
-    lines.append(f"described    epoch {info.get('epoch')}")
-    if info.get("train_state_error"):
-        lines.append(f"train state  {info['train_state_error']}")
-    p = info.get("provenance")
-    if p:
-        split = p.get("train_split") or {}
-        scen = split.get("scenarios") or {}
-        lines += [
-            f"package      opencood_radar {p.get('opencood_radar')}  git {p.get('git_commit') or 'unknown'}",
-            f"torch        {p.get('torch')}  spconv {p.get('spconv') or 'not installed'}  python {p.get('python')}",
-            f"hypes hash   {p.get('hypes_sha256')}",
-            f"train split  {split.get('root')}: {split.get('frames')} frames in {len(scen)} scenario(s)"
-            + (f" [{', '.join(f'{k}:{v}' for k, v in list(scen.items())[:6])}{' ...' if len(scen) > 6 else ''}]"
-               if scen else "") + f"  fingerprint {split.get('sha256')}",
-            f"seed         {p.get('seed')}  (world size {p.get('world_size')})",
-            f"command      {p.get('command')}",
-        ]
-    elif "provenance" in info:
-        lines.append("provenance   none recorded (no train_state_epoch<N>.pth: e.g. an OpenCOOD run folder)")
-    if "config_matches_training" in info:
-        lines.append("config.yaml  " + ("matches the training hypes" if info["config_matches_training"] else
-                                         "CHANGED since training: " + ", ".join(info["config_changed_keys"][:12])))
-    h = info.get("history_last")
-    if h:
-        parts = [f"{k} {h[k]:.4f}" for k in ("train_loss", "val_loss", "val_ap50") if isinstance(h.get(k), float)]
-        lines.append(f"last epoch   {h.get('epoch')}: " + ", ".join(parts))
-    if info.get("bad_frames") is not None:
-        lines.append(f"bad frames   {info['bad_frames']} skipped (bad_frames.yaml)")
-    e = info.get("eval")
-    if e:
-        lines.append(f"eval.yaml    AP@0.5 {e.get('ap_50')} (epoch {e.get('epoch')}, {e.get('frames')} frames, "
-                     f"{e.get('split') or e.get('split_dir')})")
-    return "\n".join(lines)
-
-
 def run(args) -> int:
     from opencood_radar.errors import OpencoodRadarError
+    from opencood_radar.training.run_info import collect_info, info_text
 
     try:
         info = collect_info(args.model_dir, args.epoch)
     except (FileNotFoundError, OpencoodRadarError) as exc:
         print(f"opencood-radar info: {exc}", file=sys.stderr)
         return 2
-    print(yaml.safe_dump(info, sort_keys=False) if args.format == "yaml" else _text(info))
+    print(yaml.safe_dump(info, sort_keys=False) if args.format == "yaml" else info_text(info))
     return 0

@@ -6,13 +6,13 @@ Examples::
     opencood-radar train --hypes_yaml X.yaml --model_dir opencood_radar_logs/run_2026_...   # resume
     torchrun --nproc_per_node 2 -m opencood_radar train --hypes_yaml X.yaml --device cpu      # gloo / NCCL
 
-The engine is :mod:`opencood_radar.training` (see docs/training.md).
+The engine is :mod:`opencood_radar.training` (see docs/training.md); the validation AP@0.5 it is handed is
+:func:`opencood_radar.eval.runner.validation_ap50`.
 """
 from __future__ import annotations
 
-import os
-
 from opencood_radar import training
+from opencood_radar.eval.runner import validation_ap50
 
 
 def add_arguments(parser) -> None:
@@ -34,26 +34,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no_progress", action="store_true", help="no tqdm bars")
 
 
-def load_hypes_for(hypes_yaml, model_dir):
-    """Hypes from ``--hypes_yaml``, or from ``<model_dir>/config.yaml`` when only a model_dir is given."""
-    from opencood_radar.config import load_hypes
-
-    path = hypes_yaml or (os.path.join(model_dir, "config.yaml") if model_dir else None)
-    if hypes_yaml:
-        from opencood_radar.hypes import resolve_hypes_path
-        path = resolve_hypes_path(hypes_yaml)
-    if path is None:
-        raise ValueError("give --hypes_yaml (or --model_dir to resume)")
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{path}: hypes YAML not found")
-    return load_hypes(path)
-
-
 def run(args) -> int:
     import sys
 
     try:
-        hypes = load_hypes_for(args.hypes_yaml, args.model_dir)
+        hypes = training.load_hypes_for(args.hypes_yaml, args.model_dir)
     except (ValueError, FileNotFoundError) as exc:
         print(f"opencood-radar train: {exc}", file=sys.stderr)
         return 2
@@ -63,7 +48,8 @@ def run(args) -> int:
     hypes = training.override_data_dirs(hypes, args.data_dir)
     run_dir = training.train(hypes, model_dir=args.model_dir, logs_dir=args.logs_dir, epochs=args.epochs,
                              seed=args.seed, amp=args.amp, device=args.device, num_workers=args.num_workers,
-                             progress=not args.no_progress, skip_bad_frames=args.skip_bad_frames)
+                             progress=not args.no_progress, skip_bad_frames=args.skip_bad_frames,
+                             val_ap=validation_ap50)
     rank, _, _ = training.dist_env()
     if rank == 0:
         print(f"run folder: {run_dir}")

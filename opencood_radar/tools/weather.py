@@ -4,14 +4,14 @@ from __future__ import annotations
 import argparse
 import sys
 
-from opencood_radar.weather.conditions import CONDITIONS
+from opencood_radar.weather.conditions import names as condition_names
 from opencood_radar.weather.physics import DEFAULT_FOG_CONVENTION, FOG_CONVENTIONS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--src", required=True, help="source OPV2V(-R) root (only read)")
     parser.add_argument("--dst", required=True, help="destination root (empty, or an earlier run to resume)")
-    parser.add_argument("--condition", required=True, choices=CONDITIONS)
+    parser.add_argument("--condition", required=True, choices=condition_names())
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="base seed; per-frame seeds derive from it and the path")
     parser.add_argument("--visibility", type=float, default=None, help="fog MOR in metres (instead of --fog-model)")
@@ -39,7 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     """0: every frame converted (or, with --skip_bad_frames, every frame but the listed bad ones);
     1: stopped at a bad frame (fail-fast) or stopped early; 2: bad arguments (nothing converted)."""
-    from opencood_radar.weather.convert import ConvertError, convert_dataset
+    from opencood_radar.errors import ConvertError
+    from opencood_radar.weather.convert import convert_dataset
     try:
         s = convert_dataset(args.src, args.dst, args.condition, seed=args.seed, workers=args.workers,
                             rain_rate=args.rain_rate, fog_model=args.fog_model, visibility=args.visibility,

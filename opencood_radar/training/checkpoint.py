@@ -11,6 +11,9 @@
   loads and its train state loads and matches that hash; otherwise a warning names the file and the previous
   valid epoch is used. A run folder with no train state at all (OpenCOOD's own) resumes with a fresh
   optimiser and a fast-forwarded scheduler, said in a warning.
+- A trained run folder is read back by :func:`load_trained` (hypes, model in eval mode, epoch), the epoch chosen
+  by :func:`choose_epoch` (``--epoch``, ``--last``, ``selected.yaml``, latest); :func:`checkpoint_record` is what
+  ``eval.yaml`` says about the checkpoint and its provenance.
 """
 from __future__ import annotations
 
@@ -27,7 +30,9 @@ import torch
 
 from opencood_radar.errors import CheckpointError
 from opencood_radar.training.ddp import unwrap
+from opencood_radar.training.provenance import check_hypes, command_line, environment
 from opencood_radar.training.rng import capture_rng, restore_rng
+from opencood_radar.training.select import read_selected, selected_epoch
 from opencood_radar.utils.atomic import atomic_write_bytes
 
 CHECKPOINT_RE = re.compile(r"^net_epoch(\d+)\.pth$")
@@ -207,8 +212,6 @@ def load_model_weights(model: torch.nn.Module, model_dir: str, epoch: Optional[i
     state = safe_load(path, map_location=map_location)
     note = ""
     if hypes is not None:
-        from opencood_radar.training.provenance import check_hypes
-
         try:
             ts = read_train_state(model_dir, ep)
         except CheckpointError as exc:
@@ -313,3 +316,49 @@ def resolve_resume(model_dir: str, map_location="cpu", log=None) -> Tuple[int, O
              "and a fast-forwarded scheduler (RNG and data order not restored)")
         return newest_net[0], newest_net[1], None
     raise CheckpointError(f"{model_dir}: no epoch with a valid checkpoint pair to resume from: " + "; ".join(problems))
+
+
+def choose_epoch(model_dir: str, epoch=None, last: bool = False):
+    """(epoch or None for the latest, how it was chosen): ``--epoch``, ``--last``, ``selected.yaml``, latest."""
+    if epoch is not None:
+        return int(epoch), "--epoch"
+    if not last:
+        sel = selected_epoch(model_dir)
+        if sel is not None:
+            rec = read_selected(model_dir) or {}
+            return sel, f"selected.yaml (select_by: {rec.get('select_by')})"
+    return None, "latest"
+
+
+def load_trained(model_dir: str, device, epoch=None, last: bool = False):
+    """(hypes, model, epoch) of a run folder, model in eval mode on ``device``.
+
+    ``epoch`` None: the epoch ``selected.yaml`` names (``train_params.select_by``), else the latest; ``last``:
+    the latest. A ``config.yaml`` edited since training is warned about (the changed keys are named); weights
+    that do not fit the model raise :class:`~opencood_radar.errors.CheckpointError` saying what differs.
+    """
+    from opencood_radar.config import load_hypes
+    from opencood_radar.registry import create_model
+
+    cfg = os.path.join(model_dir, "config.yaml")
+    if not os.path.isfile(cfg):
+        raise FileNotFoundError(f"{cfg}: not found (is --model_dir a run folder?)")
+    hypes = load_hypes(cfg)
+    model = create_model(hypes)
+    ep, _ = choose_epoch(model_dir, epoch, last)
+    ep = load_model_weights(model, model_dir, ep, map_location="cpu", hypes=hypes)
+    return hypes, model.to(device).eval(), ep
+
+
+def checkpoint_record(model_dir: str, epoch: int, how: str) -> dict:
+    """``checkpoint`` and ``provenance`` entries of eval.yaml for ``net_epoch<epoch>.pth`` of ``model_dir``."""
+    try:
+        ts = read_train_state(model_dir, epoch)
+    except CheckpointError:
+        ts = None
+    return {
+        "checkpoint": {"model_dir": os.path.abspath(model_dir), "file": f"net_epoch{epoch}.pth", "epoch": int(epoch),
+                       "chosen_by": how},
+        "provenance": {"training": (ts or {}).get("provenance"),
+                       "evaluation": dict(environment(), command=command_line())},
+    }

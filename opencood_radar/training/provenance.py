@@ -105,7 +105,7 @@ def _dist_version(*names: str) -> Optional[str]:
 
 def environment() -> Dict[str, Any]:
     """Versions and commit of the code that runs now."""
-    from opencood_radar import __version__
+    from opencood_radar.version import __version__
 
     return {
         "opencood_radar": __version__,

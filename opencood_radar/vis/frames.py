@@ -30,8 +30,8 @@ def _extent(hypes: dict) -> Tuple[float, float, float, float]:
 
 def _radar_points(ego: dict, proj_first: bool) -> Tuple[np.ndarray, np.ndarray]:
     """Radar points (ego frame x, y, z) and their compensated radial speed v_r from the per-CAV radar voxels."""
-    from opencood_radar.data.device_voxelize import voxelize_item
-    from opencood_radar.data.schema import radar_columns
+    from opencood_radar.ops.device_voxelize import voxelize_item
+    from opencood_radar.config.radar_schema import radar_columns
     from opencood_radar.utils.transforms import x1_to_x2
 
     vox = ego.get("processed_radar")
@@ -91,7 +91,7 @@ class RunFrames:
     def __init__(self, model_dir: str, split_dir: str, device="cpu", epoch: Optional[int] = None,
                  score_threshold: Optional[float] = None, layers: Sequence[str] = ()):
         from opencood_radar.registry import build_dataset
-        from opencood_radar.tools.inference import load_trained
+        from opencood_radar.training.checkpoint import load_trained
 
         bad = [n for n in layers if n not in LAYERS]
         if bad:
@@ -122,8 +122,8 @@ class RunFrames:
 
     @torch.no_grad()
     def view(self, i: int, title_prefix: str = "") -> FrameView:
-        from opencood_radar.eval.protocol import _post_process
-        from opencood_radar.train_utils import to_device
+        from opencood_radar.eval.runner import _post_process
+        from opencood_radar.training.ddp import to_device
 
         sample = self.dataset[i]
         ego = sample["ego"]

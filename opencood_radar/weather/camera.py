@@ -18,7 +18,7 @@ from typing import Optional
 
 import numpy as np
 
-from .conditions import resolve
+from .conditions.base import get_condition
 
 GAMMA = 2.2
 
@@ -114,17 +114,10 @@ def augment_camera(image, condition: str, *, depth=None, rain_rate: Optional[flo
     """Weather for one RGB uint8 camera image (H, W, 3); ``depth`` (H, W) metres or a scalar.
 
     clear -> unchanged copy; fog -> Koschmieder fog (depth required); soft/heavy/rain -> rain;
-    fog_rain -> fog then rain. Parameters resolve exactly as for the LiDAR (conditions.resolve).
+    fog_rain -> fog then rain. Parameters resolve exactly as for the LiDAR (conditions.base.resolve); what a
+    condition does is its class's ``camera`` method (:data:`opencood_radar.registry.CONDITIONS`).
     """
-    cfg = resolve(condition, rain_rate, fog_model, visibility, fog_convention)
+    cond = get_condition(condition)
+    cfg = cond.resolve(rain_rate, fog_model, visibility, fog_convention)
     img, d = _check(image, depth)
-    rng = np.random.default_rng(seed)
-    c = cfg["condition"]
-    if c == "clear":
-        return img.copy()
-    out = img
-    if c in ("fog", "fog_rain"):
-        out = fog_image(out, d, cfg["alpha_fog"], airlight)
-    if cfg["rain_rate"] is not None:
-        out = rain_image(out, cfg["rain_rate"], cfg["alpha_rain"], rng, depth=d, **streak_kwargs)
-    return out
+    return cond.camera(img, d, cfg, np.random.default_rng(seed), airlight, **streak_kwargs)

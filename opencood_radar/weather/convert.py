@@ -37,7 +37,6 @@ import hashlib
 import json
 import os
 import re
-import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -45,201 +44,23 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from opencood_radar.utils.atomic import atomic_path, atomic_write_bytes, atomic_write_text
+from opencood_radar.errors import ConvertError
+from opencood_radar.utils.atomic import atomic_write_bytes, atomic_write_text
 
-from .conditions import resolve
-from .lidar import KEPT, LOST, MOVED, LidarParams
+from .camera import augment_camera
+from .conditions.base import resolve
+from .depth import lidar_depth_map
+from .files import (frame_yaml, link_or_copy, ply_bytes, ply_intensity, png_bytes, publish, read_depth, read_lidar,
+                    read_png, remove_stale_temporaries, sha256_file)
+from .frames import LIDAR_NAMES, STATE_DIR, Frame, check_paths, frame_seed, lidar_name, scan
+from .lidar import KEPT, LOST, MOVED, LidarParams, augment_lidar
+from .pcd import points_to_pcd_bytes
 
-STATE_DIR = ".weather_state"
 MANIFEST = "weather_manifest.yaml"
 FORMAT_VERSION = 2          # 2: fog_convention and camera_weather in the parameters
 CAMERA_WEATHER = ("on", "off")
 CAMERA_ROUTES = ("depth_map", "scalar_depth", "lidar_projection", "streaks_only", "off")
-_TS_RE = re.compile(r"^(\d+)(\.|_)")
 _CAM_RE = re.compile(r"^(\d+)_camera(\d+)\.png$")
-#: LiDAR file of a frame, in the dataset's order of preference: OPV2V ``.pcd``, Adver-City ``_lidar.ply``
-LIDAR_NAMES = ("{ts}.pcd", "{ts}_lidar.ply", "{ts}.ply", "{ts}_lidar.pcd")
-
-
-def lidar_name(frame: "Frame") -> Optional[str]:
-    """The frame's LiDAR file name (first of :data:`LIDAR_NAMES` present), or None."""
-    for pat in LIDAR_NAMES:
-        name = pat.format(ts=frame.ts)
-        if name in frame.files:
-            return name
-    return None
-
-
-def _read_lidar(path: str) -> np.ndarray:
-    """(N, 4) x y z intensity of a ``.pcd`` or ``.ply`` LiDAR file, NaN rows dropped."""
-    if path.endswith(".ply"):
-        from opencood_radar.data.ply import read_lidar_ply
-        pts = read_lidar_ply(path)
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
-        if pts.size and float(pts[:, 3].max()) > 1.0:      # 8-bit intensities: LISA wants reflectivity in [0, 1]
-            pts[:, 3] /= 255.0
-        return pts
-    from .pcd import read_points
-    return read_points(path)
-
-
-def _ply_intensity(path: str) -> Tuple[str, float]:
-    """(intensity property name, scale) of a source PLY: its own name (CARLA's ``I`` ...) and 255 when its
-    values exceed 1 (8-bit units), so that the output keeps the source's convention."""
-    try:
-        from opencood_radar.data.ply import INTENSITY_NAMES, read_ply
-        names, cols = read_ply(path)
-        name = next((n for n in INTENSITY_NAMES if n in names), None)
-        if name is None:
-            return "intensity", 1.0
-        v = np.asarray(cols[name], np.float64)
-        v = v[np.isfinite(v)]
-        return name, (255.0 if v.size and v.max() > 1.0 else 1.0)
-    except Exception:
-        return "intensity", 1.0
-
-
-def ply_bytes(points: np.ndarray, intensity_name: str = "intensity", intensity_scale: float = 1.0) -> bytes:
-    """(N, 4) -> binary little-endian PLY with float properties x y z <intensity_name> (intensity times
-    ``intensity_scale``, 255 for a source stored in 8-bit units)."""
-    p = np.array(np.asarray(points, dtype="<f4").reshape(-1, 4), dtype="<f4")
-    p[:, 3] *= intensity_scale
-    head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(p)}\nproperty float x\nproperty float y\n"
-            f"property float z\nproperty float {intensity_name}\nend_header\n").encode("ascii")
-    return head + p.tobytes()
-
-
-from opencood_radar.errors import ConvertError  # noqa: F401  (re-exported: old import path)
-
-
-@dataclass
-class Frame:
-    rel_dir: str        # folder relative to the source root ('.' for the root itself)
-    ts: str
-    files: List[str]
-
-    @property
-    def key(self) -> str:
-        return f"{self.rel_dir}/{self.ts}" if self.rel_dir != "." else self.ts
-
-
-def frame_seed(seed: int, key: str) -> int:
-    """Per-frame seed: first 8 bytes of sha256("<seed>/<frame key>") as a 63-bit int (deterministic, order-free)."""
-    return int.from_bytes(hashlib.sha256(f"{int(seed)}/{key}".encode()).digest()[:8], "little") & ((1 << 63) - 1)
-
-
-def _sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def check_paths(src: str, dst: str) -> Tuple[str, str]:
-    """Real paths of src / dst; ConvertError if src is not a folder or dst equals / is inside / contains src."""
-    if not os.path.isdir(src):
-        raise ConvertError(f"--src {src}: not a folder")
-    rs, rd = os.path.realpath(src), os.path.realpath(dst)
-    if rs == rd:
-        raise ConvertError(f"--dst {dst}: equals the source; choose a folder outside {src}")
-    if os.path.commonpath([rs, rd]) == rs:
-        raise ConvertError(f"--dst {dst}: lies inside the source {src}; the source is never written")
-    if os.path.commonpath([rs, rd]) == rd:
-        raise ConvertError(f"--dst {dst}: contains the source {src}; outputs could overwrite it")
-    return rs, rd
-
-
-def scan(src: str, dst: Optional[str] = None, left_out: Optional[List[dict]] = None) -> Tuple[List[Frame], List[str]]:
-    """Walk ``src`` -> (frames sorted by key, other files as relative paths).
-
-    Symlinked folders are followed and dot-prefixed folders read (as the dataset does); the converter's own
-    ``.weather_state`` folder, dot-prefixed files and a symlink back to a folder already walked are left out
-    and, when ``left_out`` is a list, appended to it as ``{"path", "why"}``. A followed folder that resolves
-    inside ``dst`` raises ConvertError (the conversion would read its own output).
-    """
-    frames: List[Frame] = []
-    others: List[str] = []
-    notes = left_out if left_out is not None else []
-    real_dst = os.path.realpath(dst) if dst else None
-    seen = {os.path.realpath(src)}
-    for root, dirs, files in os.walk(src, followlinks=True):
-        rel = os.path.relpath(root, src)
-        keep = []
-        for d in sorted(dirs):
-            full = os.path.join(root, d)
-            rp = os.path.realpath(full)
-            rel_d = os.path.normpath(os.path.join(rel, d))
-            if d == STATE_DIR:
-                notes.append({"path": rel_d, "why": "the converter's own state folder (not data)"})
-                continue
-            if real_dst is not None and (rp == real_dst or os.path.commonpath([rp, real_dst]) == real_dst):
-                raise ConvertError(f"{full}: resolves to {rp}, inside the destination; the source may not link into it")
-            if rp in seen:
-                notes.append({"path": rel_d, "why": f"symlink to a folder already converted ({rp})"})
-                continue
-            seen.add(rp)
-            keep.append(d)
-        dirs[:] = keep
-        groups: Dict[str, List[str]] = {}
-        for name in sorted(files):
-            if name.startswith("."):
-                notes.append({"path": os.path.normpath(os.path.join(rel, name)),
-                              "why": "dot-prefixed file (never a frame file)"})
-                continue
-            m = _TS_RE.match(name)
-            if m:
-                groups.setdefault(m.group(1), []).append(name)
-            else:
-                others.append(os.path.normpath(os.path.join(rel, name)))
-        for ts, names in sorted(groups.items()):
-            if f"{ts}.pcd" in names or f"{ts}.yaml" in names:
-                frames.append(Frame(rel, ts, names))
-            else:
-                others.extend(os.path.normpath(os.path.join(rel, n)) for n in names)
-    frames.sort(key=lambda f: f.key)
-    return frames, sorted(others)
-
-
-def link_or_copy(src_file: str, dst_file: str, link: bool = True) -> None:
-    """Put ``src_file`` at ``dst_file`` (hard link if possible, else byte copy), atomically, never touching src."""
-    if link:
-        folder = os.path.dirname(os.path.abspath(dst_file))
-        os.makedirs(folder, exist_ok=True)
-        try:
-            if os.path.isfile(dst_file) and os.path.samefile(src_file, dst_file):
-                return                      # already this very file (a redone frame): nothing to do
-        except OSError:
-            pass
-        tmp = os.path.join(folder, f".{os.path.basename(dst_file)}.{os.getpid()}.{time.time_ns()}.lnk")
-        try:
-            os.link(src_file, tmp)
-            os.replace(tmp, dst_file)
-            return
-        except OSError:
-            pass
-        finally:
-            # rename() between two links of one inode succeeds without removing the source name: never
-            # leave the hidden link behind
-            if os.path.lexists(tmp):
-                os.remove(tmp)
-    with atomic_path(dst_file) as tmp:
-        shutil.copyfile(src_file, tmp)
-    _publish(dst_file)
-
-
-def _default_mode() -> int:
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
-def _publish(path: str) -> None:
-    """Give a file we wrote the usual permissions (temporary files from mkstemp are 0600)."""
-    try:
-        os.chmod(path, _default_mode())
-    except OSError:
-        pass
 
 
 def _params_fingerprint(params: dict) -> str:
@@ -260,76 +81,20 @@ def verify_done(dst: str, frame: Frame, fingerprint: str) -> Optional[dict]:
             return None
         for name, (size, digest) in marker["outputs"].items():
             out = os.path.join(dst, frame.rel_dir, name)
-            if os.path.getsize(out) != size or _sha256(out) != digest:
+            if os.path.getsize(out) != size or sha256_file(out) != digest:
                 return None
         return marker
     except (OSError, ValueError, KeyError, TypeError):
         return None
 
 
-def _read_png(path: str) -> np.ndarray:
-    from .pcd import CorruptFrameError
-    try:
-        from PIL import Image
-        with Image.open(path) as im:
-            return np.asarray(im.convert("RGB"), dtype=np.uint8)
-    except Exception as exc:
-        raise CorruptFrameError(f"{path}: cannot read PNG ({type(exc).__name__}: {exc})") from exc
-
-
-def _png_bytes(img: np.ndarray) -> bytes:
-    import io
-    from PIL import Image
-    buf = io.BytesIO()
-    Image.fromarray(img, "RGB").save(buf, format="PNG")
-    return buf.getvalue()
-
-
-def _read_depth(path: str, shape) -> np.ndarray:
-    from .pcd import CorruptFrameError
-    try:
-        d = np.load(path, allow_pickle=False)
-    except Exception as exc:
-        raise CorruptFrameError(f"{path}: cannot read depth map ({type(exc).__name__}: {exc})") from exc
-    if d.shape != tuple(shape):
-        raise CorruptFrameError(f"{path}: depth map shape {d.shape}, expected the image's {tuple(shape)}")
-    return d.astype(np.float64)
-
-
-def _remove_stale_temporaries(dst_dir: str, names: List[str]) -> None:
-    """Delete temporaries a killed earlier run left for these outputs (``.<name>.*.tmp`` / ``.lnk``)."""
-    if not os.path.isdir(dst_dir):
-        return
-    wanted = set(names)
-    for f in os.listdir(dst_dir):
-        if f.startswith(".") and (f.endswith(".tmp") or f.endswith(".lnk")):
-            base = f[1:].split(".", 2)
-            if len(base) >= 2 and f"{base[0]}.{base[1]}" in wanted:
-                try:
-                    os.remove(os.path.join(dst_dir, f))
-                except OSError:
-                    pass
-
-
-def _frame_yaml(path: str) -> dict:
-    import yaml
-    from .pcd import CorruptFrameError
-    try:
-        with open(path, "r", encoding="utf-8") as fh:
-            meta = yaml.load(fh, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
-    except Exception as exc:
-        raise CorruptFrameError(f"{path}: cannot read the frame YAML ({type(exc).__name__}: {exc})") from exc
-    return meta if isinstance(meta, dict) else {}
-
-
 def camera_depth_for(job: dict, src_dir: str, frame: Frame, cam: int, shape, lidar_points) -> Tuple[object, str]:
     """(depth for camera ``cam`` or None, route name): the simulator's depth map, else the scalar
     ``camera_depth``, else the frame's LiDAR projected and densified, else None (route ``streaks_only``).
     ``lidar_points`` is a callable returning the frame's clear LiDAR scan (or None when it has none)."""
-    from .depth import lidar_depth_map
     dpath = os.path.join(src_dir, f"{frame.ts}_camera{cam}_depth.npy")
     if os.path.isfile(dpath):
-        return _read_depth(dpath, shape), "depth_map"
+        return read_depth(dpath, shape), "depth_map"
     if job["camera_depth"] is not None:
         return float(job["camera_depth"]), "scalar_depth"
     ypath = os.path.join(src_dir, f"{frame.ts}.yaml")
@@ -341,7 +106,7 @@ def camera_depth_for(job: dict, src_dir: str, frame: Frame, cam: int, shape, lid
         why.append(f"no {frame.ts}.yaml")
     if not why:
         try:
-            return lidar_depth_map(pts, _frame_yaml(ypath), cam, shape[0], shape[1]), "lidar_projection"
+            return lidar_depth_map(pts, frame_yaml(ypath), cam, shape[0], shape[1]), "lidar_projection"
         except (KeyError, ValueError) as exc:
             why.append(f"{ypath}: {exc}")
     if job["cfg"]["alpha_fog"] > 0:
@@ -352,9 +117,6 @@ def camera_depth_for(job: dict, src_dir: str, frame: Frame, cam: int, shape, lid
 
 def convert_frame(job: dict) -> dict:
     """Convert one frame (runs in a worker). Returns dict(key, status 'done'|'failed', message, stats)."""
-    from . import augment_camera, augment_lidar
-    from .pcd import points_to_pcd_bytes
-
     frame: Frame = job["frame"]
     src_dir = os.path.join(job["src"], frame.rel_dir)
     dst_dir = os.path.join(job["dst"], frame.rel_dir)
@@ -373,10 +135,10 @@ def convert_frame(job: dict) -> dict:
 
     def clear_lidar():
         if "pts" not in lidar_cache:
-            lidar_cache["pts"] = _read_lidar(os.path.join(src_dir, lname)) if lname else None
+            lidar_cache["pts"] = read_lidar(os.path.join(src_dir, lname)) if lname else None
         return lidar_cache["pts"]
 
-    _remove_stale_temporaries(dst_dir, frame.files)
+    remove_stale_temporaries(dst_dir, frame.files)
     try:
         for name in frame.files:
             sp, dp = os.path.join(src_dir, name), os.path.join(dst_dir, name)
@@ -384,27 +146,27 @@ def convert_frame(job: dict) -> dict:
             if degrade and name == lname:
                 pts = clear_lidar()
                 out, labels = augment_lidar(pts, cfg["condition"], seed=[seed, 0], params=job["lidar_params"], **opts)
-                data = ply_bytes(out, *_ply_intensity(sp)) if name.endswith(".ply") else points_to_pcd_bytes(out)
+                data = ply_bytes(out, *ply_intensity(sp)) if name.endswith(".ply") else points_to_pcd_bytes(out)
                 written.append(dp)
                 atomic_write_bytes(dp, data)
-                _publish(dp)
+                publish(dp)
                 counts = np.bincount(labels, minlength=3)
                 stats["points_in"] += int(len(pts))
                 stats["kept"] += int(counts[KEPT]); stats["moved"] += int(counts[MOVED]); stats["lost"] += int(counts[LOST])
             elif degrade and cam and job["camera_weather"] == "on":
-                img = _read_png(sp)
+                img = read_png(sp)
                 depth, route = camera_depth_for(job, src_dir, frame, int(cam.group(2)), img.shape[:2], clear_lidar)
                 routes[route] = routes.get(route, 0) + 1
                 out = augment_camera(img, cfg["condition"], depth=depth, seed=[seed, 1 + int(cam.group(2))], **opts)
                 written.append(dp)
-                atomic_write_bytes(dp, _png_bytes(out))
-                _publish(dp)
+                atomic_write_bytes(dp, png_bytes(out))
+                publish(dp)
             else:
                 if degrade and cam:
                     routes["off"] = routes.get("off", 0) + 1
                 written.append(dp)
                 link_or_copy(sp, dp, job["link"])
-            outputs[name] = [os.path.getsize(dp), _sha256(dp)]
+            outputs[name] = [os.path.getsize(dp), sha256_file(dp)]
         marker = {"fingerprint": job["fingerprint"], "seed": seed, "outputs": outputs, "lidar": stats,
                   "camera_routes": routes}
         atomic_write_text(_marker_path(job["dst"], frame), json.dumps(marker, sort_keys=True))
@@ -440,35 +202,9 @@ class Summary:
         return self.total - self.converted - self.skipped - len(self.failed)
 
 
-def convert_dataset(src: str, dst: str, condition: str, *, seed: int = 0, workers: int = 1,
-                    rain_rate: Optional[float] = None, fog_model: Optional[str] = None,
-                    visibility: Optional[float] = None, camera_depth: Optional[float] = None,
-                    link: bool = True, max_frames: Optional[int] = None, progress: bool = True,
-                    lidar_params: LidarParams = LidarParams(), fog_convention: Optional[str] = None,
-                    camera_weather: str = "on", skip_bad_frames: bool = False) -> Summary:
-    """Build the weather copy of ``src`` in ``dst`` (see module docstring). ``max_frames`` stops after that
-    many newly converted frames (used to test interruption / resumption).
-
-    ``fog_convention``: ``lisa`` (default, the reference LISA code's fog extinction, as the paper's benchmark) or
-    ``physical``; ``camera_weather``: ``on`` (default) or ``off``; ``skip_bad_frames``: go on past a frame that
-    cannot be converted (counted and listed) instead of stopping there (the default)."""
-    t0 = time.time()
-    src, dst = check_paths(src, dst)
-    cfg = resolve(condition, rain_rate, fog_model, visibility, fog_convention)
-    cfg.update(rain_rate_arg=rain_rate, fog_model_arg=fog_model, visibility_arg=visibility,
-               fog_convention_arg=fog_convention)
-    if workers < 1:
-        raise ConvertError(f"--workers: expected >= 1, got {workers}")
-    if camera_weather not in CAMERA_WEATHER:
-        raise ConvertError(f"--camera_weather: expected one of {', '.join(CAMERA_WEATHER)}, got {camera_weather!r}")
-    params = {
-        "format_version": FORMAT_VERSION, "condition": cfg["condition"], "rain_rate_mm_h": cfg["rain_rate"],
-        "fog_model": cfg["fog_model"], "fog_convention": cfg["fog_convention"], "visibility_m": cfg["visibility"],
-        "alpha_rain_per_m": cfg["alpha_rain"], "alpha_fog_per_m": cfg["alpha_fog"], "seed": int(seed),
-        "camera_weather": camera_weather, "camera_depth_m": camera_depth,
-        "lidar": {k: getattr(lidar_params, k) for k in lidar_params.__dataclass_fields__},
-    }
-    fingerprint = _params_fingerprint(params)
+def _check_destination(dst: str, fingerprint: str) -> str:
+    """The destination's parameters file; ConvertError if ``dst`` is neither empty nor a conversion with the same
+    parameters fingerprint."""
     state = os.path.join(dst, STATE_DIR)
     params_file = os.path.join(state, "params.json")
     if os.path.isdir(dst) and os.listdir(dst):
@@ -482,19 +218,23 @@ def convert_dataset(src: str, dst: str, condition: str, *, seed: int = 0, worker
         if old.get("fingerprint") != fingerprint:
             raise ConvertError(f"--dst {dst}: holds a conversion with other parameters ({old.get('params')}); "
                                f"use another destination")
-    summary = Summary(skip_bad_frames=bool(skip_bad_frames))
-    frames, others = scan(src, dst, summary.left_out)
-    atomic_write_text(params_file, json.dumps({"fingerprint": fingerprint, "params": params}, sort_keys=True, indent=1))
+    return params_file
+
+
+def _link_others(src: str, dst: str, others: List[str], link: bool) -> None:
+    """Put the files that belong to no frame into ``dst`` (unless already there with the same bytes)."""
     for rel in others:
         s_, d_ = os.path.join(src, rel), os.path.join(dst, rel)
         try:
-            if not (os.path.isfile(d_) and os.path.getsize(d_) == os.path.getsize(s_) and _sha256(d_) == _sha256(s_)):
+            if not (os.path.isfile(d_) and os.path.getsize(d_) == os.path.getsize(s_) and sha256_file(d_) == sha256_file(s_)):
                 link_or_copy(s_, d_, link)
         except OSError as exc:
             raise ConvertError(f"{s_}: cannot be read or copied ({type(exc).__name__}: {exc})") from exc
 
-    summary.total = len(frames)
-    seeds = {f.key: frame_seed(seed, f.key) for f in frames}
+
+def _pending_frames(dst: str, frames: List[Frame], fingerprint: str, summary: Summary,
+                    max_frames: Optional[int]) -> List[Frame]:
+    """The frames still to convert (at most ``max_frames``); frames already done are counted into ``summary``."""
     pending = []
     for f in frames:
         marker = verify_done(dst, f, fingerprint)
@@ -509,11 +249,15 @@ def convert_dataset(src: str, dst: str, condition: str, *, seed: int = 0, worker
     if max_frames is not None and len(pending) > max_frames:
         pending = pending[:max_frames]
         summary.stopped_early = True
-    jobs = [dict(frame=f, src=src, dst=dst, cfg=cfg, seed=seeds[f.key], link=link, camera_depth=camera_depth,
-                 camera_weather=camera_weather, lidar_params=lidar_params, fingerprint=fingerprint) for f in pending]
+    return pending
 
+
+def _run_jobs(jobs: List[dict], workers: int, summary: Summary, desc: str, progress: bool) -> None:
+    """Convert the frames of ``jobs`` (in a process pool when ``workers`` > 1), counting into ``summary``;
+    fail-fast stops at the first bad frame unless ``summary.skip_bad_frames``."""
+    skip_bad_frames = summary.skip_bad_frames
     from tqdm import tqdm
-    bar = tqdm(total=len(jobs), desc=f"weather {cfg['condition']}", unit="frame", disable=not progress, file=sys.stderr)
+    bar = tqdm(total=len(jobs), desc=desc, unit="frame", disable=not progress, file=sys.stderr)
     if workers == 1 or len(jobs) <= 1:
         results = map(convert_frame, jobs)
         pool = None
@@ -551,8 +295,11 @@ def convert_dataset(src: str, dst: str, condition: str, *, seed: int = 0, worker
                 pool.close()
             pool.join()
 
-    summary.seconds = time.time() - t0
-    manifest = {
+
+def _manifest(src: str, params: dict, fingerprint: str, summary: Summary, camera_weather: str, seeds: dict) -> dict:
+    """The ``weather_manifest.yaml`` record of a run."""
+    skip_bad_frames = summary.skip_bad_frames
+    return {
         "tool": "opencood_radar.weather", "source": src, "parameters": params, "fingerprint": fingerprint,
         "seed_rule": "frame seed = first 8 bytes (little endian, 63 bits) of sha256('<seed>/<frame key>'); "
                      "LiDAR uses [frame seed, 0], camera i uses [frame seed, 1 + i] (numpy default_rng)",
@@ -573,7 +320,53 @@ def convert_dataset(src: str, dst: str, condition: str, *, seed: int = 0, worker
         "left_out": list(summary.left_out),
         "frames": seeds,
     }
+
+
+def convert_dataset(src: str, dst: str, condition: str, *, seed: int = 0, workers: int = 1,
+                    rain_rate: Optional[float] = None, fog_model: Optional[str] = None,
+                    visibility: Optional[float] = None, camera_depth: Optional[float] = None,
+                    link: bool = True, max_frames: Optional[int] = None, progress: bool = True,
+                    lidar_params: LidarParams = LidarParams(), fog_convention: Optional[str] = None,
+                    camera_weather: str = "on", skip_bad_frames: bool = False) -> Summary:
+    """Build the weather copy of ``src`` in ``dst`` (see module docstring). ``max_frames`` stops after that
+    many newly converted frames (used to test interruption / resumption).
+
+    ``fog_convention``: ``lisa`` (default, the reference LISA code's fog extinction, as the paper's benchmark) or
+    ``physical``; ``camera_weather``: ``on`` (default) or ``off``; ``skip_bad_frames``: go on past a frame that
+    cannot be converted (counted and listed) instead of stopping there (the default)."""
+    t0 = time.time()
+    src, dst = check_paths(src, dst)
+    cfg = resolve(condition, rain_rate, fog_model, visibility, fog_convention)
+    cfg.update(rain_rate_arg=rain_rate, fog_model_arg=fog_model, visibility_arg=visibility,
+               fog_convention_arg=fog_convention)
+    if workers < 1:
+        raise ConvertError(f"--workers: expected >= 1, got {workers}")
+    if camera_weather not in CAMERA_WEATHER:
+        raise ConvertError(f"--camera_weather: expected one of {', '.join(CAMERA_WEATHER)}, got {camera_weather!r}")
+    params = {
+        "format_version": FORMAT_VERSION, "condition": cfg["condition"], "rain_rate_mm_h": cfg["rain_rate"],
+        "fog_model": cfg["fog_model"], "fog_convention": cfg["fog_convention"], "visibility_m": cfg["visibility"],
+        "alpha_rain_per_m": cfg["alpha_rain"], "alpha_fog_per_m": cfg["alpha_fog"], "seed": int(seed),
+        "camera_weather": camera_weather, "camera_depth_m": camera_depth,
+        "lidar": {k: getattr(lidar_params, k) for k in lidar_params.__dataclass_fields__},
+    }
+    fingerprint = _params_fingerprint(params)
+    params_file = _check_destination(dst, fingerprint)
+    summary = Summary(skip_bad_frames=bool(skip_bad_frames))
+    frames, others = scan(src, dst, summary.left_out)
+    atomic_write_text(params_file, json.dumps({"fingerprint": fingerprint, "params": params}, sort_keys=True, indent=1))
+    _link_others(src, dst, others, link)
+
+    summary.total = len(frames)
+    seeds = {f.key: frame_seed(seed, f.key) for f in frames}
+    pending = _pending_frames(dst, frames, fingerprint, summary, max_frames)
+    jobs = [dict(frame=f, src=src, dst=dst, cfg=cfg, seed=seeds[f.key], link=link, camera_depth=camera_depth,
+                 camera_weather=camera_weather, lidar_params=lidar_params, fingerprint=fingerprint) for f in pending]
+    _run_jobs(jobs, workers, summary, f"weather {cfg['condition']}", progress)
+
+    summary.seconds = time.time() - t0
+    manifest = _manifest(src, params, fingerprint, summary, camera_weather, seeds)
     import yaml
     atomic_write_text(os.path.join(dst, MANIFEST), yaml.safe_dump(manifest, sort_keys=False))
-    _publish(os.path.join(dst, MANIFEST))
+    publish(os.path.join(dst, MANIFEST))
     return summary

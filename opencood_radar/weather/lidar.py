@@ -14,10 +14,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Optional, Tuple
 
 import numpy as np
 
-from . import physics as ph
+import opencood_radar.weather.physics as ph
+
+from .conditions.base import get_condition
 
 KEPT, MOVED, LOST = 0, 1, 2
 LABEL_NAMES = {KEPT: "kept", MOVED: "moved_to_drop", LOST: "lost"}
@@ -196,3 +199,38 @@ def rain_lidar(points: np.ndarray, rain_rate: float, rng: np.random.Generator,
     labels[moved] = MOVED
     labels[lost] = LOST
     return _rebuild(xyz, rs, new_r, pr * rr ** 2, ~lost), labels
+
+
+def augment_lidar(points, condition: str, *, rain_rate: Optional[float] = None, fog_model: Optional[str] = None,
+                  visibility: Optional[float] = None, seed: int = 0,
+                  params: LidarParams = LidarParams(),
+                  fog_convention: Optional[str] = None) -> Tuple[np.ndarray, np.ndarray]:
+    """Apply a weather condition to a LiDAR scan (LISA, Kilic et al. 2021).
+
+    Args:
+        points: (N, 4) [x, y, z, intensity in [0, 1]] in the sensor frame (metres).
+        condition: clear | soft_rain | heavy_rain | rain | fog | fog_rain (a name of
+            :data:`opencood_radar.registry.CONDITIONS`; see conditions.base.resolve).
+        rain_rate: mm/h (required for ``rain``, optional for ``fog_rain``, default 40).
+        fog_model: strong_advection | moderate_advection | chu_hogg (default moderate_advection), or
+        visibility: fog MOR in metres (alpha = ln 20 / visibility).
+        fog_convention: ``lisa`` (default: the reference LISA code's fog extinction, as the paper's benchmark)
+            or ``physical`` (half of it: the drop-size density per diameter with its dr/dD = 1/2); only used
+            with ``fog_model``. See docs/weather.md.
+        seed: RNG seed; same inputs and seed give the same output.
+        params: sensor parameters (LISA defaults: 905 nm, m = 1.328, rmax 200 m, 3 mrad, D_min 0.05 mm,
+            range accuracy 0.09 m, strongest return).
+    Returns:
+        points_out: (M, 4) float32, the input points that were not lost, in input order, with new
+            range (noise, or the range of the drop that returned) and intensity;
+        labels: (N,) int8 per input point: KEPT (0), MOVED (1, return from a rain drop), LOST (2).
+        ``points_out`` corresponds to ``points[labels != LOST]``.
+    """
+    cond = get_condition(condition)
+    cfg = cond.resolve(rain_rate, fog_model, visibility, fog_convention)
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] != 4:
+        raise ValueError(f"points: expected an (N, 4) array [x, y, z, intensity], got shape {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("points: contain NaN or inf values")
+    return cond.lidar(pts, cfg, np.random.default_rng(seed), params)

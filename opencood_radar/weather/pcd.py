@@ -1,4 +1,4 @@
-"""LiDAR .pcd read / write for the weather converter: thin aliases of :mod:`opencood_radar.data.pcd`.
+"""LiDAR .pcd read / write for the weather converter: thin aliases of :mod:`opencood_radar.data.io.pcd`.
 
 OPV2V layout ``FIELDS x y z rgb`` (intensity in the red channel of the packed colour). The converter's
 own policy, kept here: an ``intensity`` field above 1 is taken as 0..255 and scaled to [0, 1] (the weather
@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from opencood_radar.data import pcd as _pcd
-from opencood_radar.errors import CorruptFileError, CorruptFrameError  # noqa: F401  (re-exported: old import path)
+from opencood_radar.data.io import pcd as _pcd
+from opencood_radar.errors import CorruptFileError, CorruptFrameError
 from opencood_radar.utils.atomic import atomic_write_bytes
 
 #: PCL packed colour <-> intensity (the same functions the dataset uses)

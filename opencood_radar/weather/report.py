@@ -12,9 +12,12 @@ from typing import Dict, List
 
 import numpy as np
 
-from . import physics as ph
-from .convert import _publish
-from .lidar import KEPT, LOST, MOVED, fog_lidar
+import opencood_radar.weather.physics as ph
+from opencood_radar.utils.atomic import atomic_path
+
+from .camera import augment_camera
+from .files import publish
+from .lidar import KEPT, LOST, MOVED, augment_lidar, fog_lidar
 
 RAIN_RATES = (1, 2, 5, 10, 12, 20, 25, 30, 40, 50)
 RANGE_BINS = (0, 5, 10, 20, 30, 40, 50, 60, 80, 100, 120, 150, 200)
@@ -72,7 +75,6 @@ def fog_convention_table() -> str:
 def retention_curves(n_points: int = 60000, seed: int = 0) -> Dict[str, dict]:
     """Fraction of true returns kept (label KEPT) and of returns moved to a drop per range bin, for a scan with ranges uniform in 1-200 m and
     reflectivity uniform in [0.05, 1]; also the 'clear + threshold' curve (alpha = 0) as the sensor baseline."""
-    from . import augment_lidar
     rng = np.random.default_rng(seed)
     d = rng.normal(size=(n_points, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -115,8 +117,6 @@ def camera_example(out_path: str) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from . import augment_camera
-    from opencood_radar.utils.atomic import atomic_path
     h, w = 120, 200
     yy, xx = np.mgrid[0:h, 0:w]
     horizon = h // 3
@@ -152,7 +152,6 @@ def make_report(out_dir: str = "docs/figures", n_points: int = 60000, seed: int 
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from opencood_radar.utils.atomic import atomic_path
 
     os.makedirs(out_dir, exist_ok=True)
     lines = []
@@ -208,11 +207,11 @@ def make_report(out_dir: str = "docs/figures", n_points: int = 60000, seed: int 
     with atomic_path(figures[0]) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
-    _publish(figures[0])
+    publish(figures[0])
     if camera:
         figures.append(os.path.join(out_dir, "weather_camera.png"))
         camera_example(figures[-1])
-        _publish(figures[-1])
+        publish(figures[-1])
     return dict(rain=rain, fog=fog, retention=ret, text=text, figures=figures)
 
 

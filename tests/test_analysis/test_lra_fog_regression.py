@@ -7,7 +7,7 @@ import pytest
 
 
 def _default_fog_mor() -> float:
-    from opencood_radar.weather.convert import resolve
+    from opencood_radar.weather.conditions import resolve
 
     return float(resolve("fog", None, None, None, None)["visibility"])
 
@@ -18,7 +18,7 @@ def test_default_fog_is_the_lisa_moderate_advection_fog():
 
 
 def test_reproduce_weather_note_names_the_real_default_fog(tmp_path):
-    from opencood_radar.tools.reproduce import Plan, Reproduction
+    from opencood_radar.paper.reproduction import Plan, Reproduction
 
     r = Reproduction(Plan(preset="small", out=str(tmp_path), variants=["where2comm_lr"], weathers=["fog"]),
                      log=lambda *a: None)

@@ -64,7 +64,7 @@ def test_quick_run_writes_every_table(tmp_path):
 def test_single_gate_edits_leave_one_gate():
     mod = _load()
     from opencood_radar.config import load_hypes
-    from opencood_radar.hypes import resolve_hypes_path
+    from opencood_radar.config.hypes_files import resolve_hypes_path
 
     base = load_hypes(resolve_hypes_path("hypes_yaml/tiny/where2comm_lr_a.yaml"))
     for v, keep in (("lr_pre", "pre_fusion_gate"), ("lr_ch", "channel_gate"), ("lr_sp", "spatial_attention")):

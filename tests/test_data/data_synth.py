@@ -15,7 +15,7 @@ from typing import Dict
 import numpy as np
 import yaml
 
-from opencood_radar.data.io import write_lidar_pcd
+from opencood_radar.data.io.pcd import write_lidar_pcd
 from opencood_radar.utils.transforms import x_to_world
 
 RADAR_YAWS = [0.0, -60.0, 60.0, 180.0, 120.0, -120.0]  # 0 front, 1 front-right, 2 front-left, 3 back, 4 back-left, 5 back-right

@@ -15,8 +15,8 @@ sys.path.insert(0, os.path.dirname(__file__))
 from data_synth import build_ds, tiny_hypes  # noqa: E402
 
 from opencood_radar.data import layout
-from opencood_radar.data.io import write_lidar_pcd
-from opencood_radar.data.schema import col
+from opencood_radar.data.io.pcd import write_lidar_pcd
+from opencood_radar.config.radar_schema import col
 from opencood_radar.errors import ConfigError, DataError
 from opencood_radar.utils.transforms import x_to_world
 
@@ -308,7 +308,7 @@ def test_flag_encoded_radar_skips_eq1(tmp_path):
 def test_opencda_camera_extrinsic_is_read_as_lidar_to_camera(tmp_path):
     """OPV2V / Adver-City store ``camera{i}.extrinsic`` as LiDAR -> camera (OpenCDA's dumper); checked against
     ``cords`` it is inverted, so the batch's ``extrinsics`` are optical camera -> LiDAR as for our own data."""
-    from opencood_radar.data.radar_fusion_dataset import _R_OPT_FROM_BODY
+    from opencood_radar.data.io.camera import R_OPT_FROM_BODY as _R_OPT_FROM_BODY
     from opencood_radar.utils.transforms import x1_to_x2
 
     root = str(tmp_path / "cam")
@@ -336,7 +336,7 @@ def test_flag_encoded_radar_voxelised_on_device_equals_the_dataset_route(tmp_pat
     speed sample's ``|v_r| > dynamic_eps`` as its flag, as the dataset route does."""
     import copy
 
-    from opencood_radar.data.device_voxelize import is_deferred, voxelize_batch_inputs
+    from opencood_radar.ops.device_voxelize import is_deferred, voxelize_batch_inputs
 
     root = str(tmp_path / "flag")
     sdir = write_scenario(root, "ui_cd_d", seed=4)

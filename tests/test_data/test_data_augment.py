@@ -12,10 +12,11 @@ import pytest
 import torch
 
 from opencood_radar.data import doppler
-from opencood_radar.data.augment import (AUGMENTATIONS, apply_world_transform, build_augmentor, conjugate_pose,
-                                         pose_from_matrix, transform_radar)
+from opencood_radar.data.augment import AUGMENTATIONS, build_augmentor
+from opencood_radar.data.augment.geometric import (apply_world_transform, conjugate_pose,
+                                                   pose_from_matrix, transform_radar)
 from opencood_radar.errors import ConfigError
-from opencood_radar.utils.box_utils import boxes_to_corners_3d
+from opencood_radar.ops.boxes import boxes_to_corners_3d
 from opencood_radar.utils.transforms import x1_to_x2, x_to_world
 from opencood_radar.weather.depth import project_depth_optical
 

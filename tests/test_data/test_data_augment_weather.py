@@ -7,7 +7,7 @@ import pytest
 
 from opencood_radar.data import doppler
 from opencood_radar.data.augment import build_augmentor
-from opencood_radar.data.radar_artefacts import alias, remeasure
+from opencood_radar.data.augment.radar_artefacts import alias, remeasure
 from opencood_radar.errors import ConfigError
 
 from test_data_augment import EPS, _features, _raw_scans, _sample

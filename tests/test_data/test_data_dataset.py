@@ -213,7 +213,7 @@ def test_sensor_frame_equals_lidar_frame(tmp_path):
 
 
 def test_ego_velocity_sources_agree(synth_root):
-    from opencood_radar.data.schema import col
+    from opencood_radar.config.radar_schema import col
 
     out = {}
     for src in ("backward", "central", "ego_speed", "estimate"):

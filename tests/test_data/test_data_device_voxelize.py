@@ -8,10 +8,11 @@ import torch
 
 from data_synth import build_ds, tiny_hypes
 
-from opencood_radar.data.collate import collate_voxels
-from opencood_radar.data.device_voxelize import (collate_points, deferred_points, is_deferred, voxelize_args,
+from opencood_radar.ops.collate import collate_voxels
+from opencood_radar.ops.device_voxelize import (collate_points, deferred_points, is_deferred, voxelize_args,
                                                  voxelize_batch_entry, voxelize_batch_inputs, voxelize_item)
-from opencood_radar.data.voxelize import RadarVoxelPreprocessor, voxelize_numpy, voxelize_torch, voxelize_torch_ops
+from opencood_radar.data.voxel_preprocessor import RadarVoxelPreprocessor
+from opencood_radar.ops.voxelize import voxelize_numpy, voxelize_torch, voxelize_torch_ops
 
 VOX = [0.4, 0.4, 4.0]
 RANGE = [-8.0, -4.0, -3.0, 8.0, 4.0, 1.0]
@@ -159,7 +160,7 @@ def test_dataset_batches_voxelised_on_device_equal_the_dataset_route(synth_root,
 
 def test_a_model_gives_the_same_outputs_and_gradients_from_either_route(synth_root):
     """Where2comm-LRA (tiny preset) on the same batch, voxelised in __getitem__ or in its forward."""
-    from opencood_radar.hypes import resolve_hypes_path
+    from opencood_radar.config.hypes_files import resolve_hypes_path
     from opencood_radar.config import load_hypes
     from opencood_radar.registry import create_loss, create_model
 

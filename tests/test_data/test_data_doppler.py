@@ -66,8 +66,8 @@ def test_ego_velocity_from_poses_in_lidar_frame():
 
 
 def _scan(info, cav, ts):
-    from opencood_radar.data.io import build_radar_reader
-    from opencood_radar.data.layout import read_frame_yaml
+    from opencood_radar.data.io.radar import build_radar_reader
+    from opencood_radar.data.io.frame_yaml import read_frame_yaml
     import os
     d = os.path.join(info["split_dir"], "scene_0000", cav)
     meta = read_frame_yaml(os.path.join(d, f"{ts}.yaml"))

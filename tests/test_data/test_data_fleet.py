@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from opencood_radar.config import load_hypes, validate_hypes
-from opencood_radar.data.base_dataset import FleetSpec, check_fleet
+from opencood_radar.config.fleet import FleetSpec, check_fleet
 from opencood_radar.errors import ConfigError
-from opencood_radar.hypes import resolve_hypes_path
+from opencood_radar.config.hypes_files import resolve_hypes_path
 from opencood_radar.registry import build_dataset
 
 

@@ -9,11 +9,11 @@ import pytest
 
 from data_synth import build_ds, tiny_hypes
 
-from opencood_radar.data.fov import boxes_with_points, camera_fov_mask
-from opencood_radar.data.radar_fusion_dataset import _R_OPT_FROM_BODY
-from opencood_radar.data.schema import radar_columns
+from opencood_radar.ops.point_masks import boxes_with_points, camera_fov_mask
+from opencood_radar.data.io.camera import R_OPT_FROM_BODY as _R_OPT_FROM_BODY
+from opencood_radar.config.radar_schema import radar_columns
 from opencood_radar.errors import ConfigError, DataError
-from opencood_radar.utils.box_utils import boxes_to_corners_3d
+from opencood_radar.ops.boxes import boxes_to_corners_3d
 from opencood_radar.utils.transforms import x1_to_x2
 
 W, H = 48, 32

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from opencood_radar.data import frame_yaml, layout
+from opencood_radar.data.io import frame_yaml
 from opencood_radar.errors import DataError
 
 POSE = [1.0, 2.0, 1.8, 0.0, 30.0, 0.0]
@@ -27,7 +27,6 @@ def test_good_frame_passes_and_reads_back(tmp_path):
     p = tmp_path / "000000.yaml"
     p.write_text(yaml.safe_dump(_frame()))
     assert frame_yaml.read_frame_yaml(str(p))["lidar_pose"] == POSE
-    assert layout.read_frame_yaml is frame_yaml.read_frame_yaml  # old import path kept
 
 
 @pytest.mark.parametrize("key,value,match", [
@@ -63,9 +62,9 @@ def test_missing_lidar_pose_and_unparsable(tmp_path):
 
 
 def test_datasets_share_one_base_class():
-    from opencood_radar.data.base_dataset import RadarDatasetBase
-    from opencood_radar.data.radar_fusion_dataset import RadarIntermediateFusionDataset
-    from opencood_radar.data.truckscenes_dataset import TruckScenesDataset
+    from opencood_radar.data.fusion.base import RadarDatasetBase
+    from opencood_radar.data.fusion.intermediate import RadarIntermediateFusionDataset
+    from opencood_radar.data.sources.truckscenes import TruckScenesDataset
 
     for cls in (RadarIntermediateFusionDataset, TruckScenesDataset):
         assert issubclass(cls, RadarDatasetBase)
@@ -79,7 +78,7 @@ def test_slim_keys_read_equals_the_full_read(tiny_opv2v, tmp_path):
     on every simulated frame and on hand-made edge cases (aliases, flow style, missing lidar_pose)."""
     import glob
 
-    from opencood_radar.data.frame_yaml import read_frame_yaml, read_frame_yaml_keys
+    from opencood_radar.data.io.frame_yaml import read_frame_yaml, read_frame_yaml_keys
 
     keep = {"lidar_pose", "true_ego_pos", "ego_speed", "true_ego_velocity", "RSU"}
     files = sorted(glob.glob(os.path.join(str(tiny_opv2v), "*", "*", "*", "*.yaml")))

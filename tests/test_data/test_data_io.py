@@ -2,8 +2,11 @@
 import numpy as np
 import pytest
 
-from opencood_radar.data.io import (CorruptFileError, DataIssues, MissingRadar, build_radar_reader,
-                                    decode_pcl_rgb_intensity, read_lidar_pcd, write_lidar_pcd)
+from opencood_radar.errors import CorruptFileError, MissingRadar
+from opencood_radar.data.io.issues import DataIssues
+from opencood_radar.data.io.radar import build_radar_reader
+from opencood_radar.data.io.pcd import decode_rgb_intensity as decode_pcl_rgb_intensity, write_lidar_pcd
+from opencood_radar.data.io.lidar import read_lidar_pcd
 from opencood_radar.registry import RegistryError
 
 
@@ -102,3 +105,25 @@ def test_sensor_frame_without_extrinsic_fails_naming_key(tmp_path):
     np.save(tmp_path / "000000_radar3.npy", np.ones((2, 4), np.float32))
     with pytest.raises(CorruptFileError, match="radar3.extrinsic"):
         build_radar_reader("npy_multi", points_frame="sensor")(str(tmp_path), "000000", {})
+
+
+def test_radar_module_hook_registers_a_users_reader(tmp_path, monkeypatch):
+    """``radar.module``: a user's module (one file) whose ``@RADAR_READERS.register`` adds a format."""
+    from opencood_radar.data.io.radar import RadarScan, radar_reader_from_config
+
+    (tmp_path / "my_radar_reader.py").write_text(
+        "import numpy as np\n"
+        "from opencood_radar.data.io.radar import RadarReader, RadarScan\n"
+        "from opencood_radar.registry import RADAR_READERS\n\n"
+        "@RADAR_READERS.register('my_fmt')\n"
+        "class MyReader(RadarReader):\n"
+        "    def exists(self, cav_dir, ts):\n"
+        "        return True\n\n"
+        "    def __call__(self, cav_dir, ts, frame_yaml, issues=None):\n"
+        "        return RadarScan.empty()\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    reader = radar_reader_from_config({"format": "my_fmt", "module": "my_radar_reader"})
+    assert type(reader).__name__ == "MyReader"
+    assert isinstance(reader("x", "000000", {}), RadarScan)
+    with pytest.raises(Exception, match="radar.module"):
+        radar_reader_from_config({"format": "my_fmt", "module": "no_such_module_hdata"})

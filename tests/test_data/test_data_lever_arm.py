@@ -14,7 +14,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 from data_synth import build_ds, tiny_hypes  # noqa: E402
 
 from opencood_radar.data import doppler
-from opencood_radar.data.schema import col
+from opencood_radar.config.radar_schema import col
 from opencood_radar.utils.transforms import x_to_world
 
 SPEED, YAW_RATE, DT = 10.0, 0.5, 0.1  # m/s, rad/s (a 20 m radius turn), s
@@ -132,7 +132,7 @@ def test_backward_ego_velocity_never_reads_the_next_frame(turning_split, tmp_pat
 
 
 def test_old_ego_velocity_names_warn_and_map():
-    from opencood_radar.data.radar_fusion_dataset import RadarIntermediateFusionDataset as D
+    from opencood_radar.data.fusion.intermediate import RadarIntermediateFusionDataset as D
     from opencood_radar.errors import ConfigError
 
     with pytest.warns(DeprecationWarning, match="central"):

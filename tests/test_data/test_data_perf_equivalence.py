@@ -12,11 +12,12 @@ import pytest
 import torch
 import yaml
 
-from opencood_radar.data import frame_yaml as layout  # the frame-yaml parser (moved out of layout.py)
-from opencood_radar.data.io import drop_nonfinite
-from opencood_radar.data.radar_fusion_dataset import (mask_ego_points, mask_points_by_range,
-                                                      project_world_objects)
-from opencood_radar.data.voxelize import RadarVoxelPreprocessor, voxelize_numpy, voxelize_torch
+from opencood_radar.data.io import frame_yaml as layout  # the frame-yaml parser (moved out of layout.py)
+from opencood_radar.data.io.issues import drop_nonfinite
+from opencood_radar.ops.point_masks import mask_ego_points, mask_points_by_range
+from opencood_radar.data.sources.opv2v_r import project_world_objects
+from opencood_radar.data.voxel_preprocessor import RadarVoxelPreprocessor
+from opencood_radar.ops.voxelize import voxelize_numpy, voxelize_torch
 
 RANGE = [-4.0, -2.0, -1.0, 4.0, 2.0, 1.0]
 VOXEL = [0.5, 0.5, 1.0]

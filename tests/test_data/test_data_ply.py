@@ -6,9 +6,10 @@ import struct
 import numpy as np
 import pytest
 
-from opencood_radar.data.io import DataIssues, read_lidar, read_lidar_pcd, read_lidar_ply
-from opencood_radar.data.pcd import write_lidar_pcd
-from opencood_radar.data.ply import read_ply
+from opencood_radar.data.io.issues import DataIssues
+from opencood_radar.data.io.lidar import read_lidar, read_lidar_pcd, read_lidar_ply
+from opencood_radar.data.io.pcd import write_lidar_pcd
+from opencood_radar.data.io.ply import read_ply
 from opencood_radar.errors import CorruptFileError, DataError
 
 
@@ -131,7 +132,7 @@ def test_ply_nan_rows_dropped_and_counted(tmp_path):
 
 def test_ply_open3d_colour_intensity(tmp_path):
     """open3d keeps intensity in uchar red (Adver-City's dumper): read as red / 255, like OpenCOOD's colors[:, 0]."""
-    from opencood_radar.data.ply import read_lidar_ply
+    from opencood_radar.data.io.ply import read_lidar_ply
 
     xyz = [np.array([1.0, 2.0, 3.0]), np.array([0.5, -1.0, 4.0]), np.array([0.0, 0.1, -1.5])]
     red = np.array([0, 128, 255])

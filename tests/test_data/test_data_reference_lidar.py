@@ -10,8 +10,8 @@ import pytest
 
 from data_synth import build_ds, tiny_hypes
 
-from opencood_radar.data.io import read_lidar
-from opencood_radar.data.pcd import write_lidar_pcd
+from opencood_radar.data.io.lidar import read_lidar
+from opencood_radar.data.io.pcd import write_lidar_pcd
 from opencood_radar.errors import ConfigError, DataError
 
 
@@ -75,7 +75,7 @@ def test_no_reference_no_key_and_validation_split_pairs_with_validate_dir(paired
     hd["preprocess"]["args"]["voxelize_on"] = "device"
     ds = build_ds(hd)
     b = ds.collate_batch_train([ds[0]])["ego"]
-    from opencood_radar.data.device_voxelize import is_deferred
+    from opencood_radar.ops.device_voxelize import is_deferred
     assert is_deferred(b["processed_de_lidar"])
 
 

@@ -1,4 +1,4 @@
-"""One radar-feature schema: every column index comes from RADAR_FEATURES (data/schema.py).
+"""One radar-feature schema: every column index comes from RADAR_FEATURES (config/radar_schema.py).
 
 The main test changes the schema's column order (monkeypatch) and runs the pipeline features (Eq. 1-4)
 -> rigid transform -> voxelise -> RadarPillarVFE forward -> DopplerMask: it must run and give the same
@@ -11,10 +11,11 @@ import pytest
 import torch
 
 import opencood_radar
-from opencood_radar.data import doppler, schema
-from opencood_radar.data.collate import collate_voxels
-from opencood_radar.data.schema import RadarColumns, col, radar_columns
-from opencood_radar.data.voxelize import RadarVoxelPreprocessor
+from opencood_radar.data import doppler
+from opencood_radar.config import radar_schema as schema
+from opencood_radar.ops.collate import collate_voxels
+from opencood_radar.config.radar_schema import RadarColumns, col, radar_columns
+from opencood_radar.data.voxel_preprocessor import RadarVoxelPreprocessor
 from opencood_radar.models.doppler.doppler_mask import DopplerMask
 from opencood_radar.models.vfe.radar_pillar_vfe import RadarPillarVFE
 from opencood_radar.utils.transforms import x_to_world

@@ -29,7 +29,7 @@ def test_estimate_ego_velocity_recovers_simulator_ego(tiny_opv2v):
 
 @pytest.mark.parametrize("ego_velocity", ["backward", "central"])
 def test_static_returns_compensate_near_zero_on_simulator(tiny_opv2v, ego_velocity):
-    from opencood_radar.data.schema import col
+    from opencood_radar.config.radar_schema import col
 
     h = tiny_hypes(str(tiny_opv2v / "train"), history=0)
     h["radar"]["ego_velocity"] = ego_velocity

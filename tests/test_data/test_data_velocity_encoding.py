@@ -7,8 +7,9 @@ import warnings
 import numpy as np
 import pytest
 
-from opencood_radar.data.io import DataIssues, RadarScan, build_radar_reader, radar_reader_from_config
-from opencood_radar.data.pcd import write_pcd
+from opencood_radar.data.io.issues import DataIssues
+from opencood_radar.data.io.radar import RadarScan, build_radar_reader, radar_reader_from_config
+from opencood_radar.data.io.pcd import write_pcd
 from opencood_radar.errors import CorruptFileError, DataError
 
 

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from opencood_radar.data.voxelize import RadarVoxelPreprocessor, grid_size_of, voxelize_torch
+from opencood_radar.data.voxel_preprocessor import RadarVoxelPreprocessor
+from opencood_radar.ops.voxelize import grid_size_of, voxelize_torch
 from opencood_radar.registry import RegistryError, build_preprocessor
 
 RANGE = [0.0, 0.0, -4.0, 4.0, 4.0, 4.0]
@@ -64,7 +65,7 @@ def test_spconv_backend_missing_gives_clear_error():
 @pytest.mark.parametrize("seed,c,maxv,p", [(0, 4, 20000, 5), (1, 8, 300, 3), (2, 4, 50000, 32)])
 def test_torch_equals_spconv_on_random_clouds(seed, c, maxv, p):
     pytest.importorskip("spconv.pytorch", reason="needs the optional package spconv: pip install 'opencood-radar[spconv]'")
-    from opencood_radar.data.voxelize import voxelize_spconv
+    from opencood_radar.ops.voxelize import voxelize_spconv
 
     rng = np.random.default_rng(seed)
     lr = [-20.0, -10.0, -4.0, 20.0, 10.0, 4.0]
@@ -108,7 +109,7 @@ def test_table_path_equals_sort_path_and_reference(monkeypatch, seed, c, maxv, p
     """The grid-table grouping (small grids) and the composite-key sort (large grids) give identical arrays,
     with NaN / inf / out-of-range points, truncation at max_voxels and crowded voxels; on a small cloud both
     equal a plain-Python implementation of the policy."""
-    from opencood_radar.data import voxelize as V
+    from opencood_radar.ops import voxelize as V
 
     g = np.random.default_rng(seed)
     rng = [-20.0, -10.0, -4.0, 20.0, 10.0, 4.0]

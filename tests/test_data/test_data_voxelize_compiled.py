@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from opencood_radar.data import voxelize as vx
+from opencood_radar.ops import voxelize as vx
 
 if vx._numba_kernel() is None:  # pragma: no cover
     pytest.skip("numba not importable: only the numpy path exists here", allow_module_level=True)

@@ -1,4 +1,4 @@
-"""The ego's previous frames (hypes ``temporal: {frames: K}``, opencood_radar/data/temporal_frames.py)."""
+"""The ego's previous frames (hypes ``temporal: {frames: K}``, opencood_radar/data/fusion/temporal_frames.py)."""
 from __future__ import annotations
 
 import copy
@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from data_synth import build_ds, tiny_hypes
-from opencood_radar.data.device_voxelize import is_deferred, voxelize_batch_entry
-from opencood_radar.data.temporal_frames import (HISTORY_FRAMES_KEY, HISTORY_KEY, parse_temporal,
+from opencood_radar.ops.device_voxelize import is_deferred, voxelize_batch_entry
+from opencood_radar.data.fusion.temporal_frames import (HISTORY_FRAMES_KEY, HISTORY_KEY, parse_temporal,
                                                  past_frame_indices, repeat_current_as_history)
-from opencood_radar.data.voxelize import voxelize_numpy
+from opencood_radar.ops.voxelize import voxelize_numpy
 from opencood_radar.errors import ConfigError
 from opencood_radar.utils.transforms import x_to_world
 
@@ -71,7 +71,7 @@ def _reference_voxels(ds, synth_root, ts_past, ts_now):
 
     import yaml
 
-    from opencood_radar.data.io import read_lidar_pcd
+    from opencood_radar.data.io.lidar import read_lidar_pcd
 
     ego = synth_root["cavs"][0]
     d = os.path.join(synth_root["split_dir"], "scene_0000", ego)
@@ -193,7 +193,7 @@ def test_radar_history_is_the_previous_frames_radar_in_the_current_frame(synth_r
     import yaml
 
     from opencood_radar.data.doppler import rotate_radar_features
-    from opencood_radar.data.temporal_frames import RADAR_HISTORY_KEY
+    from opencood_radar.data.fusion.temporal_frames import RADAR_HISTORY_KEY
 
     h = tiny_hypes(synth_root["split_dir"], modality=(True, True, False), history=1, temporal={"frames": 2})
     ds = build_ds(h)

@@ -6,7 +6,7 @@ import torch
 import yaml
 
 from opencood_radar.eval import ap
-from opencood_radar.utils.box_utils import boxes_to_corners_3d
+from opencood_radar.ops.boxes import boxes_to_corners_3d
 
 
 def box(x, y=0.0, l=4.0, w=2.0, yaw=0.0):

@@ -5,8 +5,8 @@ import pytest
 
 from opencood_radar.eval import ap as A
 from opencood_radar.eval import bootstrap as B
-from opencood_radar.eval import protocol as P
-from opencood_radar.utils.box_utils import boxes_to_corners_3d
+from opencood_radar.eval import metrics, record, splits
+from opencood_radar.ops.boxes import boxes_to_corners_3d
 
 
 def scenario(rng, frames=5, quality=None):
@@ -48,7 +48,7 @@ def test_vectorised_ap_equals_opencood_calculate_ap():
 
 def test_point_value_is_the_opencood_ap_of_the_merged_set():
     s = scen_set(12)
-    merged = P.merge_result_stats(*s.values())
+    merged = metrics.merge_result_stats(*s.values())
     for thr, key in zip(A.IOU_THRESHOLDS, A.AP_KEYS):
         b = B.bootstrap_ap(s, thr, n=50)
         assert b["value"] == pytest.approx(A.eval_final_results(merged)[key], abs=1e-12)
@@ -147,21 +147,21 @@ def _box(x, y=0.0):
 
 
 def test_range_bands_split_detections_and_gt():
-    bands = P.range_bands()
+    bands = metrics.range_bands()
     assert bands == [(0.0, 30.0), (30.0, 50.0), (50.0, 100.0)]
-    assert [P.band_label(b) for b in bands] == ["0-30", "30-50", "50-100"]
+    assert [metrics.band_label(b) for b in bands] == ["0-30", "30-50", "50-100"]
     with pytest.raises(ValueError, match="increasing"):
-        P.range_bands([0, 30, 20])
+        metrics.range_bands([0, 30, 20])
     gt = boxes_to_corners_3d(np.array([_box(10), _box(35), _box(60, 5)]))
     det = boxes_to_corners_3d(np.array([_box(10.2), _box(35.1), _box(20)]))
     sc = np.array([0.9, 0.8, 0.7])
     got = {}
     for b in bands:
-        pb, ps = P._select_band(det, sc, b)
-        gb, _ = P._select_band(gt, None, b)
+        pb, ps = metrics._select_band(det, sc, b)
+        gb, _ = metrics._select_band(gt, None, b)
         st = A.new_result_stat()
         A.calculate_tp_fp(pb, ps, gb, st, 0.5)
-        got[P.band_label(b)] = (st[0.5]["tp"], st[0.5]["fp"], st[0.5]["gt"])
+        got[metrics.band_label(b)] = (st[0.5]["tp"], st[0.5]["fp"], st[0.5]["gt"])
     assert got == {"0-30": ([1, 0], [0, 1], 1), "30-50": ([1], [0], 1), "50-100": ([], [], 1)}
 
 
@@ -181,19 +181,19 @@ def test_frame_scenario_reads_our_and_opencoods_datasets():
     class Nothing:
         pass
 
-    assert [P.frame_scenario(Ours(), i) for i in range(3)] == ["a", "a", "b"]
-    assert [P.frame_scenario(OpenCOOD(), i) for i in range(5)] == ["s0", "s0", "s1", "s1", "s1"]
-    assert P.frame_scenario(Nothing(), 0) is None
+    assert [splits.frame_scenario(Ours(), i) for i in range(3)] == ["a", "a", "b"]
+    assert [splits.frame_scenario(OpenCOOD(), i) for i in range(5)] == ["s0", "s0", "s1", "s1", "s1"]
+    assert splits.frame_scenario(Nothing(), 0) is None
 
 
 def test_eval_record_has_intervals_ranges_and_settings():
     sc = {"S": scen_set(4, seed=8), "D": {f"d{i}": v for i, v in enumerate(scen_set(4, seed=9).values())}}
     sc["C"] = {**sc["S"], **sc["D"]}
-    stats = {t: P.merge_result_stats(*s.values()) for t, s in sc.items()}
-    result = {"splits": {t: dict(P.final_aps(stats[t]), frames=20) for t in stats}, "comm_rate": 0.1,
+    stats = {t: metrics.merge_result_stats(*s.values()) for t, s in sc.items()}
+    result = {"splits": {t: dict(metrics.final_aps(stats[t]), frames=20) for t in stats}, "comm_rate": 0.1,
               "latency_ms": 3.0, "frames": 40, "scenario_stats": sc,
               "range_stats": {t: {"0-30": s, "30-50": {}} for t, s in sc.items()}, "resample_unit": "scenario"}
-    rec = P.eval_record(result, bootstrap=200, bootstrap_seed=1)
+    rec = record.eval_record(result, bootstrap=200, bootstrap_seed=1)
     lo, hi = rec["ap_50_ci"]
     assert lo < rec["ap_50"] < hi
     assert rec["splits"]["S"]["scenarios"] == 4 and len(rec["splits"]["D"]["ap_70_ci"]) == 2
@@ -202,7 +202,7 @@ def test_eval_record_has_intervals_ranges_and_settings():
                                             "ap_50_ci": [None, None], "ap_70": None, "ap_70_ci": [None, None], "gt": 0}
     assert rec["bootstrap"] == {"replicates": 200, "seed": 1, "level": 0.95, "unit": "scenario",
                                 "method": "percentile, scenarios drawn with replacement"}
-    assert P.eval_record(result, bootstrap=200, bootstrap_seed=1) == rec
+    assert record.eval_record(result, bootstrap=200, bootstrap_seed=1) == rec
 
 
 def test_arms_on_different_scenarios_are_resampled_unpaired():

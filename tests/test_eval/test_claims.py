@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from opencood_radar.eval import claims as C
+from opencood_radar.paper import claims as C
 from test_bootstrap import scen_set  # same folder (pytest puts it on sys.path)
 
 

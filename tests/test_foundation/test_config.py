@@ -3,7 +3,8 @@ import copy
 import pytest
 import yaml
 
-from opencood_radar.config import ConfigError, compute_grid_size, load_hypes, parse_hypes
+from opencood_radar.config import compute_grid_size, load_hypes, parse_hypes
+from opencood_radar.errors import ConfigError
 
 BASE = {
     "name": "t",
@@ -97,7 +98,7 @@ def test_parse_hypes_does_not_mutate_input():
 
 # -- top level and booleans ---------------------------------------------------------------------
 from opencood_radar.config import TOP_LEVEL_KEYS, read_yaml, validate_booleans, validate_top_level  # noqa: E402
-from opencood_radar.hypes import hypes_groups, shipped_hypes  # noqa: E402
+from opencood_radar.config.hypes_files import hypes_groups, shipped_hypes  # noqa: E402
 
 
 @pytest.mark.parametrize("typo, meant", [("modalty", "modality"), ("wild_settings", "wild_setting"),

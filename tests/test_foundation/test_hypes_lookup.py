@@ -4,7 +4,7 @@ import os
 
 import pytest
 
-from opencood_radar.hypes import hypes_root, resolve_hypes_path
+from opencood_radar.config.hypes_files import hypes_root, resolve_hypes_path
 
 
 def test_files_and_groups_resolve_outside_the_repository(tmp_path, monkeypatch):
@@ -20,7 +20,8 @@ def test_files_and_groups_resolve_outside_the_repository(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("preset", ["tiny", "demo", "paper", "truckscenes"])
 def test_every_preset_finds_its_hypes_folder_outside_the_repository(tmp_path, monkeypatch, preset):
-    from opencood_radar.tools.reproduce import PRESETS, default_variants
+    from opencood_radar.paper.presets import PRESETS
+    from opencood_radar.paper.variants import default_variants
 
     monkeypatch.chdir(tmp_path)
     folder = resolve_hypes_path(PRESETS[preset].hypes_dir)

@@ -7,9 +7,9 @@ import os
 import pytest
 import torch
 
-from opencood_radar.bench.synthetic_batch import make_batch
+from opencood_radar.testing.synthetic_batch import make_batch
 from opencood_radar.config import load_hypes
-from opencood_radar.hypes import shipped_hypes
+from opencood_radar.config.hypes_files import shipped_hypes
 from opencood_radar.registry import build_postprocessor, create_loss, create_model
 
 from sync_counter import count_host_syncs
@@ -38,7 +38,7 @@ def _setup(variant, seed=0):
     model = create_model(h)
     batch = make_batch(h, record_len=(2, 1), proj_first=False, n_pillars=40, seed=seed)
     if h.get("temporal"):  # temporal models (Scope): the ego's previous frames, here copies of the current one
-        from opencood_radar.data.temporal_frames import repeat_current_as_history
+        from opencood_radar.data.fusion.temporal_frames import repeat_current_as_history
         repeat_current_as_history(batch, h["temporal"]["frames"])
     return h, model, batch
 
@@ -117,7 +117,7 @@ def test_host_syncs_per_forward_under_ceiling(variant):
 def test_batched_device_voxeliser_syncs_twice():
     """``preprocess.args.voxelize_on: device``: the batched torch voxeliser reads the device twice (the number
     of (agent, voxel) groups and of kept voxels size its outputs) and has no boolean-mask gather."""
-    from opencood_radar.data.voxelize import voxelize_torch_ops
+    from opencood_radar.ops.voxelize import voxelize_torch_ops
 
     g = torch.Generator().manual_seed(0)
     pts = torch.rand(3000, 4, generator=g) * torch.tensor([20.0, 10.0, 4.0, 1.0]) - torch.tensor([10.0, 5.0, 3.0, 0.0])

@@ -13,7 +13,7 @@ pytestmark = pytest.mark.host
 def _frames(seed=0, n_frames=6):
     """Frames of (det corners, det scores, gt corners): GT boxes, detections jittered around some of them
     (so IoUs spread over the 0.3 / 0.5 / 0.7 thresholds), plus false positives; one frame without detections."""
-    from opencood_radar.utils.box_utils import boxes_to_corners_3d
+    from opencood_radar.ops.boxes import boxes_to_corners_3d
 
     rng = np.random.default_rng(seed)
     out = []

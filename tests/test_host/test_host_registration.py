@@ -80,7 +80,7 @@ def test_preprocessor_through_opencood_builder(host):
     import numpy as np
     from opencood.data_utils.pre_processor import build_preprocessor
 
-    from opencood_radar.data.voxelize import RadarVoxelPreprocessor
+    from opencood_radar.data.voxel_preprocessor import RadarVoxelPreprocessor
 
     cfg = {"core_method": "RadarVoxelPreprocessor",
            "args": {"voxel_size": [0.8, 0.8, 4.0], "max_points_per_voxel": 4, "max_voxel_train": 100,

@@ -6,7 +6,7 @@ import torch
 from opencood_radar.loss.point_pillar_loss import (
     PointPillarLoss, RadarPointPillarLoss, add_sin_difference, sigmoid_focal_loss, weighted_smooth_l1,
 )
-from opencood_radar.models.vfe.args import ModelConfigError
+from opencood_radar.errors import ModelConfigError
 from opencood_radar.registry import LOSSES, create_loss
 
 

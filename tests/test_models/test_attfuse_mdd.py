@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from opencood_radar.bench.synthetic_batch import make_batch
+from opencood_radar.testing.synthetic_batch import make_batch
 from opencood_radar.config import load_hypes
 from opencood_radar.errors import DataError, ModelConfigError
-from opencood_radar.hypes import shipped_hypes
+from opencood_radar.config.hypes_files import shipped_hypes
 from opencood_radar.loss.point_pillar_loss import PointPillarLoss
 from opencood_radar.loss.point_pillar_loss_mdd import feature_loss, feature_loss_weight
 from opencood_radar.models.bev.att_bev_backbone import AttBEVBackbone
-from opencood_radar.models.bev.base_bev_backbone import BaseBEVBackbone
+from opencood_radar.models.bev.build_bev_backbone import build_bev_backbone
 from opencood_radar.models.mdd import CondDiffDenoise, DiffusionSchedule
 from opencood_radar.registry import create_loss, create_model
 
@@ -158,7 +158,7 @@ BB = {"layer_nums": [1, 1], "layer_strides": [2, 2], "num_filters": [8, 16], "up
 def test_att_backbone_equals_base_backbone_for_a_lone_ego_and_fuses_by_ego_row_attention():
     torch.manual_seed(0)
     att = AttBEVBackbone.from_config(dict(BB, compression=0), 6).eval()
-    base = BaseBEVBackbone.from_config(BB, 6).eval()
+    base = build_bev_backbone(BB, 6).eval()
     base.load_state_dict(att.state_dict())  # same parameter names: the fusion has no parameters
     x = torch.randn(3, 6, 8, 12)
     with torch.no_grad():

@@ -8,12 +8,13 @@ import torch
 
 from opencood_radar.config import load_hypes
 from opencood_radar.errors import CheckpointError, ModelConfigError
-from opencood_radar.hypes import resolve_hypes_path
+from opencood_radar.config.hypes_files import resolve_hypes_path
+from opencood_radar.loss.point_pillar_depth_loss import depth_supervision_loss
 from opencood_radar.models.bm2cp import (AdaptiveCommunication, ImgCamEncode, MultiModalFusion, ResNetTrunk,
-                                         depth_supervision_loss, load_resnet_weights)
+                                         load_resnet_weights)
 from opencood_radar.models.camera import LiftSplat
 from opencood_radar.registry import create_loss, create_model
-from opencood_radar.bench.synthetic_batch import make_batch
+from opencood_radar.testing.synthetic_batch import make_batch
 
 VARIANTS = ["lc", "rc", "rca"]
 

@@ -2,9 +2,9 @@
 import pytest
 import torch
 
-from opencood_radar.bench.synthetic_batch import make_batch
+from opencood_radar.testing.synthetic_batch import make_batch
 from opencood_radar.config import load_hypes
-from opencood_radar.hypes import resolve_hypes_path
+from opencood_radar.config.hypes_files import resolve_hypes_path
 from opencood_radar.registry import MODELS, create_model
 
 

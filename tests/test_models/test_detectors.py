@@ -7,10 +7,10 @@ import warnings
 import pytest
 import torch
 
-from opencood_radar.bench.synthetic_batch import make_batch  # noqa: E402
+from opencood_radar.testing.synthetic_batch import make_batch  # noqa: E402
 
 from opencood_radar.config import load_hypes  # noqa: E402
-from opencood_radar.models.vfe.args import ModelConfigError  # noqa: E402
+from opencood_radar.errors import ModelConfigError  # noqa: E402
 from opencood_radar.registry import create_model  # noqa: E402
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "..", "hypes_yaml")
@@ -206,7 +206,7 @@ def test_pointpillar_checkpoint_of_the_earlier_release_loads_by_name(variant):
     written by that release's code) loads into today's model with one FutureWarning and every tensor in place."""
     import yaml
 
-    from opencood_radar.hypes import shipped_hypes
+    from opencood_radar.config.hypes_files import shipped_hypes
 
     with open(os.path.join(os.path.dirname(__file__), "fixtures", "pp_legacy_state_dict_keys.yaml")) as fh:
         legacy = yaml.safe_load(fh)[variant]

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from opencood_radar.config import load_hypes
-from opencood_radar.hypes import resolve_hypes_path
+from opencood_radar.config.hypes_files import resolve_hypes_path
 from opencood_radar.registry import build_dataset, create_loss, create_model
 
 
@@ -142,7 +142,7 @@ def test_wrong_length_is_named(tiny_opv2v):
 def test_point_pillar_radar_without_radar():
     """Single-vehicle PointPillarRadar: a sample flagged radar-less gets an empty Doppler mask and the output of
     the same batch without its radar voxels."""
-    from opencood_radar.bench.synthetic_batch import make_batch
+    from opencood_radar.testing.synthetic_batch import make_batch
 
     h = load_hypes(resolve_hypes_path("tiny/pp_lr_a.yaml"))
     torch.manual_seed(0)

@@ -8,11 +8,11 @@ import pytest
 import torch
 import torch.nn as nn
 
-from opencood_radar.bench.synthetic_batch import make_batch
+from opencood_radar.testing.synthetic_batch import make_batch
 from opencood_radar.config import load_hypes
-from opencood_radar.data.temporal_frames import HISTORY_KEY, repeat_current_as_history
+from opencood_radar.data.fusion.temporal_frames import HISTORY_KEY, repeat_current_as_history
 from opencood_radar.errors import DataError, ModelConfigError
-from opencood_radar.hypes import shipped_hypes
+from opencood_radar.config.hypes_files import shipped_hypes
 from opencood_radar.models.scope import (ConfidenceAwareCrossAgent, ContextAwareTemporal, adaptive_fusion,
                                          importance_weights, motion_lstm_step, select_queries,
                                          temporal_gate)

@@ -7,14 +7,15 @@ import math
 import pytest
 import torch
 
-from opencood_radar.bench.synthetic_batch import make_batch, pose_matrix
+from opencood_radar.testing.synthetic_batch import make_batch, pose_matrix
 from opencood_radar.config import load_hypes
 from opencood_radar.errors import ModelConfigError
-from opencood_radar.hypes import shipped_hypes
-from opencood_radar.models.slimcomm import (bilinear_gather, cells_to_metres, deformable_sampling_locations,
-                                            message_volume, metres_to_cells, ms_deform_attn_sample,
-                                            receive_queries, reference_points, reference_score,
-                                            select_reference_queries, transform_positions)
+from opencood_radar.config.hypes_files import shipped_hypes
+from opencood_radar.models.fusion.deformable_attention import (deformable_sampling_locations, ms_deform_attn_sample,
+                                                               reference_points)
+from opencood_radar.models.slimcomm import (bilinear_gather, cells_to_metres, message_volume, metres_to_cells,
+                                            receive_queries, reference_score, select_reference_queries,
+                                            transform_positions)
 from opencood_radar.registry import create_loss, create_model
 
 TINY = shipped_hypes("tiny")["slimcomm_lr"]

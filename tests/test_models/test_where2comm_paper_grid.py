@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from opencood_radar.config import load_hypes
-from opencood_radar.hypes import resolve_hypes_path
+from opencood_radar.config.hypes_files import resolve_hypes_path
 from opencood_radar.models.bev import ResNetBEVBackbone
 from opencood_radar.registry import create_model
 

@@ -3,7 +3,7 @@ import pytest
 import torch
 from shapely.geometry import Polygon
 
-from opencood_radar.utils import box_utils as bu
+from opencood_radar.ops import boxes as bu
 
 
 def _shapely_iou(a, b):

@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 import torch
 
-from opencood_radar.postprocess import torch_geometry as tg
-from opencood_radar.postprocess.voxel_postprocessor import NMS_PRE_MAX, decode_boxes
-from opencood_radar.utils import box_utils as bu
+from opencood_radar.ops import boxes_torch as tg
+from opencood_radar.ops.box_coding import decode_boxes
+from opencood_radar.postprocess.voxel_postprocessor import NMS_PRE_MAX
+from opencood_radar.ops import boxes as bu
 
 
 def _random_boxes(n, seed, spread=8.0):

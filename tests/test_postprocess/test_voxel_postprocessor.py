@@ -2,9 +2,11 @@ import numpy as np
 import pytest
 import torch
 
-from opencood_radar.postprocess import PostprocessConfigError, VoxelPostprocessor, decode_boxes, encode_boxes
+from opencood_radar.errors import PostprocessConfigError
+from opencood_radar.ops.box_coding import decode_boxes, encode_boxes
+from opencood_radar.postprocess import VoxelPostprocessor
 from opencood_radar.registry import POSTPROCESSORS, RegistryError, build_postprocessor
-from opencood_radar.utils import box_utils as bu
+from opencood_radar.ops import boxes as bu
 
 
 def test_registered_and_built_by_name(params):
@@ -222,7 +224,7 @@ def test_shape_mismatch_errors(pp):
 
 
 def test_standup_iou_mode_uses_opencood_plus_one_convention(params):
-    from opencood_radar.postprocess.voxel_postprocessor import _pairwise_standup_iou_plus1
+    from opencood_radar.ops.anchor_iou import pairwise_standup_iou_plus1 as _pairwise_standup_iou_plus1
 
     # sides are max - min + 1: [0,0,1,1] vs [1.5,0,2.5,1] -> inter 0.5 * 2 = 1, areas 4 + 4 -> 1/7
     got = _pairwise_standup_iou_plus1(np.array([[0, 0, 1, 1.0]]), np.array([[1.5, 0, 2.5, 1.0]]))

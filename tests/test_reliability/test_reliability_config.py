@@ -8,8 +8,9 @@ import os
 import pytest
 import yaml
 
-from opencood_radar.config import ConfigError, dump_hypes, load_hypes, read_yaml
-from opencood_radar.hypes import shipped_hypes
+from opencood_radar.config import dump_hypes, load_hypes, read_yaml
+from opencood_radar.errors import ConfigError
+from opencood_radar.config.hypes_files import shipped_hypes
 
 
 def _shipped(group, stem):

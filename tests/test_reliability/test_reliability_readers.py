@@ -8,9 +8,10 @@ import warnings
 import numpy as np
 import pytest
 
-from opencood_radar.data.io import (DataIssues, build_radar_reader, read_lidar, read_lidar_pcd,
-                                    read_lidar_ply)
-from opencood_radar.data.pcd import lidar_pcd_bytes, pcd_bytes
+from opencood_radar.data.io.issues import DataIssues
+from opencood_radar.data.io.radar import build_radar_reader
+from opencood_radar.data.io.lidar import read_lidar, read_lidar_pcd, read_lidar_ply
+from opencood_radar.data.io.pcd import lidar_pcd_bytes, pcd_bytes
 from opencood_radar.errors import CorruptFileError, CorruptFrameError
 
 
@@ -218,7 +219,7 @@ def test_dataset_passes_max_abs_doppler_from_the_yaml(tiny_opv2v):
     import warnings
 
     from opencood_radar.config import load_hypes
-    from opencood_radar.hypes import shipped_hypes
+    from opencood_radar.config.hypes_files import shipped_hypes
     from opencood_radar.registry import build_dataset
 
     h = copy.deepcopy(load_hypes(shipped_hypes("tiny")["where2comm_lra"]))

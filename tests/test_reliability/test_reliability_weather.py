@@ -8,7 +8,8 @@ import pytest
 import yaml
 
 from opencood_radar.data.layout import index_split
-from opencood_radar.weather.convert import ConvertError, convert_dataset
+from opencood_radar.errors import ConvertError
+from opencood_radar.weather.convert import convert_dataset
 from opencood_radar.weather.pcd import write_points
 
 

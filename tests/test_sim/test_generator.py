@@ -146,7 +146,7 @@ def test_radar_ghosts_and_ground_clutter():
 def test_no_vehicle_boxes_overlap(road):
     from shapely.geometry import Polygon
 
-    from opencood_radar.utils.box_utils import boxes_to_corners_3d
+    from opencood_radar.ops.boxes import boxes_to_corners_3d
 
     sc = make_scene(np.random.default_rng(3), road=road, density="dense", cavs=5, frames=30)
     for f in (0, 15, 29):

@@ -17,9 +17,9 @@ def toy_data(tmp_path_factory):
 @pytest.fixture(scope="session")
 def toy_run(toy_data, tmp_path_factory):
     """(hypes, run folder) of a toy model trained 6 epochs (shared by the inference tests)."""
-    from opencood_radar import train_utils as tu
+    from opencood_radar import training
 
     hypes = toy_hypes(toy_data, epochs=6)
-    run = tu.train(hypes, logs_dir=str(tmp_path_factory.mktemp("toy_runs")), device="cpu", progress=False,
+    run = training.train(hypes, logs_dir=str(tmp_path_factory.mktemp("toy_runs")), device="cpu", progress=False,
                    log=lambda *_: None)
     return hypes, run

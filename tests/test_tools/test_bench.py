@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from opencood_radar.tools import bench, cli
+from opencood_radar.bench.common import PAPER_RANGE, PAPER_VOXEL, overhead_ratios
+from opencood_radar.bench.report import evaluate_targets
+from opencood_radar.bench.voxeliser import _spconv_generator, compare_voxel_sets, make_cloud
+from opencood_radar.tools import cli
 from opencood_radar.bench.weather_reference import BENCH_CONDITIONS
 
 
@@ -72,50 +75,50 @@ def test_compare_voxel_sets_finds_each_kind_of_difference():
     f[0, :2, 0] = [1, 2]
     f[1, 0, 0] = 3
     a = _vox([[0, 0, 0], [0, 1, 2]], f, [2, 1])
-    assert bench.compare_voxel_sets(a, a, grid) == {"coords_equal": True, "points_equal": True, "order_equal": True}
+    assert compare_voxel_sets(a, a, grid) == {"coords_equal": True, "points_equal": True, "order_equal": True}
     # same voxels in another order, points swapped inside a voxel: sets equal, order not
     f2 = np.zeros((2, 2, 1))
     f2[0, 0, 0] = 3
     f2[1, :2, 0] = [2, 1]
     b = _vox([[0, 1, 2], [0, 0, 0]], f2, [1, 2])
-    assert bench.compare_voxel_sets(a, b, grid) == {"coords_equal": True, "points_equal": True, "order_equal": False}
+    assert compare_voxel_sets(a, b, grid) == {"coords_equal": True, "points_equal": True, "order_equal": False}
     # one point differs
     f3 = f.copy()
     f3[1, 0, 0] = 4
-    assert bench.compare_voxel_sets(a, _vox(a["voxel_coords"], f3, [2, 1]), grid)["points_equal"] is False
+    assert compare_voxel_sets(a, _vox(a["voxel_coords"], f3, [2, 1]), grid)["points_equal"] is False
     # a voxel moved
-    assert bench.compare_voxel_sets(a, _vox([[0, 0, 0], [0, 2, 1]], f, [2, 1]), grid)["coords_equal"] is False
+    assert compare_voxel_sets(a, _vox([[0, 0, 0], [0, 2, 1]], f, [2, 1]), grid)["coords_equal"] is False
 
 
 def test_voxeliser_equals_itself_on_a_cloud_and_spconv_when_installed():
-    from opencood_radar.data.voxelize import grid_size_of, voxelize_torch
+    from opencood_radar.ops.voxelize import grid_size_of, voxelize_torch
 
-    pts = torch.from_numpy(bench.make_cloud(3000, "lidar", seed=1))
-    out = voxelize_torch(pts, bench.PAPER_VOXEL, bench.PAPER_RANGE, 4, 500)
-    grid = grid_size_of(bench.PAPER_RANGE, bench.PAPER_VOXEL)
+    pts = torch.from_numpy(make_cloud(3000, "lidar", seed=1))
+    out = voxelize_torch(pts, PAPER_VOXEL, PAPER_RANGE, 4, 500)
+    grid = grid_size_of(PAPER_RANGE, PAPER_VOXEL)
     ref = {k: v.numpy() for k, v in out.items()}
-    assert all(bench.compare_voxel_sets(out, ref, grid).values())
-    gen = bench._spconv_generator(bench.PAPER_VOXEL, bench.PAPER_RANGE, 4, 4, 500, "cpu")
+    assert all(compare_voxel_sets(out, ref, grid).values())
+    gen = _spconv_generator(PAPER_VOXEL, PAPER_RANGE, 4, 4, 500, "cpu")
     if gen is None:
         pytest.skip("spconv not installed: the ours-vs-spconv comparison runs in the bench only")
     f, c, n = gen(pts)
     sp = {"voxel_features": f.numpy(), "voxel_coords": c.numpy(), "voxel_num_points": n.numpy()}
-    assert bench.compare_voxel_sets(out, sp, grid)["points_equal"]
+    assert compare_voxel_sets(out, sp, grid)["points_equal"]
 
 
 def test_overhead_ratios_and_targets():
     lat = {"tiny/where2comm_lra": 11.0, "tiny/where2comm_lr": 10.0, "tiny/pp_lr": 4.0,
            "tiny/pp_lr_a_vel_temp": 6.0, "opv2v_r/bm2cp_rca": 9.0}  # no opv2v_r/bm2cp_rc: no ratio
-    r = bench.overhead_ratios(lat)
+    r = overhead_ratios(lat)
     assert r == pytest.approx({"tiny: LRA/LR": 1.1, "tiny: PP-LR+A+Vel+Temp/PP-LR": 1.5})
-    t = bench.evaluate_targets({"models": {"ratios": r}, "data": {"wait_share": 0.3, "getitem_cold_samples_per_s": 12.0},
+    t = evaluate_targets({"models": {"ratios": r}, "data": {"wait_share": 0.3, "getitem_cold_samples_per_s": 12.0},
                                 "voxeliser": {"max_ratio": 0.9, "max_ratio_at": "lidar 250000",
                                               "all_voxel_sets_equal": True}})
     assert [x["target"].split(":")[0] for x in t] == ["voxeliser", "models", "models", "data", "data"]
     # LRA/LR 1.1 is over the 1.05 target; cold getitem 12/s meets 10/s; wait share 0.3 misses 0.25
     assert [x["met"] for x in t] == [True, False, False, True, False], t
     # unequal voxel sets fail the voxeliser target whatever the time
-    t = bench.evaluate_targets({"voxeliser": {"max_ratio": 0.5, "all_voxel_sets_equal": False}})
+    t = evaluate_targets({"voxeliser": {"max_ratio": 0.5, "all_voxel_sets_equal": False}})
     assert t[0]["met"] is False
 
 

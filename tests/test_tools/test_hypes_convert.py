@@ -10,13 +10,14 @@ import torch
 import yaml
 
 from opencood_radar.config import load_hypes, parse_hypes, read_yaml
-from opencood_radar.config_convert import VARIANTS, _get, target_roles, _leaves, convert_file, convert_hypes
+from opencood_radar.config.convert import VARIANTS, target_roles, convert_file, convert_hypes
+from opencood_radar.config.validate import dotted_leaves, get_dotted
 from opencood_radar.errors import ConfigError
-from opencood_radar.hypes import shipped_hypes
-from opencood_radar.bench.synthetic_batch import make_batch
+from opencood_radar.config.hypes_files import shipped_hypes
+from opencood_radar.testing.synthetic_batch import make_batch
 from opencood_radar.registry import build_postprocessor, create_loss, create_model
 from opencood_radar.tools.cli import main
-from opencood_radar.train_utils import setup_lr_scheduler, setup_optimizer
+from opencood_radar.training.optim import setup_lr_scheduler, setup_optimizer
 
 FIX = os.path.join(os.path.dirname(__file__), "fixtures")
 W2C_DAIR = os.path.join(FIX, "w2c_dair_like.yaml")
@@ -56,7 +57,7 @@ def one_step(hypes: dict) -> float:
     if "mdd_block" in hypes["model"]["args"]:  # AttFuse w/MDD trains against the clean LiDAR of the batch
         batch["processed_de_lidar"] = {k: v.clone() for k, v in batch["processed_lidar"].items()}
     if hypes.get("temporal"):  # Scope reads the ego's previous frames: copies of the current one here
-        from opencood_radar.data.temporal_frames import repeat_current_as_history
+        from opencood_radar.data.fusion.temporal_frames import repeat_current_as_history
         repeat_current_as_history(batch, hypes["temporal"]["frames"])
     before = [p.detach().clone() for p in model.parameters()]
     out = model(batch)
@@ -87,7 +88,7 @@ def test_every_source_key_is_accounted_for(src, variant):
     raw = read_yaml(src)
     conv = convert_file(src, variant, "tiny")
     seen = {c.source for c in conv.changes if c.source}
-    want = {k for k in _leaves(raw) if k != "data_augment"}
+    want = {k for k in dotted_leaves(raw) if k != "data_augment"}
     want |= {f"data_augment[{i}]" for i in range(len(raw.get("data_augment") or []))}
     assert want - seen == set()
     assert not conv.by_status("unknown"), conv.table()
@@ -114,11 +115,11 @@ def test_training_parameters_ranges_anchors_and_fusion_kept(src, variant):
     assert h["loss"]["args"] == raw["loss"]["args"]
     roles = target_roles(h)  # where our template keeps each part
     collab = raw["model"]["args"].get("fusion_args") or raw["model"]["args"]["collaborative_fusion"]
-    ours = _get(h, roles["collab"])
+    ours = get_dotted(h, roles["collab"], None)
     assert ours["in_channels"] == collab["in_channels"] and ours["multi_scale"] == collab["multi_scale"]
     backbone = raw["model"]["args"].get("base_bev_backbone") or raw["model"]["args"]["modality_fusion"]["bev_backbone"]
     for k in ("layer_nums", "layer_strides", "num_filters", "upsample_strides", "num_upsample_filter"):
-        assert _get(h, roles["backbone"])[k] == backbone[k]
+        assert get_dotted(h, roles["backbone"], None)[k] == backbone[k]
     assert h["data_augment"] == raw["data_augment"]  # ours applies OpenCOOD's augmentations (Doppler-consistent)
     assert convert_file(src, variant, "tiny", keep_augment=False).hypes["data_augment"] == []
 
@@ -134,7 +135,7 @@ def test_bm2cp_camera_and_noise_mapping():
     assert w["wild_setting"]["xyz_std"] == 0.1 and w["wild_setting"]["ryp_std"] == 0.3
     assert w["fusion"]["args"]["comm_range"] == 90
     c = convert_file(BM2CP_W2C, "LR", "tiny").hypes
-    fa = _get(c, target_roles(c)["collab"])
+    fa = get_dotted(c, target_roles(c)["collab"], None)
     assert fa["communication"]["thre"] == 0.02
     assert fa["downsample_rate"] == 1  # ours: 1 for multi-scale (source: 4)
 
@@ -197,7 +198,7 @@ def test_max_aggregation_maps_to_our_max_fuser():
     raw = read_yaml(W2C_DAIR)
     raw["model"]["args"]["fusion_args"]["agg_operator"]["mode"] = "MAX"
     conv = convert_hypes(raw, "LR", "tiny")
-    fa = _get(conv.hypes, target_roles(conv.hypes)["collab"])
+    fa = get_dotted(conv.hypes, target_roles(conv.hypes)["collab"], None)
     if "fuser" in fa:
         assert fa["fuser"]["core_method"] == "fcooper"
     else:
@@ -236,8 +237,8 @@ def test_v2xr_where2comm_fusion_section_and_fov():
     by_src = {c.source: c for c in conv.changes}
     thre = by_src["model.args.where2comm_fusion.communication.threshold"]
     assert thre.status == "moved" and thre.key == "model.args.fusion_args.communication.thre"
-    assert _get(conv.hypes, "model.args.fusion_args.communication.thre") == 0.02
-    assert _get(conv.hypes, "model.args.fusion_args.in_channels") == 32
+    assert get_dotted(conv.hypes, "model.args.fusion_args.communication.thre", None) == 0.02
+    assert get_dotted(conv.hypes, "model.args.fusion_args.in_channels", None) == 32
     fov = by_src["fov"]
     assert fov.status == "kept" and conv.hypes["fov"] is True  # our dataset crops to the ego's camera-0 FOV too
     assert not conv.by_status("unknown"), conv.table()
@@ -253,23 +254,23 @@ def test_v2xr_attfuse_mdd_file_to_ours():
     by_src = {c.source: c for c in conv.changes}
     h = conv.hypes
     assert h["model"]["core_method"] == "point_pillar_attfuse_mdd_radar" and h["loss"]["core_method"] == "point_pillar_loss_mdd"
-    assert _get(h, "model.args.lidar_pillar.pillar_vfe.num_filters") == [16]
-    assert _get(h, "model.args.mdd_block.diffusion") == {"beta_schedule": "linear", "beta_start": 0.005, "beta_end": 0.05,
+    assert get_dotted(h, "model.args.lidar_pillar.pillar_vfe.num_filters", None) == [16]
+    assert get_dotted(h, "model.args.mdd_block.diffusion", None) == {"beta_schedule": "linear", "beta_start": 0.005, "beta_end": 0.05,
                                                         "num_diffusion_timesteps": 2}
     assert by_src["model.args.mdd_block.diffusion.beta_start"].status == "changed"
     # one 4 m height slice in the source range: the denoiser is 16 x 1 wide
-    assert _get(h, "model.args.mdd_block.model.in_channels") == _get(h, "model.args.mdd_block.model.out_ch") == 16
+    assert get_dotted(h, "model.args.mdd_block.model.in_channels", None) == get_dotted(h, "model.args.mdd_block.model.out_ch", None) == 16
     for k in ("train_sim", "sim_weather", "use_DeLidar", "eval_sim"):
         assert by_src[k].status == "dropped" and by_src[k].reason
     assert "reference_lidar" in by_src["use_DeLidar"].reason and h["fov"] is True
-    assert _get(h, "postprocess.anchor_args.feature_stride") == 2  # AttFuse's head reads the stride-2 map
+    assert get_dotted(h, "postprocess.anchor_args.feature_stride", None) == 2  # AttFuse's head reads the stride-2 map
     # the same file read for a Where2comm variant: the MDD block has nowhere to go and says so
     w = convert_file(V2XR_MDD, "LR", "opv2v_r")
     drops = {c.source: c.reason for c in w.by_status("dropped")}
     assert drops["model.args.mdd_block.model.ch"] == "the LR variant has no MDD denoiser"
-    bb, sh = _get(w.hypes, "model.args.base_bev_backbone"), _get(w.hypes, "model.args.shrink_header")
+    bb, sh = get_dotted(w.hypes, "model.args.base_bev_backbone", None), get_dotted(w.hypes, "model.args.shrink_header", None)
     want = bb["layer_strides"][0] / bb["upsample_strides"][0] * sh["stride"][0]  # backbone, then shrink header
-    assert _get(w.hypes, "postprocess.anchor_args.feature_stride") == want
+    assert get_dotted(w.hypes, "postprocess.anchor_args.feature_stride", None) == want
 
 
 def test_v2xr_scope_file_to_ours():

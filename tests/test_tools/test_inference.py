@@ -3,22 +3,22 @@ import os
 
 import yaml
 
-from opencood_radar import train_utils as tu
-from opencood_radar.eval import protocol as P
+from opencood_radar import training
+from opencood_radar.eval import overrides, record, runner
 from opencood_radar.registry import create_model
 
 
 def test_toy_model_learns_and_eval_yaml_has_opencood_keys(toy_data, toy_run, tmp_path):
     hypes, run = toy_run
     model = create_model(hypes)
-    assert tu.load_model_weights(model, run) == 6
-    res = P.evaluate_split(model, hypes, os.path.join(toy_data, "test"), "cpu", progress=False)
+    assert training.load_model_weights(model, run) == 6
+    res = runner.evaluate_split(model, hypes, os.path.join(toy_data, "test"), "cpu", progress=False)
     assert set(res["splits"]) == {"S", "D", "C"}
     assert res["splits"]["S"]["frames"] == 5 and res["splits"]["D"]["frames"] == 10 and res["frames"] == 15
     assert res["splits"]["C"]["ap_50"] > 0.5  # the toy task is learnable in 6 epochs
     assert res["comm_rate"] == 0.25
-    rec = P.eval_record(res, split="test")
-    P.write_eval_yaml(str(tmp_path / "eval.yaml"), rec)
+    rec = record.eval_record(res, split="test")
+    record.write_eval_yaml(str(tmp_path / "eval.yaml"), rec)
     back = yaml.safe_load((tmp_path / "eval.yaml").read_text())
     for k in ("ap_30", "ap_50", "ap_70", "comm_rate", "latency_ms", "splits", "frames"):
         assert k in back
@@ -30,10 +30,10 @@ def test_wild_overrides_reach_the_dataset(toy_data, toy_run):
     """--wild overrides reach the dataset (the toy shifts its GT by xyz_std: a 3 m shift kills AP@0.5)."""
     hypes, run = toy_run
     model = create_model(hypes)
-    tu.load_model_weights(model, run)
+    training.load_model_weights(model, run)
     split = os.path.join(toy_data, "test")
-    clean = P.evaluate_split(model, hypes, split, "cpu", progress=False)["splits"]["C"]["ap_50"]
-    noisy = P.evaluate_split(model, P.apply_wild(hypes, P.parse_wild(["xyz_std=3.0"])), split, "cpu",
+    clean = runner.evaluate_split(model, hypes, split, "cpu", progress=False)["splits"]["C"]["ap_50"]
+    noisy = runner.evaluate_split(model, overrides.apply_wild(hypes, overrides.parse_wild(["xyz_std=3.0"])), split, "cpu",
                              progress=False)["splits"]["C"]["ap_50"]
     assert clean > 0.5 and noisy == 0.0
 
@@ -47,9 +47,9 @@ def test_skip_bad_frames_lists_them_and_evaluates_the_rest(toy_data, toy_run, mo
 
     hypes, run = toy_run
     model = create_model(hypes)
-    tu.load_model_weights(model, run)
+    training.load_model_weights(model, run)
     split = os.path.join(toy_data, "test")
-    clean = P.evaluate_split(model, hypes, split, "cpu", progress=False)
+    clean = runner.evaluate_split(model, hypes, split, "cpu", progress=False)
     orig = ToyGridDataset.__getitem__
 
     def broken(self, i):
@@ -59,8 +59,8 @@ def test_skip_bad_frames_lists_them_and_evaluates_the_rest(toy_data, toy_run, mo
 
     monkeypatch.setattr(ToyGridDataset, "__getitem__", broken)
     with pytest.raises(CorruptFileError, match="planted"):
-        P.evaluate_split(model, hypes, split, "cpu", progress=False)
-    res = P.evaluate_split(model, hypes, split, "cpu", progress=False, skip_bad_frames=True)
+        runner.evaluate_split(model, hypes, split, "cpu", progress=False)
+    res = runner.evaluate_split(model, hypes, split, "cpu", progress=False, skip_bad_frames=True)
     assert res["frames"] == clean["frames"] - len(res["bad_frames"]) and len(res["bad_frames"]) >= 1
     assert all("planted" in b["error"] for b in res["bad_frames"])
 
@@ -68,16 +68,16 @@ def test_skip_bad_frames_lists_them_and_evaluates_the_rest(toy_data, toy_run, mo
 def test_data_overrides_parse_apply_and_refuse_model_keys():
     import pytest
 
-    over = P.parse_data_overrides(["lidar.file_name={ts}_fog.pcd", "fov=true", "radar.velocity_encoding=flag"])
+    over = overrides.parse_data_overrides(["lidar.file_name={ts}_fog.pcd", "fov=true", "radar.velocity_encoding=flag"])
     assert over == {"lidar.file_name": "{ts}_fog.pcd", "fov": True, "radar.velocity_encoding": "flag"}
     h = {"radar": {"format": "pcd"}, "model": {"core_method": "x"}}
-    out = P.apply_data_overrides(h, over)
+    out = overrides.apply_data_overrides(h, over)
     assert out["lidar"] == {"file_name": "{ts}_fog.pcd"} and out["fov"] is True
     assert out["radar"] == {"format": "pcd", "velocity_encoding": "flag"} and "lidar" not in h  # a copy
     with pytest.raises(ValueError, match=r"'preprocess.args.voxel_size' cannot be overridden at evaluation"):
-        P.parse_data_overrides(["preprocess.args.voxel_size=[1, 1, 1]"])
+        overrides.parse_data_overrides(["preprocess.args.voxel_size=[1, 1, 1]"])
     with pytest.raises(ValueError, match="expected key=value"):
-        P.parse_data_overrides(["fov"])
+        overrides.parse_data_overrides(["fov"])
 
 
 def test_inference_cli_data_overrides_reach_the_dataset_and_eval_yaml(tiny_opv2v, tmp_path):
@@ -90,17 +90,17 @@ def test_inference_cli_data_overrides_reach_the_dataset_and_eval_yaml(tiny_opv2v
     import pytest
 
     from opencood_radar.config import load_hypes
-    from opencood_radar.data.io import read_lidar
-    from opencood_radar.data.pcd import write_lidar_pcd
+    from opencood_radar.data.io.lidar import read_lidar
+    from opencood_radar.data.io.pcd import write_lidar_pcd
     from opencood_radar.errors import DataError
-    from opencood_radar.hypes import shipped_hypes
+    from opencood_radar.config.hypes_files import shipped_hypes
     from opencood_radar.tools.cli import main
 
     h = copy.deepcopy(load_hypes(shipped_hypes("tiny")["where2comm_l"]))
     h["root_dir"] = os.path.join(str(tiny_opv2v), "train")
     h["validate_dir"] = h["test_dir"] = os.path.join(str(tiny_opv2v), "test")
     h["train_params"]["epoches"] = 1
-    run = tu.train(h, logs_dir=str(tmp_path / "logs"), device="cpu", progress=False, log=lambda *_: None)
+    run = training.train(h, logs_dir=str(tmp_path / "logs"), device="cpu", progress=False, log=lambda *_: None)
     test = os.path.join(str(tiny_opv2v), "test")
     args = ["inference", "--model_dir", run, "--no_progress", "--bootstrap", "0", "--data",
             "lidar.file_name={ts}_fog.pcd", "fov=false"]
@@ -134,10 +134,10 @@ def test_save_predictions_writes_every_frame_and_reproduces_the_ap(toy_data, toy
 
     hypes, run = toy_run
     model = create_model(hypes)
-    tu.load_model_weights(model, run)
+    training.load_model_weights(model, run)
     pred = str(tmp_path / "pred")
     writer = PredictionWriter(pred)
-    res = P.evaluate_split(model, hypes, os.path.join(toy_data, "test"), "cpu", progress=False, frame_sink=writer)
+    res = runner.evaluate_split(model, hypes, os.path.join(toy_data, "test"), "cpu", progress=False, frame_sink=writer)
     writer.finish({"note": "test"})
     frames = list(read_predictions(pred))
     assert len(frames) == res["frames"] == 15

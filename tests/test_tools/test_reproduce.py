@@ -4,14 +4,19 @@ import os
 
 import pytest
 
-from opencood_radar.tools import reproduce as R
+from opencood_radar.paper.datasets import convert_weather
+from opencood_radar.paper.presets import PRESETS, REPO, default_fog_mor
+from opencood_radar.paper.reproduction import Plan, Reproduction
+from opencood_radar.paper.steps import Steps
+from opencood_radar.config.validate import set_dotted
+from opencood_radar.paper.variants import baseline_variants, default_variants, module_flags, variant_hypes
 
-TINY = os.path.join(R.REPO, "hypes_yaml", "tiny")
+TINY = os.path.join(REPO, "hypes_yaml", "tiny")
 
 
 def test_steps_cache_reruns_only_on_changed_config(tmp_path):
     calls = []
-    steps = R.Steps(str(tmp_path), log=lambda *_: None)
+    steps = Steps(str(tmp_path), log=lambda *_: None)
     fn = lambda d, fresh: calls.append(fresh) or {"n": len(calls)}  # noqa: E731
     assert steps.run("a", {"x": 1}, fn) == {"n": 1}
     assert steps.run("a", {"x": 1}, fn) == {"n": 1} and calls == [True]
@@ -22,7 +27,7 @@ def test_steps_cache_reruns_only_on_changed_config(tmp_path):
 
 
 def test_interrupted_step_resumes_same_config(tmp_path):
-    steps = R.Steps(str(tmp_path), log=lambda *_: None)
+    steps = Steps(str(tmp_path), log=lambda *_: None)
 
     def boom(d, fresh):
         open(os.path.join(d, "partial"), "w").close()
@@ -46,54 +51,54 @@ def test_ablation_variants_shipped_or_derived_from_rca(tmp_path):
     for hdir in (TINY, str(tmp_path)):
         if hdir != TINY:  # a folder that ships only the full model: the rows are derived by key overrides
             shutil.copy(os.path.join(TINY, "bm2cp_rca.yaml"), tmp_path / "bm2cp_rca.yaml")
-        rca = R.variant_hypes("bm2cp_rca", hdir)
-        a = R.variant_hypes("bm2cp_rc_a", hdir)
-        va = R.variant_hypes("bm2cp_rc_vel_a", hdir)
-        assert R.module_flags(rca) == (True, True, True)
-        assert R.module_flags(va) == (True, True, False)
-        assert R.module_flags(a) == (False, True, False)
+        rca = variant_hypes("bm2cp_rca", hdir)
+        a = variant_hypes("bm2cp_rc_a", hdir)
+        va = variant_hypes("bm2cp_rc_vel_a", hdir)
+        assert module_flags(rca) == (True, True, True)
+        assert module_flags(va) == (True, True, False)
+        assert module_flags(a) == (False, True, False)
         assert a["radar"]["history_frames"] == 0 and a["name"].endswith("bm2cp_rc_a")
         vfe = a["model"]["args"]["pc_params"]["pillar_vfe"]
         assert vfe["use_velocity_mlp"] is False and vfe["use_velocity"] is False and vfe["use_time_lag"] is False
         assert va["model"]["args"]["pc_params"]["pillar_vfe"]["use_velocity_mlp"] is True
     assert a["name"].endswith("__bm2cp_rc_a")  # the derived one says so
-    assert R.module_flags(R.variant_hypes("where2comm_l", TINY)) == (False, False, False)
+    assert module_flags(variant_hypes("where2comm_l", TINY)) == (False, False, False)
 
 
 def test_table4_baselines_are_variants_when_their_yaml_ships(tmp_path):
-    shipped = R.baseline_variants(TINY)
+    shipped = baseline_variants(TINY)
     assert "where2comm_l_attfuse" in shipped and "where2comm_lr_fcooper" in shipped
-    assert set(shipped) <= set(R.default_variants("tiny"))
-    rep = R.Reproduction(R.Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_lr_attfuse"]))
+    assert set(shipped) <= set(default_variants("tiny"))
+    rep = Reproduction(Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_lr_attfuse"]))
     assert rep.hypes["where2comm_lr_attfuse"]["name"].endswith("attfuse")
-    from opencood_radar.eval import protocol
+    from opencood_radar.eval.tables import label
 
-    assert protocol.label("where2comm_lr_attfuse") == "AttFuse (LiDAR-radar)"
+    assert label("where2comm_lr_attfuse") == "AttFuse (LiDAR-radar)"
 
 
 def test_bad_seeds_bootstrap_and_split_map_are_refused(tmp_path):
     with pytest.raises(ValueError, match="--seeds"):
-        R.Reproduction(R.Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_l"], seeds=0))
+        Reproduction(Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_l"], seeds=0))
     with pytest.raises(ValueError, match="--bootstrap"):
-        R.Reproduction(R.Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_l"], bootstrap=-1))
+        Reproduction(Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_l"], bootstrap=-1))
     bad = tmp_path / "map.yaml"
     bad.write_text("scene_a: {density: medium}\n")
     with pytest.raises(ValueError, match="map.yaml: scene_a.density"):
-        R.Reproduction(R.Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_l"], split_map=str(bad)))
+        Reproduction(Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_l"], split_map=str(bad)))
     with pytest.raises(ValueError, match="range bins"):
-        R.Reproduction(R.Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_l"], range_edges=[0, 10, 5]))
+        Reproduction(Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_l"], range_edges=[0, 10, 5]))
 
 
 def test_set_dotted_names_missing_key():
     with pytest.raises(KeyError, match="model.argz: key not found"):
-        R.set_dotted({"model": {"args": {}}}, "model.argz.x", 1, "f.yaml")
+        set_dotted({"model": {"args": {}}}, "model.argz.x", 1, "f.yaml")
 
 
 def test_bad_variant_is_listed(tmp_path):
     with pytest.raises(ValueError, match="unknown \\['where2comm_x'\\].*where2comm_lra"):
-        R.Reproduction(R.Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_x"]))
+        Reproduction(Plan(preset="tiny", out=str(tmp_path), variants=["where2comm_x"]))
     with pytest.raises(ValueError, match="needs|give --data_dir"):
-        R.Reproduction(R.Plan(preset="paper", out=str(tmp_path), variants=["where2comm_l"]))
+        Reproduction(Plan(preset="paper", out=str(tmp_path), variants=["where2comm_l"]))
 
 
 @pytest.mark.slow
@@ -134,9 +139,10 @@ def test_cli_train_then_inference_reports_the_protocol_numbers(tiny_opv2v, tmp_p
     import torch
     import yaml
 
-    from opencood_radar.eval import protocol
+    from opencood_radar.eval.record import eval_record
+    from opencood_radar.eval.runner import evaluate_split
     from opencood_radar.tools.cli import main
-    from opencood_radar.tools.inference import load_trained
+    from opencood_radar.training.checkpoint import load_trained
 
     assert main(["train", "--hypes_yaml", os.path.join(TINY, "where2comm_l.yaml"), "--data_dir", str(tiny_opv2v),
                  "--epochs", "10", "--device", "cpu", "--logs_dir", str(tmp_path), "--no_progress"]) == 0
@@ -147,8 +153,8 @@ def test_cli_train_then_inference_reports_the_protocol_numbers(tiny_opv2v, tmp_p
     rec = yaml.safe_load((run / "eval.yaml").read_text())
     assert {"ap_30", "ap_50", "ap_70", "comm_rate", "latency_ms", "ap_30_ci", "ranges", "bootstrap"} <= set(rec)
     hypes, model, ep = load_trained(str(run), torch.device("cpu"))
-    res = protocol.evaluate_split(model, hypes, str(tiny_opv2v / "test"), "cpu", progress=False)
-    ref = protocol.eval_record(res, bootstrap=200, bootstrap_seed=3)
+    res = evaluate_split(model, hypes, str(tiny_opv2v / "test"), "cpu", progress=False)
+    ref = eval_record(res, bootstrap=200, bootstrap_seed=3)
     for k in ("ap_30", "ap_50", "ap_70", "ap_30_ci", "ap_50_ci", "ap_70_ci", "splits", "ranges", "frames"):
         assert rec[k] == ref[k], k
     assert rec["epoch"] == ep == 10
@@ -174,14 +180,14 @@ def test_demo_fog_visibility_reaches_the_converter_and_the_captions(tmp_path, mo
     and into the captions; presets without it keep the converter's default fog."""
     from opencood_radar.weather import convert
 
-    vis = R.PRESETS["demo"].fog_visibility
+    vis = PRESETS["demo"].fog_visibility
     assert vis is not None and 10.0 <= vis <= 60.0
-    rep = R.Reproduction(R.Plan(preset="demo", out=str(tmp_path), variants=["where2comm_l"],
+    rep = Reproduction(Plan(preset="demo", out=str(tmp_path), variants=["where2comm_l"],
                                 weathers=["clear", "fog"]))
     assert rep.fog_visibility("fog") == vis and rep.fog_visibility("fog_rain") == vis
     assert rep.fog_visibility("clear") is None and rep.fog_visibility("heavy_rain") is None
     assert f"{vis:g} m" in rep.weather_note() and "x +-32 m" in rep.weather_note()
-    assert R.Reproduction(R.Plan(preset="tiny", out=str(tmp_path / "t"), variants=["where2comm_l"],
+    assert Reproduction(Plan(preset="tiny", out=str(tmp_path / "t"), variants=["where2comm_l"],
                                  weathers=["fog"])).weather_note() == ""
     seen = {}
 
@@ -193,19 +199,19 @@ def test_demo_fog_visibility_reaches_the_converter_and_the_captions(tmp_path, mo
         return S()
 
     monkeypatch.setattr(convert, "convert_dataset", fake)
-    assert R.convert_weather("a", str(tmp_path / "b"), "fog", 0, False, True, vis)["visibility_m"] == vis
-    R.convert_weather("a", str(tmp_path / "c"), "clear", 0, False, True)
+    assert convert_weather("a", str(tmp_path / "b"), "fog", 0, False, True, vis)["visibility_m"] == vis
+    convert_weather("a", str(tmp_path / "c"), "clear", 0, False, True)
     assert seen == {"fog": vis, "clear": None}
 
 
 def test_demo_table_caption_names_the_fog(tmp_path):
-    from opencood_radar.tools import demo
+    from opencood_radar.paper import demo
 
     split = {t: {"ap_50": 0.5} for t in ("S", "D", "C")}
     summary = {"zero_shot": {v: {w: {"splits": split} for w in demo.DEMO_WEATHERS} for v in demo.DEMO_VARIANTS}}
     md = demo.demo_table(summary, 30.0).markdown()
     assert "30 m visibility" in md and "+0.00" in md
-    assert f"~{R.default_fog_mor():.0f} m" in demo.demo_table(summary, None).markdown()
+    assert f"~{default_fog_mor():.0f} m" in demo.demo_table(summary, None).markdown()
 
 
 def test_demo_rejects_negative_threads(capsys):
@@ -223,19 +229,19 @@ def test_tiny_where2comm_overfits_one_scenario(tiny_opv2v, tmp_path):
     A broken target encoding, anchor convention or post-processing filter keeps it near 0."""
     import torch
 
-    from opencood_radar import train_utils
-    from opencood_radar.eval import protocol
-    from opencood_radar.tools.inference import load_trained
+    from opencood_radar import training
+    from opencood_radar.eval.runner import evaluate_split
+    from opencood_radar.training.checkpoint import load_trained
 
-    h = R.variant_hypes("where2comm_l", TINY)
-    h = train_utils.override_data_dirs(h, str(tiny_opv2v))
+    h = variant_hypes("where2comm_l", TINY)
+    h = training.override_data_dirs(h, str(tiny_opv2v))
     del h["lr_scheduler"]  # constant learning rate: an overfit check, not the recipe
     h["train_params"].update(eval_freq=1000, save_freq=1000)
     run = tmp_path / "run"
     run.mkdir()
-    train_utils.train(h, model_dir=str(run), epochs=300, seed=0, device="cpu", progress=False, log=lambda m: None)
+    training.train(h, model_dir=str(run), epochs=300, seed=0, device="cpu", progress=False, log=lambda m: None)
     _, model, _ = load_trained(str(run), torch.device("cpu"))
-    res = protocol.evaluate_split(model, h, str(tiny_opv2v / "train"), "cpu", progress=False)
+    res = evaluate_split(model, h, str(tiny_opv2v / "train"), "cpu", progress=False)
     assert res["splits"]["C"]["ap_50"] > 0.6, res["splits"]
 
 

@@ -15,7 +15,7 @@ import torch
 import yaml
 
 from opencood_radar.registry import DATASETS, LOSSES, MODELS
-from opencood_radar.utils.box_utils import boxes_to_corners_3d
+from opencood_radar.ops.boxes import boxes_to_corners_3d
 
 G = 16  # grid cells per side, 1 m each, centred on the ego
 

@@ -19,7 +19,7 @@ import yaml
 
 from opencood_radar.errors import CorruptFileError
 from opencood_radar.registry import DATASETS, LOSSES, MODELS
-from opencood_radar.utils.box_utils import boxes_to_corners_3d
+from opencood_radar.ops.boxes import boxes_to_corners_3d
 
 G = 12
 

@@ -11,10 +11,12 @@ import yaml
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import engine_toy as toy  # noqa: E402
 
-from opencood_radar import train_utils, training  # noqa: E402
+from opencood_radar import training  # noqa: E402
+from opencood_radar.eval.runner import validation_ap50  # noqa: E402
 from opencood_radar.errors import CheckpointError, TrainConfigError  # noqa: E402
 from opencood_radar.registry import LOSSES  # noqa: E402
-from opencood_radar.training import loop  # noqa: E402
+from opencood_radar.training import epoch as epoch_step  # noqa: E402
+from opencood_radar.training import validate  # noqa: E402
 
 QUIET = dict(device="cpu", progress=False, log=lambda *_: None)
 
@@ -29,10 +31,9 @@ def run2(data, tmp_path_factory):
     return training.train(toy.hypes(data, epochs=2), logs_dir=str(tmp_path_factory.mktemp("runs")), **QUIET)
 
 
-def test_old_import_path_still_serves_every_public_name():
+def test_training_package_serves_every_public_name():
     for name in training.__all__:
-        assert getattr(train_utils, name) is getattr(training, name)
-    assert train_utils._plain is training.plain  # used by tools/reproduce.py
+        assert getattr(training, name) is not None
 
 
 # ------------------------------------------------------------------ selection
@@ -60,7 +61,7 @@ def _scripted_validation(monkeypatch, values):
         calls.append(1)
         return values[len(calls) - 1]
 
-    monkeypatch.setattr(loop, "validation_loss", fake)
+    monkeypatch.setattr(validate, "validation_loss", fake)
     return calls
 
 
@@ -73,7 +74,7 @@ def test_training_selects_the_best_validation_epoch_and_inference_loads_it(data,
     # only the best epochs so far and the last one were written (save_freq 100)
     assert training.list_checkpoints(run) == [1, 2, 3, 6]
     assert training.selected_epoch(run) == 3
-    from opencood_radar.tools.inference import load_trained
+    from opencood_radar.training.checkpoint import load_trained
 
     _, _, ep = load_trained(run, "cpu")
     assert ep == 3
@@ -106,7 +107,8 @@ def test_early_stop(data, tmp_path, monkeypatch):
 
 
 def test_select_by_val_ap50_records_ap_curve(data, tmp_path):
-    run = training.train(toy.hypes(data, epochs=2, select_by="val_ap50"), logs_dir=str(tmp_path), **QUIET)
+    run = training.train(toy.hypes(data, epochs=2, select_by="val_ap50"), logs_dir=str(tmp_path), **QUIET,
+                         val_ap=validation_ap50)
     rows = training.read_learning_curves(run)
     assert all(r["val_ap50"] is not None and 0.0 <= r["val_ap50"] <= 1.0 for r in rows)
     sel = training.read_selected(run)
@@ -119,6 +121,8 @@ def test_selection_keys_are_checked(data, tmp_path):
         training.train(toy.hypes(data, select_by="ap"), logs_dir=str(tmp_path), **QUIET)
     with pytest.raises(TrainConfigError, match="train_params.early_stop_patience"):
         training.train(toy.hypes(data, early_stop_patience="3"), logs_dir=str(tmp_path), **QUIET)
+    with pytest.raises(TrainConfigError, match="val_ap50 / eval_ap: the validation AP needs val_ap="):
+        training.train(toy.hypes(data, select_by="val_ap50"), logs_dir=str(tmp_path), **QUIET)
 
 
 # ------------------------------------------------------------------ provenance and hypes drift
@@ -199,9 +203,9 @@ def test_loss_runs_in_fp32_on_outputs_of_autocast():
     batch = {"ego": {"grid": torch.rand(2, 1, 5, 5), "label_dict": {"heat": torch.zeros(2, 5, 5)}}}
     with torch.autocast("cpu", dtype=torch.bfloat16):
         assert lin(batch["ego"]["grid"]).dtype == torch.bfloat16  # autocast does lower the conv
-    loss = loop.forward_loss(M(), crit, batch, torch.device("cpu"), amp=False)
+    loss = epoch_step.forward_loss(M(), crit, batch, torch.device("cpu"), amp=False)
     assert crit.dtypes[-1] == torch.float32 and loss.dtype == torch.float32
-    out = loop.outputs_to_float({"a": [torch.zeros(1, dtype=torch.float16)], "b": torch.zeros(1, dtype=torch.int64)})
+    out = epoch_step.outputs_to_float({"a": [torch.zeros(1, dtype=torch.float16)], "b": torch.zeros(1, dtype=torch.int64)})
     assert out["a"][0].dtype == torch.float32 and out["b"].dtype == torch.int64
 
 
@@ -210,15 +214,15 @@ def test_grad_scaler_skips_an_overflowing_step_instead_of_aborting():
     opt = torch.optim.SGD([p], lr=0.1)
     scaler = torch.amp.GradScaler("cpu", init_scale=2.0 ** 10)
     loss = (p * torch.tensor([1.0, float("inf"), 1.0])).sum()
-    assert loop.optimizer_step(loss, opt, scaler) is False  # skipped, no exception
+    assert epoch_step.optimizer_step(loss, opt, scaler) is False  # skipped, no exception
     assert torch.equal(p.detach(), torch.ones(3)) and scaler.get_scale() < 2.0 ** 10
     opt.zero_grad()
-    assert loop.optimizer_step((p * 2).sum(), opt, scaler) is True
+    assert epoch_step.optimizer_step((p * 2).sum(), opt, scaler) is True
     assert not torch.equal(p.detach(), torch.ones(3))
 
 
 def test_nonfinite_loss_without_amp_names_the_frames(data, tmp_path, monkeypatch):
-    monkeypatch.setattr(loop, "forward_loss", lambda *a, **k: torch.tensor(float("nan"), requires_grad=True))
+    monkeypatch.setattr(epoch_step, "forward_loss", lambda *a, **k: torch.tensor(float("nan"), requires_grad=True))
     with pytest.raises(FloatingPointError, match=r"loss is nan .*frames of the batch: [ab]/0000\d\d"):
         training.train(toy.hypes(data, epochs=1), logs_dir=str(tmp_path), **QUIET)
 
@@ -376,11 +380,11 @@ import os, sys
 sys.path.insert(0, {toy_dir!r})
 import engine_toy as toy
 from opencood_radar import training
-from opencood_radar.training import loop
+from opencood_radar.training import epoch as epoch_step
 if os.environ["RANK"] == "1":
     def boom(*a, **k):
         raise RuntimeError("rank 1 failed on purpose")
-    loop.forward_loss = boom
+    epoch_step.forward_loss = boom
 training.train(toy.hypes({data!r}, epochs=2), logs_dir={logs!r}, device="cpu", progress=False)
 """
 

@@ -8,8 +8,8 @@ import pytest
 
 from opencood_radar import training
 from opencood_radar.config import load_hypes
-from opencood_radar.hypes import shipped_hypes
-from opencood_radar.training.loop import label_counts, no_positive_anchors_message
+from opencood_radar.config.hypes_files import shipped_hypes
+from opencood_radar.training.epoch import label_counts, no_positive_anchors_message
 
 
 def _hypes(root, **over):

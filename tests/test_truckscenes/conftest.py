@@ -8,7 +8,7 @@ import os
 
 import pytest
 
-import opencood_radar.data.truckscenes_dataset  # noqa: F401  (registers TruckScenesDataset)
+import opencood_radar.data.sources.truckscenes  # noqa: F401  (registers TruckScenesDataset)
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 TS_VERSION = "v1.2-mini"
@@ -27,7 +27,7 @@ def ts_root(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def ts_db(ts_root):
-    from opencood_radar.data.truckscenes_dataset import open_truckscenes
+    from opencood_radar.data.sources.truckscenes_split import open_truckscenes
 
     return open_truckscenes(str(ts_root), TS_VERSION)
 

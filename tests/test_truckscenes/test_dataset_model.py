@@ -12,9 +12,10 @@ import torch
 
 pytest.importorskip("truckscenes.truckscenes", reason=DEVKIT_REASON)
 
-import opencood_radar.data.truckscenes_dataset as tsd  # noqa: E402
+import opencood_radar.data.sources.truckscenes as tsd  # noqa: E402
+import opencood_radar.data.sources.truckscenes_split as tss  # noqa: E402
 from opencood_radar.data.doppler import RADAR_FEATURE_DIM  # noqa: E402
-from opencood_radar.data.schema import radar_columns  # noqa: E402
+from opencood_radar.config.radar_schema import radar_columns  # noqa: E402
 from opencood_radar.registry import build_dataset, create_loss, create_model  # noqa: E402
 
 
@@ -68,7 +69,7 @@ def test_forward_backward_and_post_process(ts_hypes, variant):
 
 def test_missing_devkit_is_a_clear_error(ts_hypes, monkeypatch):
     monkeypatch.setitem(sys.modules, "truckscenes", None)  # import truckscenes -> ImportError
-    monkeypatch.setattr(tsd, "_DB_CACHE", {})
+    monkeypatch.setattr(tss, "_DB_CACHE", {})
     with pytest.raises(ImportError, match="pip install truckscenes-devkit"):
         build_dataset(ts_hypes("pp_l"), train=True)
 

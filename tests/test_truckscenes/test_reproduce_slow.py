@@ -19,15 +19,16 @@ pytest.importorskip("truckscenes.truckscenes", reason=DEVKIT_REASON)
 @pytest.mark.slow
 def test_reproduce_truckscenes_table6_on_tiny_set(ts_root, ts_meta, tmp_path, monkeypatch):
     from opencood_radar.config import read_yaml
-    from opencood_radar.data.truckscenes_dataset import prepare_split_folders
-    from opencood_radar.tools import reproduce as R
+    from opencood_radar.data.sources.truckscenes_split import prepare_split_folders
+    from opencood_radar.paper import truckscenes as R
+    from opencood_radar.paper.presets import REPO
 
     hdir = tmp_path / "hypes"
     hdir.mkdir()
     sec = {"split_by": "sample", "fog_eval": "all"}
     variants = (("pp_l", "PP-L (LiDAR-only)"), ("pp_lr_a_vel_temp", "PP-LR + A + Vel + Temp"))
     for name, _ in variants:
-        h = read_yaml(os.path.join(R.REPO, "hypes_yaml", "tiny", f"{name}.yaml"))
+        h = read_yaml(os.path.join(REPO, "hypes_yaml", "tiny", f"{name}.yaml"))
         h["fusion"]["core_method"] = "TruckScenesDataset"
         h["truckscenes"] = dict(sec)
         (hdir / f"{name}.yaml").write_text(yaml.safe_dump(h))

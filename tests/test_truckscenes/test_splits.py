@@ -11,9 +11,10 @@ DEVKIT_REASON = ("needs the optional package truckscenes-devkit (module trucksce
 
 pytest.importorskip("truckscenes.truckscenes", reason=DEVKIT_REASON)
 
-from opencood_radar.data.truckscenes_dataset import (SPLIT_FILE, TruckScenesConfig, TruckScenesError,  # noqa: E402
-                                                     parse_split_name, prepare_split_folders, scene_tags,
-                                                     select_scenes, split_counts, split_samples, split_units)
+from opencood_radar.errors import TruckScenesError  # noqa: E402
+from opencood_radar.data.sources.truckscenes_split import (SPLIT_FILE, TruckScenesConfig,  # noqa: E402
+                                                           parse_split_name, prepare_split_folders, scene_tags,
+                                                           select_scenes, split_counts, split_samples, split_units)
 from opencood_radar.registry import build_dataset  # noqa: E402
 
 

@@ -10,20 +10,20 @@ import pytest
 from PIL import Image
 
 from opencood_radar.config import load_hypes
-from opencood_radar.hypes import shipped_hypes
+from opencood_radar.config.hypes_files import shipped_hypes
 from opencood_radar.tools import cli
 
 pytestmark = pytest.mark.slow
 
 
 def _train(variant, data_root, logs):
-    from opencood_radar import train_utils as tu
+    from opencood_radar import training
 
     h = copy.deepcopy(load_hypes(shipped_hypes("tiny")[variant]))
     h["root_dir"] = os.path.join(str(data_root), "train")
     h["validate_dir"] = h["test_dir"] = os.path.join(str(data_root), "test")
     h["train_params"]["epoches"] = 1
-    return tu.train(h, logs_dir=str(logs), device="cpu", progress=False, log=lambda *_: None)
+    return training.train(h, logs_dir=str(logs), device="cpu", progress=False, log=lambda *_: None)
 
 
 @pytest.fixture(scope="module")

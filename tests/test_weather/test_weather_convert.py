@@ -3,7 +3,9 @@ import os
 import pytest
 import yaml
 
-from opencood_radar.weather.convert import ConvertError, convert_dataset, frame_seed, scan
+from opencood_radar.errors import ConvertError
+from opencood_radar.weather.convert import convert_dataset
+from opencood_radar.weather.frames import frame_seed, scan
 from opencood_radar.weather.pcd import read_points
 
 from weather_helpers import make_source, tree_digest

@@ -16,7 +16,7 @@ import torch
 
 from opencood_radar.errors import ModelConfigError
 from ..fusion.fusers import AttFuseFuser, FuserInputs, as_lengths
-from ..vfe.args import check_keys
+from opencood_radar.config.model_args import check_args
 from .base_bev_backbone import BASE_BEV_BACKBONE_KEYS, BaseBEVBackbone
 
 ATT_BEV_BACKBONE_KEYS = BASE_BEV_BACKBONE_KEYS + ("compression",)
@@ -34,7 +34,7 @@ class AttBEVBackbone(BaseBEVBackbone):
     def from_config(cls, cfg: dict, input_channels: int, where: str = "model.args.base_bev_backbone") -> "AttBEVBackbone":
         """OpenCOOD's ``base_bev_backbone`` section of AttFuse (``BASE_BEV_BACKBONE_KEYS`` + ``compression``, which
         must be 0: the auto-encoder compression of the messages is not part of this model)."""
-        c = check_keys(cfg, where, ATT_BEV_BACKBONE_KEYS, ("layer_nums", "layer_strides", "num_filters"))
+        c = check_args(cfg, where, ATT_BEV_BACKBONE_KEYS, ("layer_nums", "layer_strides", "num_filters"))
         comp = c.pop("compression", 0)
         if comp not in (0, None, False):
             raise ModelConfigError(f"{where}.compression: only 0 (no compression) is supported, got {comp!r}")

@@ -4,29 +4,25 @@ from __future__ import annotations
 
 from typing import List, Sequence
 
-import numpy as np
 import torch
 from torch import nn
 
-from opencood_radar.errors import ModelConfigError
-from ..vfe.args import as_float_list, as_int_list, check_keys
+from .deblocks import BEVLevels, bev_bn, parse_bev_levels
 
 BASE_BEV_BACKBONE_KEYS = ("layer_nums", "layer_strides", "num_filters", "upsample_strides", "num_upsample_filter")
 
 
-def _bn(c: int) -> nn.BatchNorm2d:
-    return nn.BatchNorm2d(c, eps=1e-3, momentum=0.01)
-
-
 class BaseBEVBackbone(nn.Module):
     """Level ``i``: ``ZeroPad(1) + Conv3x3(stride layer_strides[i]) + BN + ReLU`` then ``layer_nums[i]``
-    x ``Conv3x3 + BN + ReLU``; deblock ``i`` brings level ``i`` to a common resolution
-    (ConvTranspose with kernel = stride = ``upsample_strides[i]`` if >= 1, else a strided conv with
-    stride ``1 / upsample_strides[i]``), then the deblocked levels are concatenated.
-    One extra entry in ``upsample_strides`` adds a final deblock on the concatenation (OpenCOOD).
+    x ``Conv3x3 + BN + ReLU``; deblock ``i`` brings level ``i`` to a common resolution and the deblocked levels
+    are concatenated (:mod:`.deblocks`: ConvTranspose with kernel = stride = ``upsample_strides[i]`` if >= 1,
+    else a strided conv with stride ``1 / upsample_strides[i]``; one extra entry in ``upsample_strides`` adds a
+    final deblock on the concatenation, OpenCOOD).
 
     ``out_channels = sum(num_upsample_filter)`` (or the extra deblock's width);
     output stride w.r.t. the input = ``layer_strides[0] / upsample_strides[0]`` (``self.stride``).
+    Subclasses replace the levels (:meth:`_build_levels`) and keep the deblocks. Built from a YAML section by
+    :func:`~.build_bev_backbone.build_bev_backbone`; ``where`` names the section in errors.
     """
 
     def __init__(
@@ -37,81 +33,37 @@ class BaseBEVBackbone(nn.Module):
         num_filters: Sequence[int],
         upsample_strides: Sequence[float] = (),
         num_upsample_filter: Sequence[int] = (),
+        where: str = "base_bev_backbone",
     ):
         super().__init__()
-        layer_nums = as_int_list(layer_nums, "base_bev_backbone.layer_nums")
-        n = len(layer_nums)
-        layer_strides = as_int_list(layer_strides, "base_bev_backbone.layer_strides", n)
-        num_filters = as_int_list(num_filters, "base_bev_backbone.num_filters", n)
-        upsample_strides = as_float_list(upsample_strides, "base_bev_backbone.upsample_strides")
-        num_upsample_filter = as_int_list(num_upsample_filter, "base_bev_backbone.num_upsample_filter")
-        if len(upsample_strides) != len(num_upsample_filter):
-            raise ModelConfigError(
-                "base_bev_backbone: upsample_strides and num_upsample_filter must have the same length, got "
-                f"{upsample_strides} and {num_upsample_filter}"
-            )
-        if len(upsample_strides) not in (0, n, n + 1):
-            raise ModelConfigError(
-                f"base_bev_backbone.upsample_strides: expected 0, {n} or {n + 1} entries (levels={n}), got {upsample_strides}"
-            )
+        lv = parse_bev_levels(where, layer_nums, layer_strides, num_filters, upsample_strides, num_upsample_filter)
         self.input_channels = int(input_channels)
-        self.num_levels = n
+        self.num_levels = lv.n
+        self.layer_nums = list(lv.layer_nums)
+        self._build_levels(lv, where)  # the levels and their deblocks (in this order: the init draws follow it)
+        if lv.has_extra_deblock:
+            self.deblocks.append(lv.extra_deblock())
+        self.has_extra_deblock = lv.has_extra_deblock
+        self.layer_strides = lv.layer_strides
+        self.upsample_strides = lv.upsample_strides
+        self.level_channels = list(lv.num_filters)
+        self.out_channels = int(lv.out_channels())
+        self.stride = lv.stride()
+
+    def _build_levels(self, lv: BEVLevels, where: str) -> None:
+        """``self.blocks`` (plain conv stacks) and ``self.deblocks`` (one per level when upsampling)."""
         self.blocks = nn.ModuleList()
         self.deblocks = nn.ModuleList()
-        c_in = [self.input_channels] + num_filters[:-1]
-        for i in range(n):
-            layers = [
-                nn.ZeroPad2d(1),
-                nn.Conv2d(c_in[i], num_filters[i], 3, stride=layer_strides[i], padding=0, bias=False),
-                _bn(num_filters[i]),
-                nn.ReLU(),
-            ]
-            for _ in range(layer_nums[i]):
-                layers += [nn.Conv2d(num_filters[i], num_filters[i], 3, padding=1, bias=False), _bn(num_filters[i]), nn.ReLU()]
+        c_in = [self.input_channels] + lv.num_filters[:-1]
+        for i in range(lv.n):
+            f = lv.num_filters[i]
+            layers = [nn.ZeroPad2d(1), nn.Conv2d(c_in[i], f, 3, stride=lv.layer_strides[i], padding=0, bias=False),
+                      bev_bn(f), nn.ReLU()]
+            for _ in range(lv.layer_nums[i]):
+                layers += [nn.Conv2d(f, f, 3, padding=1, bias=False), bev_bn(f), nn.ReLU()]
             self.blocks.append(nn.Sequential(*layers))
-            if len(upsample_strides) > 0:
-                self.deblocks.append(self._deblock(num_filters[i], num_upsample_filter[i], upsample_strides[i]))
-        c_out = sum(num_upsample_filter[:n]) if len(upsample_strides) else num_filters[-1]
-        if len(upsample_strides) > n:
-            self.deblocks.append(self._deblock(c_out, num_upsample_filter[-1], upsample_strides[-1]))
-            c_out = num_upsample_filter[-1]
-        self.has_extra_deblock = len(upsample_strides) > n
-        self.layer_strides = layer_strides
-        self.upsample_strides = upsample_strides
-        self.level_channels = list(num_filters)
-        self.out_channels = int(c_out)
-        if len(upsample_strides):
-            s = layer_strides[0] / upsample_strides[0]
-        else:
-            s = float(np.prod(layer_strides))
-        if len(upsample_strides) > n:
-            s = s / upsample_strides[-1]
-        self.stride = s
-
-    @staticmethod
-    def _deblock(c_in: int, c_out: int, stride: float) -> nn.Sequential:
-        if stride >= 1:
-            s = int(round(stride))
-            conv = nn.ConvTranspose2d(c_in, c_out, s, stride=s, bias=False)
-        else:
-            s = int(round(1.0 / stride))
-            conv = nn.Conv2d(c_in, c_out, s, stride=s, bias=False)
-        return nn.Sequential(conv, _bn(c_out), nn.ReLU())
-
-    @classmethod
-    def from_config(cls, cfg: dict, input_channels: int) -> "BaseBEVBackbone":
-        """OpenCOOD's ``base_bev_backbone`` section (keys ``BASE_BEV_BACKBONE_KEYS``); ``resnet: true`` builds
-        Where2comm's residual variant (:class:`~.resnet_bev_backbone.ResNetBEVBackbone`)."""
-        c = check_keys(cfg, "base_bev_backbone", BASE_BEV_BACKBONE_KEYS + ("resnet",),
-                       ("layer_nums", "layer_strides", "num_filters"))
-        resnet = c.pop("resnet", False)
-        if not isinstance(resnet, bool):
-            raise ModelConfigError(f"base_bev_backbone.resnet: expected true or false, got {resnet!r}")
-        if resnet:
-            from .resnet_bev_backbone import ResNetBEVBackbone
-
-            return ResNetBEVBackbone(int(input_channels), **c)
-        return cls(int(input_channels), **c)
+            if lv.upsample_strides:
+                self.deblocks.append(lv.level_deblock(i))
 
     def forward_levels(self, x: torch.Tensor) -> List[torch.Tensor]:
         """Reads (N, input_channels, H, W); writes the per-level features, level ``i`` of shape

@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from opencood_radar.errors import ModelConfigError
-from ..vfe.args import as_int_list, check_keys
+from opencood_radar.config.model_args import as_int_list, check_args
 
 
 class DoubleConv(nn.Module):
@@ -60,7 +60,7 @@ class DownsampleConv(nn.Module):
         ``input_dim`` given here (from the previous part's ``out_channels``) wins; if the section also
         has one, they must agree.
         """
-        c = check_keys(
+        c = check_args(
             cfg, "shrink_header", ("kernal_size", "stride", "padding", "dim", "input_dim"),
             ("kernal_size", "stride", "padding", "dim"),
         )

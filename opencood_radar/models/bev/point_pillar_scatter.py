@@ -7,8 +7,8 @@ import torch
 from torch import nn
 
 from opencood_radar.errors import ModelConfigError
-from ..fusion.debug import debug_checks
-from ..vfe.args import as_int_list, check_keys
+from ..debug_mode import debug_checks
+from opencood_radar.config.model_args import as_int_list, check_args
 
 
 class PointPillarScatter(nn.Module):
@@ -31,7 +31,7 @@ class PointPillarScatter(nn.Module):
     @classmethod
     def from_config(cls, cfg: dict) -> "PointPillarScatter":
         """OpenCOOD's ``point_pillar_scatter`` section: ``{num_features, grid_size}``."""
-        c = check_keys(cfg, "point_pillar_scatter", ("num_features", "grid_size"), ("num_features", "grid_size"))
+        c = check_args(cfg, "point_pillar_scatter", ("num_features", "grid_size"), ("num_features", "grid_size"))
         return cls(c["num_features"], c["grid_size"])
 
     def forward(self, pillar_features: torch.Tensor, coords: torch.Tensor, batch_size: int) -> torch.Tensor:

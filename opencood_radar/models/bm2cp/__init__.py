@@ -3,8 +3,7 @@ point-cloud-guided depth, voxel-level multi-modal fusion with modality masks and
 ResNet BEV backbone, adaptive communication and per-level attention fusion over agents."""
 from .collaboration import Bm2cpCollaboration  # noqa: F401
 from .communication import AdaptiveCommunication, adaptive_send_mask  # noqa: F401
-from .depth import depth_supervision_loss  # noqa: F401
 from .img_cam_encode import ImgCamEncode, Up  # noqa: F401
 from .modality_fusion import ImgModalFusion, MultiModalFusion, adaptive_threshold_map, channel_cross_attention  # noqa: F401
-from .resnet import BasicBlock, Bottleneck, ResNetTrunk, load_resnet_weights  # noqa: F401
+from .resnet import ResNetTrunk, load_resnet_weights  # noqa: F401
 from .resnet_bev_backbone import ResNetBEVBackbone  # noqa: F401

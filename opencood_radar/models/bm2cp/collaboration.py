@@ -17,12 +17,12 @@ import torch.nn.functional as F
 from opencood_radar.errors import ModelConfigError
 from ..bev import DownsampleConv
 from ..doppler import DopplerMask
-from ..fusion.agent_fusion import build_agg_operator
 from ..fusion.collaborative_pipeline import AttentionStages
 from ..fusion.communication import regroup
+from ..fusion.fusers import FuserInputs, build_fuser, fuser_spec_from_config
 from ..fusion.warping import is_identity, normalize_pairwise_tfm, warp_affine
 from ..heads import AnchorHead
-from ..vfe.args import as_float_list, as_int_list, check_keys
+from opencood_radar.config.model_args import as_float_list, as_int_list, check_args
 from .communication import AdaptiveCommunication
 from .resnet_bev_backbone import ResNetBEVBackbone
 
@@ -48,14 +48,14 @@ class Bm2cpCollaboration(nn.Module):
         self.shrink = None
         shrink_stride = 1
         if shrink_cfg is not None:
-            s = check_keys(shrink_cfg, f"{where}.modality_fusion.shrink_header", SHRINK_KEYS, ["dim"])
+            s = check_args(shrink_cfg, f"{where}.modality_fusion.shrink_header", SHRINK_KEYS, ["dim"])
             if s.pop("use", True):
                 self.shrink = DownsampleConv.from_config(s, self.backbone.out_channels)
                 for st in as_int_list(s.get("stride", [1]), f"{where}.modality_fusion.shrink_header.stride"):
                     shrink_stride *= st
         head_in = self.shrink.out_channels if self.shrink is not None else self.backbone.out_channels
         self.attention = AttentionStages(attention_cfg, in_channels, self.backbone.out_channels, f"{where}.attention")
-        c = check_keys(collab_cfg, f"{where}.collaborative_fusion", COLLAB_KEYS,
+        c = check_args(collab_cfg, f"{where}.collaborative_fusion", COLLAB_KEYS,
                        ["voxel_size", "downsample_rate", "in_channels", "multi_scale", "agg_operator"])
         w = f"{where}.collaborative_fusion"
         self.voxel_size = as_float_list(c["voxel_size"], f"{w}.voxel_size", 3)
@@ -78,8 +78,9 @@ class Bm2cpCollaboration(nn.Module):
         fd = agg.get("feature_dim")
         if fd is not None and int(fd) != head_in:
             raise ModelConfigError(f"{w}.agg_operator.feature_dim: {fd} disagrees with in_channels {head_in}")
-        self.agg = build_agg_operator(agg, f"{w}.agg_operator")
-        comm = check_keys(c.get("communication") or {}, f"{w}.communication", ["threshold_grad"])
+        name, args = fuser_spec_from_config({"agg_operator": agg}, w)  # ATTEN -> where2comm, MAX -> fcooper
+        self.agg = build_fuser(name, args, head_in, f"{w}.agg_operator")
+        comm = check_args(c.get("communication") or {}, f"{w}.communication", ["threshold_grad"])
         self.communication = AdaptiveCommunication(str(comm.get("threshold_grad", "none")))
         self.head = AnchorHead(head_in, int(anchor_number))
         r = as_float_list(lidar_range, f"{where}.lidar_range", 6)
@@ -104,15 +105,23 @@ class Bm2cpCollaboration(nn.Module):
         return self.head(x)
 
     def _fuse_level(self, x: torch.Tensor, record_len, affine: Optional[torch.Tensor]) -> torch.Tensor:
-        """x (N, C, H, W) -> (B, C, H, W): each sample's agents warped onto its ego's grid, fused per cell."""
+        """x (N, C, H, W) -> (B, C, H, W): each sample's agents warped onto its ego's grid, fused per cell by the
+        registered fuser (``agg_operator.mode``: ATTEN = ``where2comm``, MAX = ``fcooper``). BM2CP's fusion reads
+        every cell of every agent (the unsent cells are zeros, not left out), so the fuser gets an all-ones
+        ``comm_mask``."""
         H, W = x.shape[-2:]
-        out = []
-        for b, feats in enumerate(regroup(x, record_len)):
+        groups = regroup(x, record_len)
+        warped = []
+        for b, feats in enumerate(groups):
             L = feats.shape[0]
             if affine is not None and L > 1:
                 feats = warp_affine(feats, affine[b, 0, :L], (H, W))
-            out.append(self.agg(feats))
-        return torch.stack(out, 0)
+            warped.append(feats)
+        feats = torch.cat(warped, 0)
+        lens = [int(g.shape[0]) for g in groups]
+        out = self.agg(FuserInputs(features=feats, record_len=lens,
+                                    comm_mask=feats.new_ones((feats.shape[0], 1, H, W))))
+        return out[0] if isinstance(out, tuple) else out  # a fuser may add extras: BM2CP keeps the features
 
     def forward(self, S: torch.Tensor, thres_map: torch.Tensor, M: Optional[torch.Tensor], record_len: torch.Tensor,
                 pairwise_t_matrix: torch.Tensor) -> dict:

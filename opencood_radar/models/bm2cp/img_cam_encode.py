@@ -18,7 +18,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from opencood_radar.errors import ModelConfigError
-from ..vfe.args import check_keys
+from opencood_radar.config.model_args import check_args
 from ..camera.efficientnet import EfficientNetB0Trunk, load_efficientnet_weights
 from .resnet import RESNET_SPECS, ResNetTrunk, load_resnet_weights
 
@@ -70,7 +70,7 @@ class ImgCamEncode(nn.Module):
     def __init__(self, depth_bins: int, out_channels: int, downsample: int, cfg: Optional[dict] = None,
                  where: str = "model.args.img_params.image_encoder"):
         super().__init__()
-        c = check_keys(cfg or {}, where, IMAGE_ENCODER_KEYS)
+        c = check_args(cfg or {}, where, IMAGE_ENCODER_KEYS)
         if int(downsample) not in (4, 8, 16):
             raise ModelConfigError(f"model.args.img_params.img_downsample: expected 4, 8 or 16 for the image "
                                    f"encoder, got {downsample!r}")

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from opencood_radar.errors import ModelConfigError
 from ..bev.resnet_bev_backbone import ResNetBEVBackbone as _ResNetBEVBackbone
-from ..vfe.args import check_keys
+from opencood_radar.config.model_args import check_args
 
 RESNET_BEV_KEYS = ("layer_nums", "layer_strides", "num_filters", "upsample_strides", "num_upsample_filter", "inplanes")
 
@@ -28,7 +28,7 @@ class ResNetBEVBackbone(_ResNetBEVBackbone):
 
     @classmethod
     def from_config(cls, cfg: dict, input_channels: int, where: str = "model.args.modality_fusion.bev_backbone"):
-        c = check_keys(cfg, where, RESNET_BEV_KEYS, ("layer_nums", "layer_strides", "num_filters"))
+        c = check_args(cfg, where, RESNET_BEV_KEYS, ("layer_nums", "layer_strides", "num_filters"))
         inplanes = c.pop("inplanes", None)
         if inplanes is not None and int(inplanes) != int(input_channels):
             raise ModelConfigError(f"{where}.inplanes: {inplanes} but the fused map has {input_channels} channels")

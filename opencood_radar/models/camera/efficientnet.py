@@ -21,11 +21,13 @@ Nothing is ever downloaded.
 from __future__ import annotations
 
 import math
-from typing import Dict, List, Sequence, Tuple
+from typing import Dict, List, Tuple
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+from .trunk_weights import load_trunk_weights
 
 # (repeats, kernel, stride, expand_ratio, in_channels, out_channels) of EfficientNet-B0's seven stages
 # (width and depth multipliers 1.0, squeeze-excitation ratio 0.25)
@@ -165,11 +167,5 @@ def load_efficientnet_weights(trunk: EfficientNetB0Trunk, state_dict_or_path) ->
     ``state_dict`` of ``EfficientNet.from_name("efficientnet-b0")``) into ``trunk``: strict on the trunk's keys
     and shapes, the classifier head (``_conv_head``, ``_bn1``, ``_fc``) ignored. Raises
     :class:`~opencood_radar.errors.CheckpointError` naming the file and the offending keys."""
-    from opencood_radar.models.bm2cp.resnet import load_trunk_weights
-
     return load_trunk_weights(trunk, state_dict_or_path, IGNORED_PREFIXES,
                               "an efficientnet_pytorch efficientnet-b0 state_dict")
-
-
-def parameter_count(module: nn.Module, prefixes: Sequence[str] = ()) -> int:
-    return sum(p.numel() for n, p in module.named_parameters() if not prefixes or n.startswith(tuple(prefixes)))

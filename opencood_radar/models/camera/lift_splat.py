@@ -16,7 +16,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from opencood_radar.errors import ModelConfigError
-from ..vfe.args import as_float_list, check_keys
+from opencood_radar.config.model_args import as_float_list, check_args
 from .depth_bins import depth_bin_edges, depth_to_bin
 from .image_trunk import build_image_trunk
 
@@ -75,7 +75,7 @@ class LiftSplat(nn.Module):
     def __init__(self, grid_conf: dict, out_channels: int, img_downsample: int = 8, backbone: str = "small_cnn",
                  trunk_channels: int = 64, encoder: Optional[nn.Module] = None, voxel_output: bool = False):
         super().__init__()
-        g = check_keys(grid_conf, "img_params.grid_conf", GRID_CONF_KEYS, GRID_CONF_KEYS)
+        g = check_args(grid_conf, "img_params.grid_conf", GRID_CONF_KEYS, GRID_CONF_KEYS)
         self.xb = as_float_list(g["xbound"], "img_params.grid_conf.xbound", 3)
         self.yb = as_float_list(g["ybound"], "img_params.grid_conf.ybound", 3)
         self.zb = as_float_list(g["zbound"], "img_params.grid_conf.zbound", 3)

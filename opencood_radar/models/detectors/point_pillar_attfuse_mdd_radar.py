@@ -22,9 +22,9 @@ from ..fusion.fusers import as_lengths
 from ..fusion.warping import is_identity
 from ..heads import AnchorHead
 from ..mdd import CondDiffDenoise
-from opencood_radar.data.device_voxelize import voxelize_batch_inputs
+from opencood_radar.ops.device_voxelize import voxelize_batch_inputs
 from opencood_radar.errors import DataError
-from ..vfe.args import check_keys
+from opencood_radar.config.model_args import check_args
 
 ATTFUSE_MDD_KEYS = ["voxel_size", "lidar_range", "anchor_number", "max_cav", "lidar_pillar", "radar_pillar",
                     "mdd_block", "base_bev_backbone"]
@@ -40,7 +40,7 @@ class PointPillarAttfuseMddRadar(nn.Module):
 
     def __init__(self, args: dict):
         super().__init__()
-        a = check_keys(args, WHERE, ATTFUSE_MDD_KEYS, [k for k in ATTFUSE_MDD_KEYS if k != "max_cav"])
+        a = check_args(args, WHERE, ATTFUSE_MDD_KEYS, [k for k in ATTFUSE_MDD_KEYS if k != "max_cav"])
         self.voxel_size, self.lidar_range = a["voxel_size"], a["lidar_range"]
         self.grid_size = grid_size_from_range(self.voxel_size, self.lidar_range, "model.args")
         self.max_cav = int(a.get("max_cav", 5))

@@ -22,9 +22,9 @@ from ..fusion import ModalityGateFusion
 from ..fusion.collaborative_pipeline import CollaborativeBEVPipeline, PillarBranch, build_doppler_mask, grid_size_from_range
 from ..fusion.communication import regroup
 from ..fusion.fusers import as_lengths
-from opencood_radar.data.device_voxelize import voxelize_batch_inputs
+from opencood_radar.ops.device_voxelize import voxelize_batch_inputs
 from opencood_radar.errors import ModelConfigError
-from ..vfe.args import as_float_list, check_keys
+from opencood_radar.config.model_args import as_float_list, check_args
 
 BM2CP_KEYS = [
     "voxel_size", "lidar_range", "anchor_number", "max_cav", "pillar_modality", "pc_params", "img_params",
@@ -42,7 +42,7 @@ class PointPillarBm2cpLiteRadar(nn.Module):
 
     def __init__(self, args: dict):
         super().__init__()
-        a = check_keys(args, WHERE, BM2CP_KEYS, ["voxel_size", "lidar_range", "anchor_number", "pillar_modality",
+        a = check_args(args, WHERE, BM2CP_KEYS, ["voxel_size", "lidar_range", "anchor_number", "pillar_modality",
                                                   "pc_params", "img_params", "modality_fusion", "base_bev_backbone",
                                                   "fusion_args"])
         self.voxel_size, self.lidar_range = a["voxel_size"], a["lidar_range"]
@@ -52,7 +52,7 @@ class PointPillarBm2cpLiteRadar(nn.Module):
         if kind not in ("lidar", "radar"):
             raise ModelConfigError(f"model.args.pillar_modality: expected 'lidar' or 'radar', got {kind!r}")
         self.pillar = PillarBranch(a["pc_params"], kind, self.voxel_size, self.lidar_range, "model.args.pc_params")
-        ip = check_keys(a["img_params"], "model.args.img_params", IMG_KEYS, ["grid_conf", "bev_dim"])
+        ip = check_args(a["img_params"], "model.args.img_params", IMG_KEYS, ["grid_conf", "bev_dim"])
         gc = ip["grid_conf"]
         r = as_float_list(self.lidar_range, "model.args.lidar_range", 6)
         for key, lo, hi in (("xbound", r[0], r[3]), ("ybound", r[1], r[4])):
@@ -62,7 +62,7 @@ class PointPillarBm2cpLiteRadar(nn.Module):
                     f"model.args.img_params.grid_conf.{key}: [{b[0]}, {b[1]}] must cover lidar_range [{lo}, {hi}]")
         self.camera = LiftSplat(gc, int(ip["bev_dim"]), int(ip.get("img_downsample", 8)),
                                 ip.get("backbone", "small_cnn"), int(ip.get("trunk_channels", 64)))
-        mf = check_keys(a["modality_fusion"], "model.args.modality_fusion", ["out_channels"], ["out_channels"])
+        mf = check_args(a["modality_fusion"], "model.args.modality_fusion", ["out_channels"], ["out_channels"])
         self.modality_fusion = ModalityGateFusion(self.pillar.out_channels, self.camera.C, int(mf["out_channels"]))
         if a.get("doppler_mask") is not None and kind != "radar":
             raise ModelConfigError("model.args.doppler_mask: needs pillar_modality: radar")

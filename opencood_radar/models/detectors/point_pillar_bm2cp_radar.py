@@ -33,9 +33,9 @@ from ..camera.lift_splat import grid_shape
 from ..fusion.collaborative_pipeline import PillarBranch, build_doppler_mask, grid_size_from_range
 from ..fusion.communication import regroup
 from ..fusion.fusers import as_lengths
-from opencood_radar.data.device_voxelize import voxelize_batch_inputs
+from opencood_radar.ops.device_voxelize import voxelize_batch_inputs
 from opencood_radar.errors import ModelConfigError
-from ..vfe.args import as_float_list, check_keys
+from opencood_radar.config.model_args import as_float_list, check_args
 
 BM2CP_KEYS = [
     "voxel_size", "lidar_range", "anchor_number", "max_cav", "pillar_modality", "pc_params", "radar_pc_params",
@@ -59,7 +59,7 @@ class PointPillarBm2cpRadar(nn.Module):
 
     def __init__(self, args: dict):
         super().__init__()
-        a = check_keys(args, WHERE, BM2CP_KEYS, ["voxel_size", "lidar_range", "anchor_number", "pillar_modality",
+        a = check_args(args, WHERE, BM2CP_KEYS, ["voxel_size", "lidar_range", "anchor_number", "pillar_modality",
                                                   "pc_params", "img_params", "modality_fusion", "collaborative_fusion"])
         self.voxel_size, self.lidar_range = a["voxel_size"], a["lidar_range"]
         self.grid_size = grid_size_from_range(self.voxel_size, self.lidar_range, "model.args")
@@ -81,7 +81,7 @@ class PointPillarBm2cpRadar(nn.Module):
         elif a.get("radar_pc_params") is not None:
             raise ModelConfigError("model.args.radar_pc_params: only for pillar_modality: both; set it to null")
 
-        ip = check_keys(a["img_params"], "model.args.img_params", IMG_KEYS, ["grid_conf", "bev_dim"])
+        ip = check_args(a["img_params"], "model.args.img_params", IMG_KEYS, ["grid_conf", "bev_dim"])
         self.bev_dim = int(ip["bev_dim"])
         pc_c = self.pillar.out_channels // nz
         if kind == "both":
@@ -108,7 +108,7 @@ class PointPillarBm2cpRadar(nn.Module):
         self.camera = LiftSplat(gc, self.bev_dim, ds, encoder=encoder, voxel_output=True)
         self.depth_supervision = bool(ip.get("depth_supervision", False))
 
-        mf = check_keys(a["modality_fusion"], "model.args.modality_fusion", MODALITY_FUSION_KEYS, ["bev_backbone"])
+        mf = check_args(a["modality_fusion"], "model.args.modality_fusion", MODALITY_FUSION_KEYS, ["bev_backbone"])
         self.modality_fusion = MultiModalFusion(self.bev_dim, nz, float(mf.get("img_mask_threshold", 0.5)),
                                                 str(mf.get("mask_grad", "straight_through")))
         if a.get("doppler_mask") is not None and kind == "lidar":

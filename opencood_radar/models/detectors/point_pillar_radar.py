@@ -29,15 +29,15 @@ import torch
 from torch import nn
 
 from ...registry import MODELS
-from ..bev import BaseBEVBackbone
+from ..bev.build_bev_backbone import build_bev_backbone
 from ..doppler import DopplerMask
 from ..fusion.collaborative_pipeline import (AttentionStages, PillarBranch, grid_size_from_range,
                                              mask_pillars_by_agent, modality_availability, scatter_pillars_into)
 from ..fusion.fusers import as_lengths
 from ..heads import AnchorHead
-from opencood_radar.data.device_voxelize import voxelize_batch_inputs
+from opencood_radar.ops.device_voxelize import voxelize_batch_inputs
 from opencood_radar.errors import ModelConfigError
-from ..vfe.args import as_float_list, check_keys
+from opencood_radar.config.model_args import as_float_list, check_args
 
 MODEL_KEYS = (
     "voxel_size", "lidar_range", "anchor_number", "box_code_size", "modality", "lidar_pillar", "radar_pillar",
@@ -127,12 +127,12 @@ class PointPillarRadar(nn.Module):
 
     def __init__(self, args: dict):
         super().__init__()
-        a = check_keys(upgrade_flat_pillar_keys(args), "model.args", MODEL_KEYS,
+        a = check_args(upgrade_flat_pillar_keys(args), "model.args", MODEL_KEYS,
                        ("voxel_size", "lidar_range", "anchor_number", "modality", "base_bev_backbone"))
         self.voxel_size = as_float_list(a["voxel_size"], "model.args.voxel_size", 3)
         self.lidar_range = as_float_list(a["lidar_range"], "model.args.lidar_range", 6)
         self.grid_size = grid_from_range(self.lidar_range, self.voxel_size)
-        mod = check_keys(a["modality"], "model.args.modality", ("lidar", "radar", "camera"), ("lidar", "radar"))
+        mod = check_args(a["modality"], "model.args.modality", ("lidar", "radar", "camera"), ("lidar", "radar"))
         if mod.get("camera", False):
             raise ModelConfigError("model.args.modality.camera: PointPillarRadar has no camera branch; expected false")
         self.use_lidar, self.use_radar = bool(mod["lidar"]), bool(mod["radar"])
@@ -154,7 +154,7 @@ class PointPillarRadar(nn.Module):
                 raise ModelConfigError("model.args.doppler_mask: needs modality.radar true (or set it to null)")
             self.doppler_mask = DopplerMask.from_config(a["doppler_mask"], self.grid_size)
 
-        self.backbone = BaseBEVBackbone.from_config(a["base_bev_backbone"], self.bev_channels)
+        self.backbone = build_bev_backbone(a["base_bev_backbone"], self.bev_channels)
         c = self.backbone.out_channels
         if a.get("attention") is not None and self.doppler_mask is None:
             raise ModelConfigError("model.args.attention: needs model.args.doppler_mask (the gates read the mask)")

@@ -21,15 +21,16 @@ from __future__ import annotations
 import torch.nn as nn
 
 from ...registry import MODELS
-from ..bev import BaseBEVBackbone, DownsampleConv
+from ..bev.build_bev_backbone import build_bev_backbone
+from ..bev.downsample_conv import DownsampleConv
 from ..fusion.collaborative_pipeline import (PillarBranch, grid_size_from_range, mask_pillars_by_agent,
                                              modality_availability, scatter_pillars_into)
 from ..fusion.fusers import as_lengths, ego_rows
 from ..heads import AnchorHead
 from ..scope import ContextAwareTemporal, ImportanceAwareFusion, ScopeCollaboration
-from ..vfe.args import as_float_list, check_keys
-from opencood_radar.data.device_voxelize import is_deferred, voxelize_batch_entry, voxelize_batch_inputs
-from opencood_radar.data.temporal_frames import HISTORY_FRAMES_KEY, HISTORY_KEY, RADAR_HISTORY_KEY
+from opencood_radar.config.model_args import as_float_list, check_args
+from opencood_radar.ops.device_voxelize import is_deferred, voxelize_batch_entry, voxelize_batch_inputs
+from opencood_radar.data.fusion.temporal_frames import HISTORY_FRAMES_KEY, HISTORY_KEY, RADAR_HISTORY_KEY
 from opencood_radar.errors import DataError, ModelConfigError
 
 SCOPE_KEYS = ["voxel_size", "lidar_range", "anchor_number", "max_cav", "lidar_pillar", "radar_pillar",
@@ -51,7 +52,7 @@ class PointPillarScopeRadar(nn.Module):
 
     def __init__(self, args: dict):
         super().__init__()
-        a = check_keys(args, WHERE, SCOPE_KEYS, ["voxel_size", "lidar_range", "anchor_number", "lidar_pillar",
+        a = check_args(args, WHERE, SCOPE_KEYS, ["voxel_size", "lidar_range", "anchor_number", "lidar_pillar",
                                                  "base_bev_backbone", "shrink_header", "fusion_args"])
         self.voxel_size = as_float_list(a["voxel_size"], "model.args.voxel_size", 3)
         self.lidar_range = as_float_list(a["lidar_range"], "model.args.lidar_range", 6)
@@ -65,10 +66,10 @@ class PointPillarScopeRadar(nn.Module):
             self.radar = PillarBranch(a["radar_pillar"], "radar", self.voxel_size, self.lidar_range,
                                       "model.args.radar_pillar")
         self.bev_channels = self.lidar.out_channels + (self.radar.out_channels if self.radar is not None else 0)
-        self.backbone = BaseBEVBackbone.from_config(a["base_bev_backbone"], self.bev_channels)
+        self.backbone = build_bev_backbone(a["base_bev_backbone"], self.bev_channels)
         self.shrink = DownsampleConv.from_config(a["shrink_header"], self.backbone.out_channels)
         C = self.shrink.out_channels
-        f = check_keys(a["fusion_args"], "model.args.fusion_args", SCOPE_FUSION_KEYS,
+        f = check_args(a["fusion_args"], "model.args.fusion_args", SCOPE_FUSION_KEYS,
                        ["voxel_size", "downsample_rate", "in_channels", "multi_scale"])
         if f["multi_scale"] is not True:
             raise ModelConfigError("model.args.fusion_args.multi_scale: Scope fuses at every backbone level; "

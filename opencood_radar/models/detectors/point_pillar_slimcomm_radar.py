@@ -16,7 +16,7 @@ import torch
 import torch.nn as nn
 
 from ...registry import MODELS
-from ..bev import BaseBEVBackbone
+from ..bev.build_bev_backbone import build_bev_backbone
 from ..doppler import DopplerMask
 from ..fusion.collaborative_pipeline import (grid_size_from_range, pillar_branches, mask_pillars_by_agent,
                                              modality_availability, scatter_pillars_into)
@@ -27,9 +27,9 @@ from ..heads import AnchorHead
 from ..slimcomm import (ExploratoryQueryHead, GatedDeformableFusion, SparseMessage, bilinear_gather,
                         cells_to_metres, dynamic_map, message_volume, metres_to_cells, pair_tables, query_config,
                         receive_queries, reference_score, select_reference_queries, transform_positions)
-from opencood_radar.data.device_voxelize import voxelize_batch_inputs
+from opencood_radar.ops.device_voxelize import voxelize_batch_inputs
 from opencood_radar.errors import ModelConfigError
-from ..vfe.args import as_float_list, check_keys
+from opencood_radar.config.model_args import as_float_list, check_args
 
 SLIMCOMM_KEYS = ["voxel_size", "lidar_range", "anchor_number", "max_cav", "lidar_pillar", "radar_pillar",
                  "doppler_mask", "base_bev_backbone", "queries", "fusion"]
@@ -44,12 +44,12 @@ class PointPillarSlimcommRadar(nn.Module):
     """``model.args``: ``voxel_size``, ``lidar_range``, ``anchor_number``, ``max_cav`` (optional),
     ``lidar_pillar`` (optional: without it a radar-only SlimComm) and ``radar_pillar`` (:class:`PillarBranch`
     sections), ``doppler_mask`` (the dynamic map, :class:`DopplerMask` keys), ``base_bev_backbone``
-    (:meth:`BaseBEVBackbone.from_config`, deblocks for every level), ``queries`` (:func:`query_config`),
+    (:func:`build_bev_backbone`, deblocks for every level), ``queries`` (:func:`query_config`),
     ``fusion`` ``{embed_dims, num_heads, num_points, bytes_per_value}``."""
 
     def __init__(self, args: dict):
         super().__init__()
-        a = check_keys(args, WHERE, SLIMCOMM_KEYS, SLIMCOMM_REQUIRED)
+        a = check_args(args, WHERE, SLIMCOMM_KEYS, SLIMCOMM_REQUIRED)
         self.voxel_size, self.lidar_range = a["voxel_size"], a["lidar_range"]
         self.grid_size = grid_size_from_range(self.voxel_size, self.lidar_range, "model.args")
         self.max_cav = int(a.get("max_cav", 5))
@@ -59,7 +59,7 @@ class PointPillarSlimcommRadar(nn.Module):
         self.branches = branches
         self.doppler = DopplerMask.from_config(a["doppler_mask"], self.grid_size)
         bev_channels = sum(b.out_channels for b in branches.values())
-        self.backbone = BaseBEVBackbone.from_config(a["base_bev_backbone"], bev_channels)
+        self.backbone = build_bev_backbone(a["base_bev_backbone"], bev_channels)
         if len(self.backbone.deblocks) < self.backbone.num_levels:
             raise ModelConfigError("model.args.base_bev_backbone.upsample_strides: SlimComm fuses every level, "
                                    "give one deblock per level (upsample_strides / num_upsample_filter)")
@@ -68,7 +68,7 @@ class PointPillarSlimcommRadar(nn.Module):
         self.message_channels = c0 = self.backbone.level_channels[0]
         self.explore = (ExploratoryQueryHead(c0, q["num_exploratory"], q["stage1_range"], q["stage2_range"],
                                              q["hidden_dim"]) if q["num_exploratory"] > 0 else None)
-        f = check_keys(a["fusion"], "model.args.fusion", FUSION_KEYS, ["embed_dims", "num_heads", "num_points"])
+        f = check_args(a["fusion"], "model.args.fusion", FUSION_KEYS, ["embed_dims", "num_heads", "num_points"])
         bpv = f.get("bytes_per_value", 4)
         if not isinstance(bpv, int) or isinstance(bpv, bool) or bpv < 1:
             raise ModelConfigError(f"model.args.fusion.bytes_per_value: expected a positive integer (4 = fp32), got {bpv!r}")

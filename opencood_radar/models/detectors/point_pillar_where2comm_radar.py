@@ -18,9 +18,9 @@ from ..fusion.collaborative_pipeline import (CollaborativeBEVPipeline, agent_mod
                                              build_doppler_mask, grid_size_from_range, mask_pillars_by_agent,
                                              modality_availability, scatter_pillars_into)
 from ..fusion.fusers import as_lengths, ego_rows
-from opencood_radar.data.device_voxelize import voxelize_batch_inputs
+from opencood_radar.ops.device_voxelize import voxelize_batch_inputs
 from opencood_radar.errors import ModelConfigError
-from ..vfe.args import check_keys
+from opencood_radar.config.model_args import check_args
 
 WHERE2COMM_KEYS = [
     "voxel_size", "lidar_range", "anchor_number", "max_cav", "lidar_pillar", "radar_pillar", "doppler_mask",
@@ -36,7 +36,7 @@ class PointPillarWhere2commRadar(nn.Module):
 
     def __init__(self, args: dict):
         super().__init__()
-        a = check_keys(args, WHERE, WHERE2COMM_KEYS,
+        a = check_args(args, WHERE, WHERE2COMM_KEYS,
                        ["voxel_size", "lidar_range", "anchor_number", "base_bev_backbone", "fusion_args"])
         self.voxel_size, self.lidar_range = a["voxel_size"], a["lidar_range"]
         self.grid_size = grid_size_from_range(self.voxel_size, self.lidar_range, "model.args")

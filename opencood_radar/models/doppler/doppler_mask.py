@@ -1,4 +1,14 @@
-"""Doppler mask generation (paper §3.3): per-point motion saliency -> per-voxel -> BEV -> dilation."""
+"""Doppler mask generation (paper §3.3): per-point motion saliency -> per-voxel -> BEV -> dilation.
+
+The threshold: one key, one function. A point is dynamic when ``|v_r| > eps``
+(:func:`opencood_radar.data.doppler.dynamic_mask`, the dataset's rule; the ``hard`` mask calls it, the ``soft`` mask
+centres its logistic on the same ``eps``). ``eps`` is the dataset's ``radar.dynamic_eps`` (m/s) unless the YAML
+sets its own ``model.args.doppler_mask.eps``: the hypes parser (``yaml_parser: load_radar_point_pillar_params``,
+:mod:`opencood_radar.config.grid`) copies ``radar.dynamic_eps`` into every ``doppler_mask`` section that has no
+``eps`` (models receive only ``model.args``, as OpenCOOD's); built without a parser, the
+default is 0.5 m/s, the dataset's default. To change the threshold a user edits ``radar.dynamic_eps`` in the
+hypes YAML (the rule itself lives in ``data/doppler.py``).
+"""
 from __future__ import annotations
 
 from typing import Optional, Sequence, Tuple
@@ -7,10 +17,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from opencood_radar.data.schema import radar_columns
+from opencood_radar.data.doppler import dynamic_mask
+from opencood_radar.config.radar_schema import radar_columns
 from opencood_radar.errors import ModelConfigError
-from ..fusion.debug import debug_checks
-from ..vfe.args import as_int_list, check_keys
+from ..debug_mode import debug_checks
+from opencood_radar.config.model_args import as_int_list, check_args
 from ..vfe.pfn_layer import point_mask
 
 DOPPLER_MASK_KEYS = ("mode", "tau", "eps", "reduce", "dilation", "v_r_index")
@@ -20,14 +31,15 @@ def motion_saliency(v_r: torch.Tensor, mode: str, tau: float, eps: float) -> tor
     """§3.3 per-point motion saliency from the ego-compensated radial velocity.
 
     soft: ``sigma(tau * (|v_r| - eps))`` (sigma the logistic function, ``tau`` in s/m the steepness,
-    ``eps`` in m/s the dynamic threshold of §3.1); hard: ``1[|v_r| > eps]``.
+    ``eps`` in m/s the dynamic threshold of §3.1, ``radar.dynamic_eps`` unless the YAML sets
+    ``doppler_mask.eps``: module docstring); hard: ``1[|v_r| > eps]`` (:func:`~opencood_radar.data.doppler.dynamic_mask`).
     Reads ``v_r`` (...) m/s; writes (...) in [0, 1].
     """
     speed = v_r.abs()
     if mode == "soft":
         return torch.sigmoid(float(tau) * (speed - float(eps)))
     if mode == "hard":
-        return (speed > float(eps)).to(v_r.dtype)
+        return dynamic_mask(v_r, float(eps)).to(v_r.dtype)
     raise ModelConfigError(f"doppler_mask.mode: expected 'soft' or 'hard', got {mode!r}")
 
 
@@ -36,7 +48,7 @@ class DopplerMask(nn.Module):
 
     ``dilation`` is the max-pool kernel size of the morphological dilation (odd; 0 or 1 = none).
     ``v_r_index`` is the column of v_r in the radar features; left out (None, the default) it is taken
-    from the radar feature schema (``opencood_radar.data.schema.radar_columns()["v_r"]``).
+    from the radar feature schema (``opencood_radar.config.radar_schema.radar_columns()["v_r"]``).
     Note: with ``mode='soft'`` a static point scores ``sigma(-tau * eps)`` > 0 (0.018 for the
     defaults tau = 8 s/m, eps = 0.5 m/s; a 1 m/s mover scores 0.98); ``hard`` gives exact zeros.
     Empty cells are 0 in both modes. (The paper gives no values for tau and eps: ours.)
@@ -75,7 +87,7 @@ class DopplerMask(nn.Module):
     @classmethod
     def from_config(cls, cfg: dict, grid_size) -> "DopplerMask":
         """``doppler_mask`` section with keys ``DOPPLER_MASK_KEYS``; ``grid_size`` from the scatter."""
-        return cls(grid_size, **check_keys(cfg, "doppler_mask", DOPPLER_MASK_KEYS))
+        return cls(grid_size, **check_args(cfg, "doppler_mask", DOPPLER_MASK_KEYS))
 
     def voxel_scores(self, radar_voxel_features: torch.Tensor, voxel_num_points: torch.Tensor,
                      voxel_dynamic: Optional[torch.Tensor] = None) -> torch.Tensor:

@@ -14,15 +14,18 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..bev import BaseBEVBackbone, DownsampleConv, PointPillarScatter
+from ..bev.build_bev_backbone import build_bev_backbone
+from ..bev.downsample_conv import DownsampleConv
+from ..bev.point_pillar_scatter import PointPillarScatter
 from ..doppler import ChannelGate, DopplerMask, MaskSpatialAttention, PreFusionGate
 from ..heads import AnchorHead
 from ..vfe import PillarVFE, RadarPillarVFE
-from opencood_radar.data.schema import radar_feature_dim
-from opencood_radar.errors import ModelConfigError
-from ..vfe.args import as_float_list, as_int_list, check_keys, rename_deprecated_keys
+from opencood_radar.config.radar_schema import radar_feature_dim
+from opencood_radar.config.grid import compute_grid_size
+from opencood_radar.errors import ConfigError, ModelConfigError
+from opencood_radar.config.model_args import as_float_list, as_int_list, check_args, rename_deprecated_keys
 from .communication import regroup
-from .debug import debug_checks
+from ..debug_mode import debug_checks
 from .fusers import as_lengths
 from .where2comm_fusion import Where2commFusion
 
@@ -33,9 +36,8 @@ ATTENTION_RENAMES = {"pre_fusion": "pre_fusion_gate", "channel": "channel_gate",
 
 
 def grid_size_from_range(voxel_size: Sequence[float], lidar_range: Sequence[float], where: str) -> list:
-    """(nx, ny, nz) by :func:`opencood_radar.config.compute_grid_size` (the one grid-size function; note the
+    """(nx, ny, nz) by :func:`opencood_radar.config.grid.compute_grid_size` (the one grid-size function; note the
     (voxel, range) argument order of this alias), errors naming ``where``."""
-    from opencood_radar.config import ConfigError, compute_grid_size
     v = as_float_list(voxel_size, f"{where}.voxel_size", 3)
     r = as_float_list(lidar_range, f"{where}.lidar_range", 6)
     try:
@@ -55,9 +57,9 @@ class PillarBranch(nn.Module):
 
     def __init__(self, cfg: dict, kind: str, voxel_size, lidar_range, where: str):
         super().__init__()
-        c = check_keys(cfg, where, ["pillar_vfe", "point_pillar_scatter"], ["pillar_vfe", "point_pillar_scatter"])
+        c = check_args(cfg, where, ["pillar_vfe", "point_pillar_scatter"], ["pillar_vfe", "point_pillar_scatter"])
         grid = grid_size_from_range(voxel_size, lidar_range, "model.args")
-        sc = check_keys(c["point_pillar_scatter"], f"{where}.point_pillar_scatter", ["num_features", "grid_size"], ["num_features"])
+        sc = check_args(c["point_pillar_scatter"], f"{where}.point_pillar_scatter", ["num_features", "grid_size"], ["num_features"])
         if sc.get("grid_size") is not None and as_int_list(sc["grid_size"], f"{where}.point_pillar_scatter.grid_size", 3) != grid:
             raise ModelConfigError(
                 f"{where}.point_pillar_scatter.grid_size: {sc['grid_size']} disagrees with lidar_range/voxel_size grid {grid}")
@@ -180,18 +182,18 @@ class AttentionStages(nn.Module):
 
     def __init__(self, cfg: Optional[dict], pre_channels: int, gate_channels: int, where: str = "model.args.attention"):
         super().__init__()
-        c = check_keys(rename_deprecated_keys(cfg or {}, ATTENTION_RENAMES, where), where, ATTENTION_KEYS)
+        c = check_args(rename_deprecated_keys(cfg or {}, ATTENTION_RENAMES, where), where, ATTENTION_KEYS)
         self.pre = None
         self.channel = None
         self.spatial = None
         if c.get("pre_fusion_gate") is not None:
-            p = check_keys(c["pre_fusion_gate"], f"{where}.pre_fusion_gate", ["init_gamma"])
+            p = check_args(c["pre_fusion_gate"], f"{where}.pre_fusion_gate", ["init_gamma"])
             self.pre = PreFusionGate(**p)
         if c.get("channel_gate") is not None:
-            p = check_keys(c["channel_gate"], f"{where}.channel_gate", ["reduction", "init_gamma"])
+            p = check_args(c["channel_gate"], f"{where}.channel_gate", ["reduction", "init_gamma"])
             self.channel = ChannelGate(gate_channels, **p)
         if c.get("spatial_attention") is not None:
-            p = check_keys(c["spatial_attention"], f"{where}.spatial_attention", ["kernel_size", "norm", "init_gamma"])
+            p = check_args(c["spatial_attention"], f"{where}.spatial_attention", ["kernel_size", "norm", "init_gamma"])
             self.spatial = MaskSpatialAttention(**p)
 
     @property
@@ -218,7 +220,7 @@ class CollaborativeBEVPipeline(nn.Module):
         super().__init__()
         if channel_gate_at not in ("shrink", "backbone"):
             raise ValueError(f"channel_gate_at must be 'shrink' or 'backbone', got {channel_gate_at!r}")
-        self.backbone = BaseBEVBackbone.from_config(backbone_cfg, in_channels)
+        self.backbone = build_bev_backbone(backbone_cfg, in_channels)
         self.shrink = DownsampleConv.from_config(shrink_cfg, self.backbone.out_channels) if shrink_cfg else None
         head_in = self.shrink.out_channels if self.shrink is not None else self.backbone.out_channels
         gate_ch = head_in if channel_gate_at == "shrink" else self.backbone.out_channels

@@ -9,7 +9,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from opencood_radar.errors import ModelConfigError
-from ..vfe.args import check_keys
+from opencood_radar.config.model_args import check_args
 from .fusers import agent_slots, as_lengths
 
 
@@ -52,7 +52,7 @@ class Communication(nn.Module):
         self.thre = thre
         self.train_random_k = bool(train_random_k)
         if gaussian_smooth is not None:
-            gs = check_keys(gaussian_smooth, "communication.gaussian_smooth", ["k_size", "c_sigma"], ["k_size", "c_sigma"])
+            gs = check_args(gaussian_smooth, "communication.gaussian_smooth", ["k_size", "c_sigma"], ["k_size", "c_sigma"])
             k = int(gs["k_size"])
             if k < 1 or k % 2 == 0:
                 raise ModelConfigError(f"communication.gaussian_smooth.k_size: expected an odd integer >= 1, got {k!r}")
@@ -75,7 +75,7 @@ class Communication(nn.Module):
 
     @classmethod
     def from_config(cls, cfg: dict, where: str = "communication") -> "Communication":
-        c = check_keys(cfg, where, ["thre", "gaussian_smooth", "train_random_k"], ["thre"])
+        c = check_args(cfg, where, ["thre", "gaussian_smooth", "train_random_k"], ["thre"])
         return cls(c["thre"], c.get("gaussian_smooth"), c.get("train_random_k", True))
 
     def forward(self, psm_single: torch.Tensor, record_len, valid_hw=None) -> Tuple[torch.Tensor, torch.Tensor]:

@@ -43,7 +43,7 @@ import torch.nn as nn
 
 from opencood_radar.errors import ModelConfigError
 from opencood_radar.registry import FUSERS
-from ..vfe.args import check_keys
+from opencood_radar.config.model_args import LEGACY_AGG_MODES, check_args
 
 
 def as_lengths(record_len: Union[torch.Tensor, Sequence[int]]) -> List[int]:
@@ -250,7 +250,6 @@ class SAdaFusionFuser(Fuser):
 
 
 #: old ``agg_operator.mode`` values -> fuser names (the old schema is still read)
-LEGACY_AGG_MODES = {"ATTEN": "where2comm", "MAX": "fcooper"}
 
 
 def import_fuser_module(module: str, where: str = "fusion_args.fuser.module") -> None:
@@ -273,12 +272,12 @@ def fuser_spec_from_config(fusion_args: dict, where: str) -> Tuple[str, dict]:
     new, old = fusion_args.get("fuser"), fusion_args.get("agg_operator")
     name = args = None
     if new is not None:
-        f = check_keys(new, f"{where}.fuser", ["core_method", "args", "module"], ["core_method"])
+        f = check_args(new, f"{where}.fuser", ["core_method", "args", "module"], ["core_method"])
         name, args = str(f["core_method"]), dict(f.get("args") or {})
         if f.get("module"):
             import_fuser_module(str(f["module"]), f"{where}.fuser.module")
     if old is not None:
-        o = check_keys(old, f"{where}.agg_operator", ["mode", "feature_dim"], ["mode"])
+        o = check_args(old, f"{where}.agg_operator", ["mode", "feature_dim"], ["mode"])
         mode = o["mode"]
         if mode not in LEGACY_AGG_MODES:
             raise ModelConfigError(

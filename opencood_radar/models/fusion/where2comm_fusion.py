@@ -13,9 +13,9 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from opencood_radar.errors import ModelConfigError
-from ..vfe.args import as_float_list, check_keys
+from opencood_radar.config.model_args import as_float_list, check_args
 from .communication import Communication
-from .debug import debug_checks
+from ..debug_mode import debug_checks
 from .fusers import FuserInputs, agent_slots, as_lengths, build_fuser, fuser_spec_from_config
 from .warping import is_identity, normalize_pairwise_tfm, warp_affine
 
@@ -124,7 +124,7 @@ class Where2commFusion(nn.Module):
     @classmethod
     def from_config(cls, cfg: dict, bev_origin=None, where: str = "model.args.fusion_args",
                     level_channels: Optional[Sequence[int]] = None) -> "Where2commFusion":
-        c = check_keys(cfg, where, FUSION_ARGS_KEYS, ["voxel_size", "downsample_rate", "in_channels", "multi_scale"])
+        c = check_args(cfg, where, FUSION_ARGS_KEYS, ["voxel_size", "downsample_rate", "in_channels", "multi_scale"])
         return cls(c["voxel_size"], c["downsample_rate"], c["in_channels"], c["multi_scale"], c.get("agg_operator"),
                    c.get("communication"), bev_origin, c.get("fuser"), level_channels, c.get("bytes_per_value", 4), where)
 
@@ -298,10 +298,3 @@ class Where2commFusion(nn.Module):
         vol.update({"sent_cells": cells, "channels": channels, "bytes_per_value": self.bytes_per_value,
                     "modality": self.message_modality, "rate_hz": MESSAGE_RATE_HZ})
         return vol
-
-
-def _resize_mask(mask: torch.Tensor, size) -> torch.Tensor:
-    """Old name of :func:`resize_mask` (nearest neighbour resize kept for callers)."""
-    if tuple(mask.shape[-2:]) == tuple(size):
-        return mask
-    return F.interpolate(mask, size=tuple(size), mode="nearest")

@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from opencood_radar.errors import ModelConfigError
-from ..vfe.args import as_int_list, check_keys
+from opencood_radar.config.model_args import as_int_list, check_args
 from .schedule import DEFAULT_BETA_END, DEFAULT_BETA_START, DiffusionSchedule
 from .unet import DiffusionUNet
 
@@ -42,9 +42,9 @@ class CondDiffDenoise(nn.Module):
         resolution}, diffusion: {beta_schedule, beta_start, beta_end, num_diffusion_timesteps}}`` (V2X-R's
         ``mdd_block``); ``in_channels`` and ``out_ch`` must equal the LiDAR BEV channels (C * nz), the condition
         width is the radar BEV's."""
-        c = check_keys(cfg, where, MDD_BLOCK_KEYS, MDD_BLOCK_KEYS)
-        m = check_keys(c["model"], f"{where}.model", UNET_KEYS, ("in_channels", "out_ch", "ch", "ch_mult", "num_res_blocks"))
-        d = check_keys(c["diffusion"], f"{where}.diffusion", DIFFUSION_KEYS, ("num_diffusion_timesteps",))
+        c = check_args(cfg, where, MDD_BLOCK_KEYS, MDD_BLOCK_KEYS)
+        m = check_args(c["model"], f"{where}.model", UNET_KEYS, ("in_channels", "out_ch", "ch", "ch_mult", "num_res_blocks"))
+        d = check_args(c["diffusion"], f"{where}.diffusion", DIFFUSION_KEYS, ("num_diffusion_timesteps",))
         for key in ("in_channels", "out_ch"):
             if int(m[key]) != int(lidar_channels):
                 raise ModelConfigError(f"{where}.model.{key}: {m[key]} but the LiDAR BEV map has {lidar_channels} "

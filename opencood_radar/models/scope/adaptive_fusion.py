@@ -11,7 +11,7 @@ import torch.nn.functional as F
 
 from opencood_radar.errors import ModelConfigError
 from ..fusion.communication import confidence_map, gaussian_kernel
-from ..vfe.args import check_keys
+from opencood_radar.config.model_args import check_args
 
 LATE_FUSION_KEYS = ["gaussian_smooth"]
 
@@ -37,7 +37,7 @@ def smoothing_kernel(gaussian_smooth: Optional[dict], where: str) -> Optional[to
     :func:`~opencood_radar.models.fusion.communication.gaussian_kernel` (None for None); errors name ``where``."""
     if gaussian_smooth is None:
         return None
-    gs = check_keys(gaussian_smooth, f"{where}.gaussian_smooth", ["k_size", "c_sigma"], ["k_size", "c_sigma"])
+    gs = check_args(gaussian_smooth, f"{where}.gaussian_smooth", ["k_size", "c_sigma"], ["k_size", "c_sigma"])
     k = gs["k_size"]
     if isinstance(k, bool) or not isinstance(k, int) or k < 1 or k % 2 == 0:
         raise ModelConfigError(f"{where}.gaussian_smooth.k_size: expected an odd integer >= 1, got {k!r}")
@@ -55,7 +55,7 @@ class ImportanceAwareFusion(nn.Module):
 
     @classmethod
     def from_config(cls, cfg, where: str = "model.args.fusion_args.late_fusion") -> "ImportanceAwareFusion":
-        c = check_keys(cfg or {}, where, LATE_FUSION_KEYS)
+        c = check_args(cfg or {}, where, LATE_FUSION_KEYS)
         return cls(c.get("gaussian_smooth"), where)
 
     def forward(self, features: Sequence[torch.Tensor], psms: Sequence[torch.Tensor]):

@@ -20,7 +20,7 @@ from ..fusion.communication import confidence_map
 from ..fusion.fusers import agent_slots
 from ..fusion.warping import is_identity, normalize_pairwise_tfm, warp_affine
 from ..fusion.where2comm_fusion import MESSAGE_RATE_HZ, communication_volume, resize_mask
-from ..vfe.args import check_keys
+from opencood_radar.config.model_args import check_args
 from .adaptive_fusion import smoothing_kernel
 from .deformable import ConfidenceAwareCrossAgent
 
@@ -52,7 +52,7 @@ class ScopeCollaboration(nn.Module):
         self.thre = None
         kernel = None
         if communication is not None:
-            c = check_keys(communication, f"{where}.communication", COMMUNICATION_KEYS, ["thre"])
+            c = check_args(communication, f"{where}.communication", COMMUNICATION_KEYS, ["thre"])
             self.comm_threshold = c["thre"]
             kernel = smoothing_kernel(c.get("gaussian_smooth"), f"{where}.communication")
         self.register_buffer("kernel", kernel, persistent=False)

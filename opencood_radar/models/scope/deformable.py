@@ -21,7 +21,7 @@ import torch.nn as nn
 
 from opencood_radar.errors import ModelConfigError
 from ..fusion.deformable_attention import deformable_init_, ms_deform_attn_sample
-from ..vfe.args import check_keys
+from opencood_radar.config.model_args import check_args
 
 CROSS_AGENT_KEYS = ["heads", "head_dim", "points", "mlp_dim", "dropout", "min_queries", "query_threshold",
                     "dense_queries"]
@@ -117,7 +117,7 @@ class ConfidenceAwareCrossAgent(nn.Module):
 
     @classmethod
     def from_config(cls, cfg, channels: int, levels: int, where: str = "model.args.fusion_args.cross_agent"):
-        c = check_keys(cfg or {}, where, CROSS_AGENT_KEYS)
+        c = check_args(cfg or {}, where, CROSS_AGENT_KEYS)
         for key in ("heads", "head_dim", "points", "mlp_dim", "min_queries"):
             if key in c and (isinstance(c[key], bool) or not isinstance(c[key], int) or c[key] < (0 if key == "min_queries" else 1)):
                 raise ModelConfigError(f"{where}.{key}: expected a positive integer, got {c[key]!r}")

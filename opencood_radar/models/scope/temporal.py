@@ -27,7 +27,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from opencood_radar.errors import ModelConfigError
-from ..vfe.args import check_keys
+from opencood_radar.config.model_args import check_args
 
 TEMPORAL_FUSION_KEYS = ["compressed_channels", "attention_kernel", "height", "width"]
 
@@ -126,7 +126,7 @@ class ContextAwareTemporal(nn.Module):
 
     @classmethod
     def from_config(cls, cfg, channels: int, hw, where: str = "model.args.fusion_args.temporal_fusion"):
-        c = check_keys(cfg or {}, where, TEMPORAL_FUSION_KEYS)
+        c = check_args(cfg or {}, where, TEMPORAL_FUSION_KEYS)
         for key, v in (("height", hw[0]), ("width", hw[1])):
             if c.get(key) is not None and int(c[key]) != int(v):
                 raise ModelConfigError(f"{where}.{key}: {c[key]} but the shrunk BEV map is {hw[0]} x {hw[1]} "

@@ -1,7 +1,6 @@
 """SlimComm (Yazgan et al., ICCV 2025): Doppler-guided sparse queries and multi-scale gated deformable attention
-(the detector: ``models/detectors/point_pillar_slimcomm_radar.py``; docs/models.md, "SlimComm")."""
-from ..fusion.deformable_attention import (MultiScaleDeformableAttention, deformable_sampling_locations,  # noqa: F401
-                                   ms_deform_attn_sample, reference_points)
+(the detector: ``models/detectors/point_pillar_slimcomm_radar.py``; docs/models.md, "SlimComm"). The deformable
+attention itself is shared: :mod:`opencood_radar.models.fusion.deformable_attention`."""
 from .fusion import GatedDeformableFusion, gated_residual, received_pyramid  # noqa: F401
 from .message import (SparseMessage, cells_to_metres, message_volume, metres_to_cells, pair_tables,  # noqa: F401
                       receive_queries, transform_positions)

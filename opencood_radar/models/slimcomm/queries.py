@@ -17,7 +17,7 @@ import torch.nn.functional as F
 
 from opencood_radar.errors import ModelConfigError
 from ..doppler import DopplerMask
-from ..vfe.args import check_keys
+from opencood_radar.config.model_args import check_args
 
 QUERY_KEYS = ("num_reference", "num_exploratory", "conf_thre", "dyn_thre", "stage1_range", "stage2_range",
               "hidden_dim")
@@ -144,7 +144,7 @@ class ExploratoryQueryHead(nn.Module):
 
 def query_config(cfg: dict, where: str = "model.args.queries") -> dict:
     """The ``queries`` section, checked (errors name the key)."""
-    c = check_keys(cfg, where, QUERY_KEYS, ("num_reference",))
+    c = check_args(cfg, where, QUERY_KEYS, ("num_reference",))
     out = {"num_reference": c["num_reference"], "num_exploratory": c.get("num_exploratory", 1),
            "conf_thre": c.get("conf_thre", 0.1), "dyn_thre": c.get("dyn_thre", 0.5),
            "stage1_range": c.get("stage1_range", 4.0), "stage2_range": c.get("stage2_range", 1.0),

@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from opencood_radar.errors import ModelConfigError
-from .args import as_float_list, as_int_list, check_keys
+from opencood_radar.config.model_args import as_float_list, as_int_list, check_args
 from .pfn_layer import build_pfn, pillar_offsets, point_mask, run_pfn
 
 PILLAR_VFE_KEYS = ("use_norm", "with_distance", "use_absolute_xyz", "num_filters")
@@ -51,7 +51,7 @@ class PillarVFE(nn.Module):
     def from_config(cls, cfg: dict, num_point_features: int, voxel_size, point_cloud_range) -> "PillarVFE":
         """Build from OpenCOOD's ``pillar_vfe`` section (keys ``use_norm, with_distance,
         use_absolute_xyz, num_filters``); any other key raises :class:`ModelConfigError`."""
-        c = check_keys(cfg, "pillar_vfe", PILLAR_VFE_KEYS)
+        c = check_args(cfg, "pillar_vfe", PILLAR_VFE_KEYS)
         return cls(num_point_features, voxel_size, point_cloud_range, **c)
 
     def forward(

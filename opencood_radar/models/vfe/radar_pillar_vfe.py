@@ -6,12 +6,11 @@ from typing import Optional, Sequence
 import torch
 from torch import nn
 
+# the radar schema owns the column order; indices come from it (read when a module is built)
+from opencood_radar.config.radar_schema import VELOCITY_FEATURES, RadarColumns, radar_columns
 from opencood_radar.errors import ModelConfigError
-from .args import as_float_list, as_int_list, check_keys
+from opencood_radar.config.model_args import as_float_list, as_int_list, check_args
 from .pfn_layer import apply_on_points, build_pfn, pillar_offsets, point_mask, run_pfn
-
-# the data package owns the column order; indices come from its schema (read when a module is built)
-from opencood_radar.data.schema import RADAR_FEATURES, VELOCITY_FEATURES, RadarColumns, radar_columns  # noqa: F401
 
 RADAR_PILLAR_VFE_KEYS = (
     "use_norm",
@@ -146,7 +145,7 @@ class RadarPillarVFE(nn.Module):
     @classmethod
     def from_config(cls, cfg: dict, num_point_features: int, voxel_size, point_cloud_range) -> "RadarPillarVFE":
         """Build from a ``radar_pillar.pillar_vfe`` section (keys ``RADAR_PILLAR_VFE_KEYS``); unknown keys raise."""
-        c = check_keys(cfg, "radar_pillar.pillar_vfe", RADAR_PILLAR_VFE_KEYS)
+        c = check_args(cfg, "radar_pillar.pillar_vfe", RADAR_PILLAR_VFE_KEYS)
         return cls(num_point_features, voxel_size, point_cloud_range, **c)
 
     def forward(

@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from opencood_radar.models.camera import depth_bin_edges, depth_to_bin
-from opencood_radar.models.vfe.args import ModelConfigError
+from opencood_radar.errors import ModelConfigError
 
 
 def test_lid_edges_span_range_with_linearly_growing_widths():

@@ -6,7 +6,7 @@ import torch
 
 from opencood_radar.models.camera import LiftSplat, TimmImageTrunk, guide_depth_distribution, sparse_depth_to_cells
 from opencood_radar.models.camera.depth_bins import depth_to_bin
-from opencood_radar.models.vfe.args import ModelConfigError
+from opencood_radar.errors import ModelConfigError
 
 GRID = {"xbound": [-32.0, 32.0, 0.8], "ybound": [-16.0, 16.0, 0.8], "zbound": [-10.0, 10.0, 20.0],
         "ddiscr": [2.0, 50.0, 48], "mode": "LID"}

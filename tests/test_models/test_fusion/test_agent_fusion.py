@@ -1,13 +1,22 @@
-"""Per-location agent aggregation and the Where2comm fusion net (fusion/agent_fusion.py, where2comm_fusion.py)."""
+"""Per-location agent aggregation (the registered fusers of fusion/fusers.py on one sample) and the Where2comm
+fusion net (where2comm_fusion.py)."""
 import math
 
 import pytest
 import torch
 
 from opencood_radar.models.bev import BaseBEVBackbone
-from opencood_radar.models.fusion import AttentionFusion, MaxFusion, Where2commFusion, build_agg_operator
-from opencood_radar.models.vfe.args import ModelConfigError
-from opencood_radar.bench.synthetic_batch import pose_matrix
+from opencood_radar.models.fusion import Where2commFusion
+from opencood_radar.models.fusion.fusers import (FCooperFuser, FuserInputs, Where2commAttentionFuser,
+                                                 fuser_spec_from_config)
+from opencood_radar.errors import ModelConfigError
+from opencood_radar.testing.synthetic_batch import pose_matrix
+
+
+def _one_sample(cls, x):
+    """The fuser on one sample: x (L, C, H, W), every cell sent -> (C, H, W)."""
+    sent = torch.ones((x.shape[0], 1) + tuple(x.shape[-2:]))
+    return cls(x.shape[1])(FuserInputs(features=x, record_len=[x.shape[0]], comm_mask=sent))[0]
 
 
 def test_attention_hand_computed_at_one_cell():
@@ -16,19 +25,19 @@ def test_attention_hand_computed_at_one_cell():
     s = torch.tensor([ego @ ego, ego @ other]) / math.sqrt(2)  # ego query's scores
     w = torch.softmax(s, 0)
     want = w[0] * ego + w[1] * other
-    assert torch.allclose(AttentionFusion()(x)[:, 0, 0], want, atol=1e-6)
+    assert torch.allclose(_one_sample(Where2commAttentionFuser, x)[:, 0, 0], want, atol=1e-6)
 
 
 def test_single_agent_attention_is_identity_and_max_is_max():
     x = torch.randn(1, 4, 3, 5)
-    assert torch.allclose(AttentionFusion()(x), x[0], atol=1e-6)
+    assert torch.allclose(_one_sample(Where2commAttentionFuser, x), x[0], atol=1e-6)
     y = torch.randn(3, 4, 3, 5)
-    assert torch.equal(MaxFusion()(y), y.max(0)[0])
+    assert torch.equal(_one_sample(FCooperFuser, y), y.max(0)[0])
 
 
 def test_unknown_operator_lists_known():
     with pytest.raises(ModelConfigError, match="ATTEN"):
-        build_agg_operator({"mode": "MEAN"})
+        fuser_spec_from_config({"agg_operator": {"mode": "MEAN"}}, "fusion_args")
 
 
 def _fusion(multi_scale, mode="ATTEN", thre=0.0, ds=1):

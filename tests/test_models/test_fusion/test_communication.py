@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from opencood_radar.models.fusion import Communication, confidence_map, gaussian_kernel
-from opencood_radar.models.vfe.args import ModelConfigError
+from opencood_radar.errors import ModelConfigError
 
 
 def _logits(p):

@@ -6,10 +6,10 @@ import os
 import pytest
 import torch
 
-from opencood_radar.bench.synthetic_batch import make_batch, pose_matrix
+from opencood_radar.testing.synthetic_batch import make_batch, pose_matrix
 from opencood_radar.config import load_hypes
 from opencood_radar.errors import ContractError, ModelConfigError, RegistryError
-from opencood_radar.hypes import resolve_hypes_path
+from opencood_radar.config.hypes_files import resolve_hypes_path
 from opencood_radar.models.fusion import Where2commFusion
 from opencood_radar.models.fusion.fusers import Fuser, FuserInputs, masked_agent_attention
 from opencood_radar.models.fusion.where2comm_fusion import communication_volume

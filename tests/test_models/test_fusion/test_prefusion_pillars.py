@@ -8,7 +8,7 @@ import torch
 from opencood_radar.config import load_hypes
 from opencood_radar.models.bev import PointPillarScatter
 from opencood_radar.models.fusion.collaborative_pipeline import scatter_pillars_into
-from opencood_radar.bench.synthetic_batch import make_batch
+from opencood_radar.testing.synthetic_batch import make_batch
 from opencood_radar.registry import create_model
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "..", "..", "hypes_yaml", "tiny")

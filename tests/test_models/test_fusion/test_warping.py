@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from opencood_radar.models.fusion import is_identity, normalize_pairwise_tfm, warp_affine
-from opencood_radar.bench.synthetic_batch import pose_matrix
+from opencood_radar.testing.synthetic_batch import pose_matrix
 
 VOXEL = [1.0, 1.0, 4.0]
 

@@ -1,8 +1,8 @@
 import pytest
 import torch
 
-from opencood_radar.models.bev import BaseBEVBackbone, DownsampleConv, PointPillarScatter
-from opencood_radar.models.vfe.args import ModelConfigError
+from opencood_radar.models.bev import DownsampleConv, PointPillarScatter, build_bev_backbone
+from opencood_radar.errors import ModelConfigError
 
 
 def test_scatter_places_features_nz1():
@@ -44,7 +44,7 @@ def _bb(**kw):
     cfg = {"layer_nums": [1, 1, 1], "layer_strides": [2, 2, 2], "num_filters": [8, 16, 32],
            "upsample_strides": [1, 2, 4], "num_upsample_filter": [8, 8, 8]}
     cfg.update(kw)
-    return BaseBEVBackbone.from_config(cfg, 6)
+    return build_bev_backbone(cfg, 6)
 
 
 def test_backbone_shapes_and_levels():
@@ -68,7 +68,7 @@ def test_backbone_fractional_upsample_and_extra_deblock():
 
 def test_backbone_config_errors():
     with pytest.raises(ModelConfigError, match="layer_num"):
-        BaseBEVBackbone.from_config({"layer_num": [1]}, 4)
+        build_bev_backbone({"layer_num": [1]}, 4)
     with pytest.raises(ModelConfigError, match="num_filters"):
         _bb(num_filters=[8, 16])
     with pytest.raises(ValueError, match="expected \\(N, 6"):

@@ -1,9 +1,13 @@
 import pytest
 import torch
 
+from opencood_radar.config import load_hypes
+from opencood_radar.config.hypes_files import resolve_hypes_path
+from opencood_radar.data.doppler import dynamic_mask
 from opencood_radar.models.doppler import ChannelGate, DopplerMask, MaskSpatialAttention, PreFusionGate, nonneg_gain
 from opencood_radar.models.doppler.doppler_mask import motion_saliency
-from opencood_radar.models.vfe.args import ModelConfigError
+from opencood_radar.errors import ModelConfigError
+from opencood_radar.registry import create_model
 
 
 def _radar(v_r_per_point, coords, P=4):
@@ -197,3 +201,28 @@ def test_mask_from_a_dynamic_flag_when_speeds_are_absent():
     assert dm(feats, num, coords, 2).max() < 0.2  # without the flag: nothing moves
     m = dm(feats, num, coords, 2, voxel_dynamic=dyn)
     assert m[0, 0, 4, 6] == 1 and m.sum() == 1
+
+
+def test_hard_saliency_is_the_datasets_dynamic_rule():
+    """The mask's threshold is the dataset's rule (data.doppler.dynamic_mask), not a copy of it."""
+    v = torch.tensor([-1.0, -0.5, -0.49, 0.0, 0.5, 0.51, 2.0])
+    assert torch.equal(motion_saliency(v, "hard", 8.0, 0.5).bool(), dynamic_mask(v, 0.5))
+
+
+def _doppler_eps_of(tmp_path, radar_eps, mask_eps_line):
+    """Build tiny/where2comm_lra with radar.dynamic_eps = radar_eps and its doppler_mask.eps line replaced."""
+    text = open(resolve_hypes_path("tiny/where2comm_lra.yaml")).read()
+    assert "dynamic_eps: &dynamic_eps 0.5" in text and "      eps: *dynamic_eps\n" in text
+    text = text.replace("dynamic_eps: &dynamic_eps 0.5", f"dynamic_eps: &dynamic_eps {radar_eps}")
+    text = text.replace("      eps: *dynamic_eps\n", mask_eps_line)
+    p = tmp_path / "where2comm_lra.yaml"
+    p.write_text(text)
+    masks = [m for m in create_model(load_hypes(str(p))).modules() if isinstance(m, DopplerMask)]
+    assert masks
+    return {m.eps for m in masks}
+
+
+def test_doppler_mask_eps_follows_radar_dynamic_eps(tmp_path):
+    """One key: without doppler_mask.eps the mask reads radar.dynamic_eps; a YAML's own doppler_mask.eps wins."""
+    assert _doppler_eps_of(tmp_path, 0.8, "") == {0.8}
+    assert _doppler_eps_of(tmp_path, 0.8, "      eps: 0.3\n") == {0.3}

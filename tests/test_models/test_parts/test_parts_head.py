@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from opencood_radar.models.heads import AnchorHead
-from opencood_radar.models.vfe.args import ModelConfigError
+from opencood_radar.errors import ModelConfigError
 
 
 def test_anchor_head_shapes():

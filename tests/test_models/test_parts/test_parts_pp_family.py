@@ -9,7 +9,7 @@ import torch
 from opencood_radar.config import load_hypes
 from opencood_radar.loss.point_pillar_loss import PointPillarLoss
 from opencood_radar.models.detectors.point_pillar_radar import PointPillarRadar
-from opencood_radar.models.vfe.args import ModelConfigError
+from opencood_radar.errors import ModelConfigError
 from opencood_radar.registry import create_loss, create_model
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", ".."))

@@ -1,8 +1,9 @@
 import pytest
 import torch
 
-from opencood_radar.models.vfe import PillarVFE, RadarPillarVFE, RADAR_FEATURES
-from opencood_radar.models.vfe.args import ModelConfigError
+from opencood_radar.config.radar_schema import RADAR_FEATURES
+from opencood_radar.models.vfe import PillarVFE, RadarPillarVFE
+from opencood_radar.errors import ModelConfigError
 from opencood_radar.models.vfe.radar_pillar_vfe import assemble_radar_features
 
 from pp_parts_tiny_inputs import RANGE, VOXEL, make_voxels
