@@ -1,4 +1,5 @@
-"""Sensor models of the synthetic OPV2V-R generator: rotating LiDAR, six 4D radars, four pinhole cameras.
+"""Sensor models of the synthetic OPV2V-R generator: rotating LiDAR, four pinhole cameras, the mounts of all
+sensors (the six 4D radars' two profiles live in :mod:`opencood_radar.sim.radar`).
 
 All sensors are mounted level (roll = pitch = 0) on a vehicle driving on the flat ground ``z = 0``.
 Mount positions are in the vehicle frame (origin on the ground below the box centre, x forward, y left,
@@ -6,8 +7,8 @@ z up). Poses are OPV2V's ``[x, y, z, roll, yaw, pitch]`` (m, deg) in the world.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Dict, List, Tuple
+from dataclasses import dataclass
+from typing import List, Tuple
 
 import numpy as np
 
@@ -49,24 +50,6 @@ class LidarParams:
 
 
 @dataclass
-class RadarParams:
-    fov_azimuth_deg: float = 60.0  # +-
-    fov_elevation_deg: float = 15.0  # +-
-    scan_azimuth_step_deg: float = 1.0  # internal ray grid (before detection / noise)
-    scan_elevation_step_deg: float = 1.5
-    max_range: float = 150.0  # m
-    range_50: float = 110.0  # m, range where the detection probability has halved
-    near_range: float = 12.0  # m, see simulate_radar
-    p_detect: Dict[str, float] = field(default_factory=lambda: {
-        "vehicle": 0.6, "pole": 0.5, "rail": 0.3, "building": 0.1, "ground": 0.03})
-    range_noise: float = 0.25  # m
-    azimuth_noise_deg: float = 1.0
-    elevation_noise_deg: float = 2.0
-    velocity_noise: float = 0.1  # m/s
-    ghosts_mean: float = 3.0  # Poisson mean of multipath ghosts per sensor and frame
-
-
-@dataclass
 class CameraParams:
     width: int = 160
     height: int = 96
@@ -86,11 +69,6 @@ def camera_intrinsic(params: CameraParams) -> np.ndarray:
     """3x3 pinhole intrinsic for the optical frame (x right, y down, z forward)."""
     f = params.width / (2.0 * np.tan(np.radians(params.fov_deg) / 2.0))
     return np.array([[f, 0.0, params.width / 2.0], [0.0, f, params.height / 2.0], [0.0, 0.0, 1.0]])
-
-
-def _kind_name(kind: np.ndarray) -> np.ndarray:
-    names = np.array(["vehicle", "pole", "rail", "building"])
-    return names[kind]
 
 
 # ------------------------------------------------------------------------------------------------ LiDAR
@@ -120,90 +98,6 @@ def simulate_lidar(state: SceneState, lidar_pose, ground_material, rng: np.rando
     pl = (pw - T[:3, 3]) @ T[:3, :3]  # world -> LiDAR frame
     pts = np.concatenate([pl, inten[:, None]], axis=1).astype(np.float32)
     return pts, idx
-
-
-# ------------------------------------------------------------------------------------------------ radar
-def doppler_relative(v_target: np.ndarray, v_sensor: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Measured relative radial velocity v_rel = (v_target - v_sensor) . u (m/s, positive = receding),
-    u = unit vector from the radar origin to the (true) point; the quantity a 4D radar reports, which
-    the paper's Eq. (1) compensates with the ego velocity. (N, 3), (3,), (N, 3) -> (N,)."""
-    return np.einsum("ij,ij->i", np.asarray(v_target) - np.asarray(v_sensor)[None], u)
-
-
-def point_velocity(state: SceneState, idx: np.ndarray, points_w: np.ndarray) -> np.ndarray:
-    """World velocity (N, 3) of surface points ``points_w`` (N, 3) of boxes ``idx`` (N,) (rigid body:
-    v_centre + yaw_rate z x (p - centre)); 0 for the ground and static objects (idx < 0 or static boxes)."""
-    k = np.maximum(idx, 0)
-    v = state.vel[k].copy()
-    w = state.yaw_rate[k]
-    rel = points_w - state.boxes[k, :3]
-    v[:, 0] -= w * rel[:, 1]
-    v[:, 1] += w * rel[:, 0]
-    v[idx < 0] = 0.0
-    return v
-
-
-def simulate_radar(state: SceneState, radar_pose, sensor_velocity, lidar_pose, rng: np.random.Generator,
-                   params: RadarParams, skip=None):
-    """One 4D radar. Returns a dict:
-    ``points`` (N, 4) float32 [x, y, z, v_rel] in the LiDAR frame (measured, noisy);
-    ``label`` (N,) int: box index into ``state`` (>= 0), GROUND (-2) or -3 for a ghost;
-    ``true_world`` (N, 3) the true scattering points (world; ghosts: the ghost position without noise);
-    ``u_true`` (N, 3) unit vectors radar -> true point (world) used for the Doppler.
-    """
-    Tr = x_to_world(radar_pose)
-    Tl = x_to_world(lidar_pose)
-    origin = Tr[:3, 3]
-    fa, fe = params.fov_azimuth_deg, params.fov_elevation_deg
-    az = np.arange(-fa, fa + 1e-9, params.scan_azimuth_step_deg)
-    el = np.arange(-fe, fe + 1e-9, params.scan_elevation_step_deg)
-    dirs, col_az = spherical_grid(az, el, np.radians(radar_pose[4]))
-    hits = cast_grid(origin, dirs, col_az, state.boxes, params.max_range, skip=skip)
-    ok = np.isfinite(hits.t)
-    idx = hits.index[ok]
-    t = hits.t[ok]
-    d = dirs[ok]
-    cosi = hits.cos_incidence[ok]
-    pk = params.p_detect
-    p0 = np.full(idx.shape, pk["ground"])
-    is_box = idx >= 0
-    kinds = _kind_name(state.kind[np.maximum(idx, 0)])
-    for name in ("vehicle", "pole", "rail", "building"):
-        p0[is_box & (kinds == name)] = pk[name]
-    p0 = p0 * np.where(is_box, 0.4 + 0.6 * cosi, 1.0)
-    # an object's number of scattering centres does not grow with its solid angle: below near_range the
-    # per-ray probability falls with (t / near_range)^2 so a close car gives tens of returns, not hundreds
-    p0 = p0 * np.where(is_box, np.minimum(1.0, (t / params.near_range) ** 2), 1.0)
-    p = p0 / (1.0 + (t / params.range_50) ** 4)
-    keep = rng.random(p.shape) < p
-    idx, t, d = idx[keep], t[keep], d[keep]
-    true_w = origin[None] + d * t[:, None]
-    v_t = point_velocity(state, idx, true_w)
-    u = d
-    label = idx.copy()
-    # multipath ghosts: a real return mirrored to a longer range, keeping its Doppler
-    n_ghost = int(rng.poisson(params.ghosts_mean)) if t.size else 0
-    if n_ghost:
-        src = rng.integers(0, t.size, n_ghost)
-        gr = np.minimum(t[src] * rng.uniform(1.3, 2.0, n_ghost), params.max_range)
-        g_w = origin[None] + d[src] * gr[:, None]
-        true_w = np.concatenate([true_w, g_w])
-        v_t = np.concatenate([v_t, v_t[src]])
-        u = np.concatenate([u, d[src]])
-        label = np.concatenate([label, np.full(n_ghost, -3)])
-    v_rel = doppler_relative(v_t, sensor_velocity, u) + rng.normal(0.0, params.velocity_noise, label.size)
-    # measurement noise in the radar's spherical coordinates
-    ps = (true_w - origin) @ Tr[:3, :3]
-    r = np.linalg.norm(ps, axis=1)
-    a = np.arctan2(ps[:, 1], ps[:, 0]) + np.radians(rng.normal(0.0, params.azimuth_noise_deg, r.size))
-    e = np.arcsin(np.clip(ps[:, 2] / np.maximum(r, 1e-9), -1, 1)) + np.radians(
-        rng.normal(0.0, params.elevation_noise_deg, r.size))
-    r = np.maximum(r + rng.normal(0.0, params.range_noise, r.size), 0.1)
-    ps_n = np.stack([r * np.cos(e) * np.cos(a), r * np.cos(e) * np.sin(a), r * np.sin(e)], axis=1)
-    pw = ps_n @ Tr[:3, :3].T + origin
-    pl = (pw - Tl[:3, 3]) @ Tl[:3, :3]
-    pts = np.concatenate([pl, v_rel[:, None]], axis=1).astype(np.float32)
-    return {"points": pts, "label": label, "true_world": true_w, "u_true": u}
 
 
 # ------------------------------------------------------------------------------------------------ camera

@@ -229,6 +229,132 @@ def _write_pcd(path: str, columns: Sequence[np.ndarray], fields: Sequence[str], 
     write_pcd(path, columns, fields, types, "binary")
 
 
+def _fixed_tables(T: Dict[str, list], sensors) -> None:
+    """Tables that do not depend on the scenes: visibility, category, attribute, sensor, calibrated_sensor."""
+    T["visibility"] = [{"token": str(i + 1), "level": lvl, "description": d} for i, (lvl, d) in enumerate(
+        (("v0-40", "visibility of whole object is between 0 and 40%"), ("v40-60", "between 40 and 60%"),
+         ("v60-80", "between 60 and 80%"), ("v80-100", "between 80 and 100%")))]
+    cats = ("vehicle.car", "vehicle.truck", "human.pedestrian.adult")
+    T["category"] = [{"token": _tok("cat", c), "name": c, "description": c, "index": i} for i, c in enumerate(cats)]
+    T["attribute"] = [{"token": _tok("attr", a), "name": a, "description": a}
+                      for a in ("vehicle.moving", "vehicle.parked", "pedestrian.moving")]
+    for ch, tr, yaw, mod in sensors:
+        T["sensor"].append({"token": _tok("sensor", ch), "channel": ch, "modality": mod})
+        T["calibrated_sensor"].append({"token": _tok("cs", ch), "sensor_token": _tok("sensor", ch),
+                                       "translation": list(tr), "rotation": quat_from_yaw(np.radians(yaw)),
+                                       "camera_intrinsic": []})
+
+
+def _ego_records(T: Dict[str, list], spec: SceneSpec, si: int, t0: int, t_us: int, name: str) -> str:
+    """ego_pose and the two ego_motion records of scene ``si`` at ``t_us``; returns the ego_pose token."""
+    ts = (t_us - t0) * 1e-6
+    p, yaw = spec.ego.pose(ts)
+    tok = _tok("ego", si, name, t_us)
+    T["ego_pose"].append({"token": tok, "timestamp": t_us, "translation": p.tolist(), "rotation": quat_from_yaw(yaw)})
+    for tab in ("ego_motion_cabin", "ego_motion_chassis"):
+        T[tab].append({"token": _tok(tab, si, name, t_us), "timestamp": t_us, "vx": spec.ego.speed, "vy": 0.0,
+                       "vz": 0.0, "ax": 0.0, "ay": spec.ego.speed * spec.ego.omega, "az": 0.0, "yaw": yaw,
+                       "pitch": 0.0, "roll": 0.0, "yaw_rate": spec.ego.omega, "pitch_rate": 0.0,
+                       "roll_rate": 0.0})
+    return tok
+
+
+def _sweep_times(mod: str, t0: int, key_us: List[int], offset: int, samples: int):
+    """(times, is_key) of one channel: LiDAR at the key frames only; radar at 10 Hz from three sweeps before
+    the first key frame (history for the first sample)."""
+    if mod == "lidar":
+        return [t + offset for t in key_us], [True] * len(key_us)
+    step = KEYFRAME_US // RADAR_US
+    first = -3
+    js = range(first, (samples - 1) * step + 1)
+    return [t0 + j * RADAR_US + offset for j in js], [(j % step == 0) and j >= 0 for j in js]
+
+
+def _write_sweep(dataroot: str, fname: str, mod: str, spec: SceneSpec, rng, ts: float, t_us: int, origin,
+                 dirs, R_e, R_ws, tr) -> np.ndarray:
+    """Ray-cast one sweep of one sensor and write its PCD; returns the world points written."""
+    boxes = np.stack([a.box(ts) for a in spec.actors])
+    t_hit, idx = cast_rays(origin, dirs, boxes, LIDAR_MAX_RANGE if mod == "lidar" else RADAR_MAX_RANGE,
+                           ground=(mod == "lidar"))
+    ok = idx != -1
+    if mod == "radar":
+        ok &= (idx >= 0) & (rng.random(len(idx)) < RADAR_KEEP)
+    pw = origin + dirs[ok] * t_hit[ok, None]  # world points
+    ps = (pw - origin) @ R_ws  # sensor frame
+    if mod == "lidar":
+        inten = np.where(idx[ok] == -2, 5.0, 40.0) + rng.uniform(0, 5, ok.sum())
+        _write_pcd(os.path.join(dataroot, fname), [ps[:, 0], ps[:, 1], ps[:, 2], inten, np.full(len(ps), t_us)],
+                   LIDAR_FIELDS, [np.float32] * 4 + [np.uint64])
+        return pw
+    hit_ids = idx[ok]
+    v_tgt = np.stack([spec.actors[h].velocity() for h in hit_ids]) if len(hit_ids) else np.zeros((0, 3))
+    omega = np.array([0.0, 0.0, spec.ego.omega])
+    v_sensor = spec.ego.velocity_world(ts) + np.cross(omega, R_e @ tr)  # world frame
+    u = dirs[ok]
+    v_rel = ((v_tgt - v_sensor) * u).sum(1)
+    vrel_s = (v_rel[:, None] * u) @ R_ws  # radial velocity vector in the sensor frame
+    rcs = np.array([spec.actors[h].rcs for h in hit_ids]) + rng.normal(0, 1.0, len(hit_ids))
+    _write_pcd(os.path.join(dataroot, fname), [ps[:, 0], ps[:, 1], ps[:, 2], vrel_s[:, 0], vrel_s[:, 1],
+                                                vrel_s[:, 2], rcs], RADAR_FIELDS, [np.float32] * 7)
+    return pw
+
+
+def _write_channel(T, dataroot: str, spec: SceneSpec, si: int, rng, t0: int, key_us: List[int], s_tok: List[str],
+                   sensors, i_ch: int, rays: np.ndarray, key_points) -> int:
+    """All sweeps of sensor ``i_ch`` in scene ``si``: PCD files and sample_data records. Returns files written."""
+    ch, tr, yaw_m, mod = sensors[i_ch]
+    samples = len(key_us)
+    offset = 2_000 * i_ch  # sensors are not synchronised
+    times, is_key = _sweep_times(mod, t0, key_us, offset, samples)
+    sd_toks = [_tok("sd", si, ch, t) for t in times]
+    R_m = _rotz(np.radians(yaw_m))
+    tr = np.asarray(tr, np.float64)
+    for n, (t_us, key) in enumerate(zip(times, is_key)):
+        ts = (t_us - t0) * 1e-6
+        p_e, yaw_e = spec.ego.pose(ts)
+        R_e = _rotz(yaw_e)
+        origin = p_e + R_e @ tr
+        R_ws = R_e @ R_m  # sensor -> world rotation
+        # sample: the key frame this sweep belongs to (key frames: own; others: the next one)
+        k_next = int(np.clip(np.searchsorted(key_us, t_us - offset), 0, samples - 1))
+        fname = f"{'samples' if key else 'sweeps'}/{ch}/{ch}_{t_us}.pcd"
+        pw = _write_sweep(dataroot, fname, mod, spec, rng, ts, t_us, origin, rays @ R_ws.T, R_e, R_ws, tr)
+        if key:
+            key_points[mod][k_next].append(pw)
+        T["sample_data"].append({
+            "token": sd_toks[n], "sample_token": s_tok[k_next], "ego_pose_token": _ego_records(T, spec, si, t0, t_us, ch),
+            "calibrated_sensor_token": _tok("cs", ch), "filename": fname, "fileformat": "pcd",
+            "width": 0, "height": 0, "timestamp": int(t_us), "is_key_frame": bool(key),
+            "prev": sd_toks[n - 1] if n else "", "next": sd_toks[n + 1] if n + 1 < len(times) else ""})
+    return len(times)
+
+
+def _write_annotations(T, spec: SceneSpec, si: int, t0: int, key_us: List[int], s_tok: List[str], key_points) -> None:
+    """instance and sample_annotation records of every annotated actor of scene ``si`` (point counts from the
+    key-frame sweeps)."""
+    samples = len(key_us)
+    for ai, a in enumerate(spec.actors):
+        if a.category is None:
+            continue
+        inst = _tok("inst", si, ai)
+        ann = [_tok("ann", si, ai, k) for k in range(samples)]
+        T["instance"].append({"token": inst, "category_token": _tok("cat", a.category),
+                              "nbr_annotations": samples, "first_annotation_token": ann[0],
+                              "last_annotation_token": ann[-1]})
+        attr = "pedestrian.moving" if a.category.startswith("human") else (
+            "vehicle.moving" if a.speed > 0 else "vehicle.parked")
+        for k, t_us in enumerate(key_us):
+            b = a.box((t_us - t0) * 1e-6)
+            n_l = sum(int(points_in_boxes(p, b[None])[0]) for p in key_points["lidar"][k])
+            n_r = sum(int(points_in_boxes(p, b[None])[0]) for p in key_points["radar"][k])
+            T["sample_annotation"].append({
+                "token": ann[k], "sample_token": s_tok[k], "instance_token": inst,
+                "attribute_tokens": [_tok("attr", attr)], "visibility_token": "4",
+                "translation": b[:3].tolist(), "size": [b[4], b[3], b[5]],  # width, length, height
+                "rotation": quat_from_yaw(b[6]), "num_lidar_pts": n_l, "num_radar_pts": n_r,
+                "prev": ann[k - 1] if k else "", "next": ann[k + 1] if k + 1 < samples else ""})
+
+
 def write_tiny_truckscenes(dataroot: str, version: str = "v1.2-mini", scenes: int = 6, samples_per_scene: int = 3,
                            seed: int = 0, overwrite: bool = False, progress: bool = False) -> Dict[str, int]:
     """Write a tiny TruckScenes-format dataset (see the module docstring). Returns table sizes.
@@ -254,21 +380,10 @@ def write_tiny_truckscenes(dataroot: str, version: str = "v1.2-mini", scenes: in
     from tqdm import tqdm
 
     T: Dict[str, list] = {t: [] for t in TABLES}
-    T["visibility"] = [{"token": str(i + 1), "level": lvl, "description": d} for i, (lvl, d) in enumerate(
-        (("v0-40", "visibility of whole object is between 0 and 40%"), ("v40-60", "between 40 and 60%"),
-         ("v60-80", "between 60 and 80%"), ("v80-100", "between 80 and 100%")))]
-    cats = ("vehicle.car", "vehicle.truck", "human.pedestrian.adult")
-    T["category"] = [{"token": _tok("cat", c), "name": c, "description": c, "index": i} for i, c in enumerate(cats)]
-    T["attribute"] = [{"token": _tok("attr", a), "name": a, "description": a}
-                      for a in ("vehicle.moving", "vehicle.parked", "pedestrian.moving")]
     sensors = [(ch, tr, yaw, "lidar") for ch, tr, yaw in LIDAR_MOUNTS] + \
               [(ch, tr, yaw, "radar") for ch, tr, yaw in RADAR_MOUNTS]
-    for ch, tr, yaw, mod in sensors:
-        T["sensor"].append({"token": _tok("sensor", ch), "channel": ch, "modality": mod})
-        T["calibrated_sensor"].append({"token": _tok("cs", ch), "sensor_token": _tok("sensor", ch),
-                                       "translation": list(tr), "rotation": quat_from_yaw(np.radians(yaw)),
-                                       "camera_intrinsic": []})
-    rays = {ch: _sensor_rays(mod, yaw) for ch, _, yaw, mod in sensors}
+    _fixed_tables(T, sensors)
+    rays = [_sensor_rays(mod, yaw) for _, _, yaw, mod in sensors]
     files = 0
     for si in tqdm(range(scenes), desc="truckscenes tiny", disable=not progress):
         spec = make_scene_spec(si, seed)
@@ -286,99 +401,10 @@ def write_tiny_truckscenes(dataroot: str, version: str = "v1.2-mini", scenes: in
             T["sample"].append({"token": s_tok[k], "timestamp": key_us[k], "scene_token": scene_tok,
                                 "prev": s_tok[k - 1] if k else "", "next": s_tok[k + 1] if k + 1 < samples_per_scene else ""})
         key_points: Dict[str, List[np.ndarray]] = {"lidar": [[] for _ in key_us], "radar": [[] for _ in key_us]}
-
-        def ego_records(t_us: int, name: str) -> str:
-            ts = (t_us - t0) * 1e-6
-            p, yaw = spec.ego.pose(ts)
-            tok = _tok("ego", si, name, t_us)
-            T["ego_pose"].append({"token": tok, "timestamp": t_us, "translation": p.tolist(),
-                                  "rotation": quat_from_yaw(yaw)})
-            for tab in ("ego_motion_cabin", "ego_motion_chassis"):
-                T[tab].append({"token": _tok(tab, si, name, t_us), "timestamp": t_us, "vx": spec.ego.speed, "vy": 0.0,
-                               "vz": 0.0, "ax": 0.0, "ay": spec.ego.speed * spec.ego.omega, "az": 0.0, "yaw": yaw,
-                               "pitch": 0.0, "roll": 0.0, "yaw_rate": spec.ego.omega, "pitch_rate": 0.0,
-                               "roll_rate": 0.0})
-            return tok
-
-        for ch, tr, yaw_m, mod in sensors:
-            i_ch = [s[0] for s in sensors].index(ch)
-            offset = 2_000 * i_ch  # sensors are not synchronised
-            if mod == "lidar":
-                times = [t + offset for t in key_us]
-                is_key = [True] * len(times)
-            else:
-                step = KEYFRAME_US // RADAR_US
-                first = -3  # three sweeps before the first key frame: history for the first sample
-                times = [t0 + j * RADAR_US + offset for j in range(first, (samples_per_scene - 1) * step + 1)]
-                is_key = [(j % step == 0) and j >= 0 for j in range(first, (samples_per_scene - 1) * step + 1)]
-            sd_toks = [_tok("sd", si, ch, t) for t in times]
-            R_m = _rotz(np.radians(yaw_m))
-            tr = np.asarray(tr, np.float64)
-            for n, (t_us, key) in enumerate(zip(times, is_key)):
-                ts = (t_us - t0) * 1e-6
-                p_e, yaw_e = spec.ego.pose(ts)
-                R_e = _rotz(yaw_e)
-                origin = p_e + R_e @ tr
-                R_ws = R_e @ R_m  # sensor -> world rotation
-                dirs = rays[ch] @ R_ws.T
-                boxes = np.stack([a.box(ts) for a in spec.actors])
-                t_hit, idx = cast_rays(origin, dirs, boxes, LIDAR_MAX_RANGE if mod == "lidar" else RADAR_MAX_RANGE,
-                                       ground=(mod == "lidar"))
-                ok = idx != -1
-                if mod == "radar":
-                    ok &= (idx >= 0) & (rng.random(len(idx)) < RADAR_KEEP)
-                pw = origin + dirs[ok] * t_hit[ok, None]  # world points
-                ps = (pw - origin) @ R_ws  # sensor frame
-                # sample: the key frame this sweep belongs to (key frames: own; others: the next one)
-                k_next = int(np.clip(np.searchsorted(key_us, t_us - offset), 0, samples_per_scene - 1))
-                sub = "samples" if key else "sweeps"
-                fname = f"{sub}/{ch}/{ch}_{t_us}.pcd"
-                if mod == "lidar":
-                    inten = np.where(idx[ok] == -2, 5.0, 40.0) + rng.uniform(0, 5, ok.sum())
-                    _write_pcd(os.path.join(dataroot, fname), [ps[:, 0], ps[:, 1], ps[:, 2], inten,
-                                                                np.full(len(ps), t_us)],
-                               LIDAR_FIELDS, [np.float32] * 4 + [np.uint64])
-                else:
-                    hit_ids = idx[ok]
-                    v_tgt = np.stack([spec.actors[h].velocity() for h in hit_ids]) if len(hit_ids) else np.zeros((0, 3))
-                    omega = np.array([0.0, 0.0, spec.ego.omega])
-                    v_sensor = spec.ego.velocity_world(ts) + np.cross(omega, R_e @ tr)  # world frame
-                    u = dirs[ok]
-                    v_rel = ((v_tgt - v_sensor) * u).sum(1)
-                    vrel_s = (v_rel[:, None] * u) @ R_ws  # radial velocity vector in the sensor frame
-                    rcs = np.array([spec.actors[h].rcs for h in hit_ids]) + rng.normal(0, 1.0, len(hit_ids))
-                    _write_pcd(os.path.join(dataroot, fname), [ps[:, 0], ps[:, 1], ps[:, 2], vrel_s[:, 0],
-                                                                vrel_s[:, 1], vrel_s[:, 2], rcs],
-                               RADAR_FIELDS, [np.float32] * 7)
-                files += 1
-                if key:
-                    key_points[mod][k_next].append(pw)
-                T["sample_data"].append({
-                    "token": sd_toks[n], "sample_token": s_tok[k_next], "ego_pose_token": ego_records(t_us, ch),
-                    "calibrated_sensor_token": _tok("cs", ch), "filename": fname, "fileformat": "pcd",
-                    "width": 0, "height": 0, "timestamp": int(t_us), "is_key_frame": bool(key),
-                    "prev": sd_toks[n - 1] if n else "", "next": sd_toks[n + 1] if n + 1 < len(times) else ""})
-        # annotations at key frames
-        for ai, a in enumerate(spec.actors):
-            if a.category is None:
-                continue
-            inst = _tok("inst", si, ai)
-            ann = [_tok("ann", si, ai, k) for k in range(samples_per_scene)]
-            T["instance"].append({"token": inst, "category_token": _tok("cat", a.category),
-                                  "nbr_annotations": samples_per_scene, "first_annotation_token": ann[0],
-                                  "last_annotation_token": ann[-1]})
-            attr = "pedestrian.moving" if a.category.startswith("human") else (
-                "vehicle.moving" if a.speed > 0 else "vehicle.parked")
-            for k, t_us in enumerate(key_us):
-                b = a.box((t_us - t0) * 1e-6)
-                n_l = sum(int(points_in_boxes(p, b[None])[0]) for p in key_points["lidar"][k])
-                n_r = sum(int(points_in_boxes(p, b[None])[0]) for p in key_points["radar"][k])
-                T["sample_annotation"].append({
-                    "token": ann[k], "sample_token": s_tok[k], "instance_token": inst,
-                    "attribute_tokens": [_tok("attr", attr)], "visibility_token": "4",
-                    "translation": b[:3].tolist(), "size": [b[4], b[3], b[5]],  # width, length, height
-                    "rotation": quat_from_yaw(b[6]), "num_lidar_pts": n_l, "num_radar_pts": n_r,
-                    "prev": ann[k - 1] if k else "", "next": ann[k + 1] if k + 1 < samples_per_scene else ""})
+        for i_ch in range(len(sensors)):
+            files += _write_channel(T, dataroot, spec, si, rng, t0, key_us, s_tok, sensors, i_ch, rays[i_ch],
+                                    key_points)
+        _write_annotations(T, spec, si, t0, key_us, s_tok, key_points)
     for t in TABLES:
         atomic_write_text(os.path.join(table_dir, f"{t}.json"), json.dumps(T[t], indent=0))
     sizes = {t: len(v) for t, v in T.items()}

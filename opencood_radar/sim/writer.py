@@ -16,22 +16,24 @@ from typing import Dict, List
 import numpy as np
 import yaml
 
-from opencood_radar.sim import scene as scene_mod
-from opencood_radar.sim.scene import KIND_VEHICLE, ROAD_TYPES, Scene, make_scene
-from opencood_radar.sim.sensors import (
-    CAMERA_MOUNTS, LIDAR_HEIGHT, RADAR_MOUNTS, CameraParams, LidarParams, RadarParams, camera_intrinsic,
-    mount_pose, render_camera, simulate_lidar, simulate_radar,
+from opencood_radar.errors import SimulationError
+from opencood_radar.sim.radar import (
+    DEFAULT_RADAR_PROFILE, RADAR_PROFILES, AnyRadarParams, profile_of, radar_mounts, radar_params, radar_pose,
+    simulate_radar_profile,
 )
+from opencood_radar.sim.sensors import (
+    CAMERA_MOUNTS, LIDAR_HEIGHT, CameraParams, LidarParams, camera_intrinsic, mount_pose,
+    render_camera, simulate_lidar,
+)
+from opencood_radar.sim.scene import DENSITIES, FRAME_DT, KIND_VEHICLE, ROAD_TYPES, Scene
+from opencood_radar.sim.town import make_scene
 from opencood_radar.utils.atomic import atomic_write_bytes, atomic_write_text
 from opencood_radar.utils.transforms import x1_to_x2
 
 SPLITS = ("train", "validate", "test")
 SPLIT_CODE = {"train": 1, "validate": 2, "test": 3}
-GENERATOR_VERSION = "opencood_radar.sim 1"
+GENERATOR_VERSION = "opencood_radar.sim 2"  # 2: radar_profile (carla | realistic)
 POSE_NOISE = (0.05, 0.2)  # predicted_ego_pos noise: xy sigma (m), yaw sigma (deg)
-
-
-from opencood_radar.errors import SimulationError  # noqa: F401  (re-exported: old import path)
 
 
 # ------------------------------------------------------------------------------------------------ helpers
@@ -92,8 +94,8 @@ def _check_args(split, scenarios, frames, cavs, density, image_size):
                               ("cavs", cavs, 2, 5)):
         if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or not lo <= int(val) <= hi:
             raise SimulationError(f"{name}: expected an integer in {lo}..{hi}, got {val!r}")
-    if density not in scene_mod.DENSITIES:
-        raise SimulationError(f"density: expected one of {sorted(scene_mod.DENSITIES)}, got {density!r}")
+    if density not in DENSITIES:
+        raise SimulationError(f"density: expected one of {sorted(DENSITIES)}, got {density!r}")
     try:
         w, h = (int(v) for v in image_size)
     except (TypeError, ValueError):
@@ -146,10 +148,11 @@ def _matrix(pose_from, pose_to) -> List[List[float]]:
 
 # ------------------------------------------------------------------------------------------------ frames
 def simulate_cav_frame(scene: Scene, state, cav_id: int, rng: np.random.Generator, lidar: LidarParams,
-                       radar: RadarParams, camera: CameraParams, cameras: bool = True) -> Dict:
+                       radar: AnyRadarParams, camera: CameraParams, cameras: bool = True) -> Dict:
     """Simulate all sensors of one CAV at one frame. Returns a dict with ``yaml`` (the per-frame metadata),
-    ``lidar`` (N, 4), ``radar`` (six dicts from :func:`simulate_radar`), ``camera`` (list of (img, depth))
-    and ``visible`` (vehicle ids listed in the YAML)."""
+    ``lidar`` (N, 4), ``radar`` (six dicts from :func:`~opencood_radar.sim.radar.simulate_radar_profile`; the
+    profile is the type of ``radar``), ``camera`` (list of (img, depth)) and ``visible`` (vehicle ids listed
+    in the YAML)."""
     i = state.index_of(cav_id)
     skip = np.zeros(state.boxes.shape[0], dtype=bool)
     skip[i] = True
@@ -160,9 +163,10 @@ def simulate_cav_frame(scene: Scene, state, cav_id: int, rng: np.random.Generato
     radars = []
     seen = set(int(k) for k in np.unique(lidx) if k >= 0)
     meta: Dict = {}
-    for r, mount in enumerate(RADAR_MOUNTS):
-        rp = mount_pose(ego, mount)
-        out = simulate_radar(state, rp, sensor_velocity_world(state, i, rp), lidar_pose, rng, radar, skip=skip)
+    for r, mount in enumerate(radar_mounts(radar)):
+        rp = radar_pose(ego, mount, radar)
+        out = simulate_radar_profile(state, rp, sensor_velocity_world(state, i, rp), lidar_pose, rng, radar,
+                                     skip=skip)
         radars.append(out)
         seen.update(int(k) for k in np.unique(out["label"]) if k >= 0)
         meta[f"radar{r}"] = {"cords": rp, "extrinsic": _matrix(rp, lidar_pose)}
@@ -202,6 +206,23 @@ def simulate_cav_frame(scene: Scene, state, cav_id: int, rng: np.random.Generato
     return {"yaml": meta, "lidar": pts, "radar": radars, "camera": cams, "visible": sorted(vehicles)}
 
 
+DOPPLER_NOTE = {
+    "realistic": "v_rel = (v_target - v_sensor) . u + noise, u radar->true point, v_target rigid-body velocity of "
+                 "the point, v_sensor = radar velocity (CAV velocity + yaw-rate lever arm)",
+    "carla": "v_rel = (v_actor - v_sensor) . u (CARLA: the hit actor's linear velocity, 0 for static objects and "
+             "the ground), u radar->hit point, v_sensor = radar velocity (CAV velocity + yaw-rate lever arm)",
+}
+
+
+def _radar_params(profile, overrides):
+    if profile not in RADAR_PROFILES:
+        raise SimulationError(f"radar_profile: expected one of {sorted(RADAR_PROFILES)}, got {profile!r}")
+    try:
+        return radar_params(profile, **dict(overrides or {}))
+    except (TypeError, ValueError) as exc:
+        raise SimulationError(str(exc)) from None
+
+
 def _check_out(split_dir: str, overwrite: bool):
     root = os.path.dirname(split_dir)
     if os.path.exists(root) and not os.path.isdir(root):
@@ -233,11 +254,15 @@ def _warn_foreign(sdir: str, cav_ids, frames: int, cameras: bool) -> None:
 
 def generate(out, split: str = "train", scenarios: int = 1, frames: int = 10, cavs: int = 3,
              density: str = "sparse", seed: int = 0, overwrite: bool = False, image_size=(160, 96),
-             cameras: bool = True, progress: bool = True, road: str = None) -> List[str]:
+             cameras: bool = True, progress: bool = True, road: str = None,
+             radar_profile: str = DEFAULT_RADAR_PROFILE, radar: Dict = None) -> List[str]:
     """Write ``scenarios`` scenarios of ``frames`` frames with ``cavs`` CAVs into ``<out>/<split>/``.
 
     ``image_size`` is (width, height); ``cameras=False`` skips images and depth maps (the YAML still has
     the camera calibration); ``road`` forces 'straight' or 'intersection' (default: drawn per scenario).
+    ``radar_profile`` is 'carla' (CARLA's radar sensor, the default) or 'realistic' (a real 4D radar's
+    detection model and noise); ``radar`` overrides fields of that profile's parameters
+    (:func:`~opencood_radar.sim.radar.radar_params`, e.g. ``{"points_per_second": 30000}``).
     Refuses a non-empty ``<out>/<split>`` unless ``overwrite``; then only the files it writes are replaced.
     Returns the scenario folders.
     """
@@ -248,7 +273,8 @@ def generate(out, split: str = "train", scenarios: int = 1, frames: int = 10, ca
         raise SimulationError(f"seed: expected a non-negative integer, got {seed!r}")
     split_dir = os.path.join(os.fspath(out), split)
     _check_out(split_dir, overwrite)
-    lidar, radar, camera = LidarParams(), RadarParams(), CameraParams(width=w, height=h)
+    radar = _radar_params(radar_profile, radar)
+    lidar, camera = LidarParams(), CameraParams(width=w, height=h)
     from tqdm import tqdm
 
     bar = tqdm(total=scenarios * frames * cavs, desc=f"simulate {split}", unit="cav-frame",
@@ -281,15 +307,16 @@ def generate(out, split: str = "train", scenarios: int = 1, frames: int = 10, ca
             protocol = {
                 "generator": GENERATOR_VERSION,
                 "split": split, "scenario": name, "scenario_index": s, "seed": int(seed),
-                "frames": int(frames), "cavs": int(cavs), "density": density, "frame_dt": scene_mod.FRAME_DT,
+                "frames": int(frames), "cavs": int(cavs), "density": density, "frame_dt": FRAME_DT,
                 "timestamp_step": 2, "road": sc.road, "scene": sc.params,
                 "cav_ids": [int(c) for c in sc.cav_ids],
                 "cameras_rendered": bool(cameras), "image_size": [w, h],
-                "lidar": asdict(lidar), "radar": asdict(radar), "camera": asdict(camera),
+                "lidar": asdict(lidar), "radar_profile": profile_of(radar), "radar": asdict(radar),
+                "camera": asdict(camera),
                 "lidar_mount": [0.0, 0.0, LIDAR_HEIGHT, 0.0],
-                "radar_mounts": [list(m) for m in RADAR_MOUNTS],
+                "radar_mounts": [list(m) for m in radar_mounts(radar)],
                 "camera_mounts": [list(m) for m in CAMERA_MOUNTS],
-                "doppler": "v_rel = (v_target - v_sensor) . u, u radar->true point, v_sensor = CAV linear velocity",
+                "doppler": DOPPLER_NOTE[profile_of(radar)],
                 "true_ego_velocity": {int(c): v for c, v in ego_vel.items()},
             }
             atomic_write_text(os.path.join(sdir, "data_protocol.yaml"), _dump_yaml(protocol))

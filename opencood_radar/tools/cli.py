@@ -13,6 +13,7 @@ import sys
 # command -> (module, one-line help)
 COMMANDS = {
     "simulate": ("opencood_radar.tools.simulate", "write a synthetic OPV2V-R dataset (LiDAR, 4D radar, cameras)"),
+    "stats": ("opencood_radar.tools.stats", "point-cloud statistics of a dataset folder per sensor and split"),
     "weather": ("opencood_radar.tools.weather", "build an Adver-City-R-like copy with LiDAR/camera rain and fog"),
     "train": ("opencood_radar.tools.train", "train a model from a hypes YAML"),
     "inference": ("opencood_radar.tools.inference", "evaluate a trained model (AP@0.3/0.5/0.7)"),

@@ -14,6 +14,16 @@ def _image_size(text: str):
         raise argparse.ArgumentTypeError(f"--image-size: expected WxH (e.g. 160x96), got {text!r}") from None
 
 
+def _radar_param(text: str):
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"--radar_param: expected NAME=VALUE, got {text!r}")
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--radar_param {name}: expected a number, got {value!r}") from None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="dataset root; files go to <out>/<split>/<scenario>/...")
     parser.add_argument("--split", default="train", choices=["train", "validate", "test"])
@@ -32,6 +42,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="force the road type (default: drawn per scenario)")
     parser.add_argument("--overwrite", action="store_true",
                         help="allow a non-empty <out>/<split>; only the simulator's own files are replaced")
+    parser.add_argument("--radar_profile", "--radar-profile", dest="radar_profile", default="carla",
+                        choices=["carla", "realistic"],
+                        help="carla: CARLA's radar sensor (random rays, every hit a detection; default); realistic: "
+                             "a real 4D radar (RCS/range-dependent detection, ghosts, noise); docs/simulator.md")
+    parser.add_argument("--radar_param", "--radar-param", dest="radar_param", action="append", default=[],
+                        type=_radar_param, metavar="NAME=VALUE",
+                        help="override one radar parameter of the profile (e.g. points_per_second=30000); repeatable")
     parser.add_argument("--image-size", type=_image_size, default=(160, 96), metavar="WxH")
     parser.add_argument("--no-camera", action="store_true", help="skip images and depth maps")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -56,12 +73,13 @@ def run(args) -> int:
         folders = generate(args.out, split=args.split, scenarios=args.scenarios, frames=args.frames,
                            cavs=args.cavs, density=args.density, seed=args.seed, overwrite=args.overwrite,
                            image_size=args.image_size, cameras=not args.no_camera, progress=not args.quiet,
-                           road=args.road)
+                           road=args.road, radar_profile=args.radar_profile, radar=dict(args.radar_param))
     except SimulationError as exc:
         print(f"opencood-radar simulate: error: {exc}", file=sys.stderr)
         return 2
     dt = time.perf_counter() - t0
     n = args.scenarios * args.frames
-    print(f"wrote {len(folders)} scenario(s) to {args.out}/{args.split}: {n} frames x {args.cavs} CAVs "
+    print(f"wrote {len(folders)} scenario(s) to {args.out}/{args.split} (radar_profile {args.radar_profile}): "
+          f"{n} frames x {args.cavs} CAVs "
           f"in {dt:.1f} s = {n / dt:.2f} frames/s ({n * args.cavs / dt:.2f} CAV-frames/s)")
     return 0

@@ -210,22 +210,31 @@ def test_listed_vehicles_are_hit_and_hit_vehicles_are_listed(tiny_opv2v, tiny_op
 
 # ------------------------------------------------------------------------------------------------ radar
 def test_radar_files(tiny_opv2v):
+    """The tiny set uses the default profile, ``carla``: exact geometry inside the CARLA field of view (the ray
+    end plane at ``range`` along the boresight), CARLA-like density (about 1,100-1,300 per front radar)."""
+    import yaml
+
     counts = []
     for sdir, cdir, ts, meta in _all_frames(tiny_opv2v):
+        with open(os.path.join(sdir, "data_protocol.yaml")) as fh:
+            proto = yaml.safe_load(fh)
+        assert proto["radar_profile"] == "carla"
+        rad = proto["radar"]
         for r in range(6):
             a = np.load(os.path.join(cdir, f"{ts}_radar{r}.npy"))
             assert a.dtype == np.float32 and a.ndim == 2 and a.shape[1] == 4
             assert np.isfinite(a).all()
             counts.append(a.shape[0])
-            # inside the sensor's field of view (with the angular noise) and range
             ext = np.asarray(meta[f"radar{r}"]["extrinsic"])
             ps = (a[:, :3] - ext[:3, 3]) @ ext[:3, :3]
             az = np.degrees(np.arctan2(ps[:, 1], ps[:, 0]))
-            assert np.mean(np.abs(az) <= 63.0) > 0.97
-            assert np.linalg.norm(ps, axis=1).max() <= 151.5
-    counts = np.asarray(counts)
-    assert counts.min() >= 10 and counts.max() <= 600, counts
-    assert 30 <= counts.mean() <= 400, counts.mean()
+            el = np.degrees(np.arctan2(ps[:, 2], ps[:, 0]))
+            assert np.abs(az).max() <= rad["horizontal_fov"] / 2 + 0.01
+            assert np.abs(el).max() <= np.degrees(np.arctan(np.tan(np.radians(rad["vertical_fov"] / 2)))) + 0.01
+            assert ps[:, 0].max() <= rad["range"] + 0.01 and ps[:, 0].min() > 0
+    counts = np.asarray(counts).reshape(-1, 6)
+    assert 900 <= counts[:, 0].mean() <= 1500, counts[:, 0]
+    assert counts.max() <= rad["points_per_second"] / rad["frame_rate"], counts.max()
 
 
 def test_radar_doppler_of_static_returns_in_files(tiny_opv2v):

@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from opencood_radar.sim import SimulationError, generate
-from opencood_radar.sim.scene import KIND_POLE, KIND_VEHICLE, SceneState, make_scene
-from opencood_radar.sim.sensors import RadarParams, mount_pose, simulate_radar, RADAR_MOUNTS, LIDAR_HEIGHT
+from opencood_radar.sim.scene import KIND_POLE, KIND_VEHICLE, SceneState
+from opencood_radar.sim.town import make_scene
+from opencood_radar.sim.radar import RadarParams, simulate_radar
+from opencood_radar.sim.sensors import LIDAR_HEIGHT, RADAR_MOUNTS, mount_pose
 from opencood_radar.tools.cli import main as cli_main
 
 FAST = dict(scenarios=1, frames=1, cavs=2, cameras=False, progress=False)
@@ -160,7 +162,7 @@ def test_no_vehicle_boxes_overlap(road):
 
 
 def test_point_velocity_rigid_body():
-    from opencood_radar.sim.sensors import point_velocity
+    from opencood_radar.sim.radar import point_velocity
 
     st = _hand_scene(np.zeros(3))
     st.yaw_rate[2] = 0.5  # the car at (30, -1) turns left at 0.5 rad/s

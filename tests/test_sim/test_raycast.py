@@ -71,3 +71,25 @@ def test_culling_equals_brute_force(seed):
     np.testing.assert_array_equal(h.index, idx_ref)
     np.testing.assert_allclose(h.t, t_ref)
     assert (idx_ref >= 0).sum() > 50
+
+
+@pytest.mark.parametrize("yaw", [0.0, 1.5, np.pi, -3.0])
+def test_cast_rays_equals_unculled_cast_grid(yaw):
+    """Random rays (a CARLA radar's): the azimuth-sorted, per-box culled batch gives what the grid caster
+    gives with no culling (one row of unsorted columns: the azimuth tolerance covers everything), also across
+    the +-pi seam."""
+    from opencood_radar.sim.raycast import cast_rays
+    from opencood_radar.sim.writer import build_scene
+
+    st = build_scene(0, "train", 0, 2, 2, "dense", road="intersection").state(1)
+    rng = np.random.default_rng(1)
+    o = np.array([st.boxes[0, 0], st.boxes[0, 1], 1.9])
+    az = yaw + rng.uniform(-1.2, 1.2, 2000)
+    el = rng.uniform(-0.5, 0.5, 2000)
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], 1)
+    skip = np.zeros(len(st.boxes), bool)
+    skip[0] = True
+    a = cast_rays(o, d, st.boxes, 250.0, skip=skip)
+    b = cast_grid(o, d[None], np.arctan2(d[:, 1], d[:, 0]), st.boxes, 250.0, skip=skip)
+    assert np.array_equal(a.index, b.index[0]) and (a.index >= 0).sum() > 100
+    assert np.allclose(a.t, b.t[0]) and np.allclose(a.cos_incidence, b.cos_incidence[0])
