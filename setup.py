@@ -5,7 +5,7 @@ with open("README.md", encoding="utf-8") as fh:
 
 setup(
     name="opencood-radar",
-    version="0.1.0",
+    version="0.2.0",
     description="4D imaging radar for OpenCOOD-style cooperative 3D detection under adverse weather",
     long_description=long_description,
     long_description_content_type="text/markdown",

@@ -15,7 +15,8 @@ __all__ = [
     "ConfigError", "ConfigKeyError", "ModelConfigError", "TrainConfigError", "PostprocessConfigError",
     "RegistryError",
     "DataError", "CorruptFileError", "CorruptFrameError", "MissingRadar", "TruckScenesError",
-    "SimulationError", "TruckScenesWriterError", "ConvertError", "CheckpointError",
+    "SimulationError", "TruckScenesWriterError", "ConvertError", "CheckpointError", "RunLockedError",
+    "OutputNotWritableError",
 ]
 
 
@@ -92,6 +93,19 @@ class TruckScenesWriterError(SimulationError):
 # ---------------------------------------------------------------- training state
 class CheckpointError(OpencoodRadarError, ValueError):
     """A checkpoint or train-state file is unreadable, unsafe or does not fit (message names the file)."""
+
+
+class RunLockedError(OpencoodRadarError, RuntimeError):
+    """A run folder is in use by another trainer (its lock file names the owner's pid and host)."""
+
+
+class OutputNotWritableError(OpencoodRadarError, PermissionError):
+    """An output folder cannot be written (checked before the work starts; the message names it)."""
+
+
+# ---------------------------------------------------------------- command line
+class UsageError(OpencoodRadarError, ValueError):
+    """A command-line value a command refuses (message: the flag and what was expected); the CLI exits 2."""
 
 
 # ---------------------------------------------------------------- extension contracts

@@ -1,2 +1,2 @@
 """The package version (one place; the root package and the provenance records read it)."""
-__version__ = "0.1.0"
+__version__ = "0.2.0"

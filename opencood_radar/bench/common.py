@@ -18,10 +18,10 @@ TARGET_VOXELISER_RATIO = 1.0   # ours / spconv time at every cloud size up to 25
 
 
 TARGET_DOPPLER_OVERHEAD = 1.05  # latency ratio with / without the Doppler modules, at most, at every grid
-TARGET_GETITEM_COLD = 10.0     # dataset __getitem__ samples/s with every file re-read, at least
+TARGET_GETITEM_COLD = 12.0     # dataset __getitem__ samples/s with every file re-read, at least
 
 
-TARGET_LOADER_WAIT = 0.25      # share of a training step blocked waiting for data, at most
+TARGET_LOADER_WAIT = 0.1       # share of a training step blocked waiting for data, at most
 
 
 PAPER_RANGE = (-140.0, -40.0, -4.0, 140.0, 40.0, 4.0)

@@ -77,10 +77,26 @@ def section_data(quick: bool, device: str, repeats: int, threads: int = 1, **_) 
                     "getitem_runs": len(runs), "getitem_n_per_run": n, "mean_cavs": runs[-1]["mean_cavs"],
                     "mean_lidar_points": runs[-1]["mean_lidar_points"],
                     "mean_radar_points": runs[-1]["mean_radar_points"], "history_frames": 3})
-        # cold: every frame file read and parsed again for every sample (frame caches emptied before each)
-        cold = [data_bench.bench_getitem(split, n=n, history_frames=3, max_cav=5, threads=threads, cold=True)
-                for _ in range(1 if quick else 3)]
+        # cold: every frame file read and parsed again for every sample (frame caches emptied before each); the
+        # simulator's default radar profile (carla, ~7x the radar points) beside the realistic one, interleaved
+        from opencood_radar.sim import generate
+
+        real_split = os.path.join(tmp, "realistic")
+        generate(real_split, split="train", scenarios=1, frames=6 if quick else 10, cavs=5, density="dense", seed=0,
+                 image_size=(160, 96), cameras=False, progress=False, radar_profile="realistic")
+        real_split = os.path.join(real_split, "train")
+        cold, cold_real = [], []
+        for _ in range(1 if quick else 3):
+            cold.append(data_bench.bench_getitem(split, n=n, history_frames=3, max_cav=5, threads=threads, cold=True))
+            cold_real.append(data_bench.bench_getitem(real_split, n=n, history_frames=3, max_cav=5,
+                                                      threads=threads, cold=True))
+        res["radar_profile"] = "carla"
         res["getitem_cold_samples_per_s"] = statistics.median(r["samples_per_s"] for r in cold)
+        res["getitem_cold_cpu_ms_per_sample"] = statistics.median(r["cpu_ms_per_sample"] for r in cold)
+        res["getitem_cold_mean_radar_points"] = cold[-1]["mean_radar_points"]
+        res["getitem_cold_realistic_samples_per_s"] = statistics.median(r["samples_per_s"] for r in cold_real)
+        res["getitem_cold_realistic_cpu_ms_per_sample"] = statistics.median(r["cpu_ms_per_sample"] for r in cold_real)
+        res["getitem_cold_realistic_mean_radar_points"] = cold_real[-1]["mean_radar_points"]
         res["getitem_mb_per_sample"] = cold[-1]["mb_per_sample"]
         # preprocess.args.voxelize_on: device -- __getitem__ without the voxeliser, and the voxelisation in the step
         cold_dev = [data_bench.bench_getitem(split, n=n, history_frames=3, max_cav=5, threads=threads, cold=True,

@@ -100,8 +100,13 @@ def evaluate_targets(results: Dict) -> List[Dict]:
     data = results.get("data") or {}
     if "getitem_cold_samples_per_s" in data:
         v = data["getitem_cold_samples_per_s"]
-        out.append({"target": f"data: __getitem__ cold >= {TARGET_GETITEM_COLD} samples/s (paper geometry, 5 CAVs)",
-                    "measured": v, "met": v >= TARGET_GETITEM_COLD})
+        prof = data.get("radar_profile", "simulator default")
+        out.append({"target": f"data: __getitem__ cold >= {TARGET_GETITEM_COLD} samples/s (paper geometry, 5 CAVs, "
+                              f"{prof} radar)", "measured": v, "met": v >= TARGET_GETITEM_COLD})
+        if "getitem_cold_realistic_samples_per_s" in data:
+            v = data["getitem_cold_realistic_samples_per_s"]
+            out.append({"target": f"data: __getitem__ cold >= {TARGET_GETITEM_COLD} samples/s (the same, realistic radar)",
+                        "measured": v, "met": v >= TARGET_GETITEM_COLD})
     if "wait_share" in data:
         out.append({"target": f"data: loader wait share of a step <= {TARGET_LOADER_WAIT}",
                     "measured": data["wait_share"], "met": data["wait_share"] <= TARGET_LOADER_WAIT})

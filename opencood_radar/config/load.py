@@ -21,7 +21,9 @@ import yaml
 from opencood_radar.config.validate import validate_hypes
 from opencood_radar.errors import ConfigError
 from opencood_radar.registry import YAML_PARSERS
+from opencood_radar.utils import safe_yaml
 from opencood_radar.utils.atomic import atomic_write_text
+from opencood_radar.utils.safe_yaml import dump_yaml
 
 
 class _HypesLoader(yaml.SafeLoader):
@@ -43,15 +45,13 @@ _HypesLoader.add_implicit_resolver(
 
 
 def read_yaml(path: str) -> Any:
-    """Parse a YAML file (OpenCOOD float rule); errors name the file."""
+    """Parse a YAML file (OpenCOOD float rule); errors name the file. A non-regular file, a document over the
+    size limit or one whose aliases expand past the node limit is refused before anything walks it
+    (:mod:`opencood_radar.utils.safe_yaml`)."""
     path = os.fspath(path)
-    if not os.path.isfile(path):
+    if not os.path.exists(path):
         raise ConfigError(f"{path}: no such hypes file")
-    try:
-        with open(path, "r", encoding="utf-8") as fh:
-            return yaml.load(fh, Loader=_HypesLoader)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+    return safe_yaml.load_file(path, loader=_HypesLoader, error=ConfigError)  # size + alias-expansion limits
 
 
 def load_hypes(path: str, *, validate: bool = True, parse: bool = True) -> dict:
@@ -107,7 +107,7 @@ def dump_hypes(hypes: dict, path: Optional[str] = None) -> str:
             return v.item()
         return v
 
-    text = yaml.safe_dump(plain(hypes), sort_keys=False)
+    text = dump_yaml(plain(hypes), sort_keys=False)
     if path is not None:
         atomic_write_text(path, text)
     return text

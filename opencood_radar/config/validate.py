@@ -332,6 +332,11 @@ def validate_hypes(hypes: dict, source: str = "<hypes>") -> None:
     c.section("fusion")
     c.string("fusion.core_method")
     c.section("fusion.args", required=False)
+    c.number("fusion.args.comm_range", required=False, positive=True)  # metres; <= 0 would drop every CAV
+    if hypes.get("comm_range") is not None:
+        c.number("comm_range", positive=True)
+    if isinstance(hypes.get("radar"), dict):
+        c.number("radar.frame_dt", required=False, positive=True)  # seconds per frame; 0 divides by zero
 
     c.section("preprocess")
     c.string("preprocess.core_method")

@@ -55,10 +55,12 @@ def line_of_sight(xyz, origin=(0.0, 0.0, 0.0)):
         n = torch.linalg.norm(d, dim=-1, keepdim=True)
         return torch.where(n > 1e-9, d / n.clamp_min(1e-9), torch.zeros_like(d))
     n = np.linalg.norm(d, axis=-1, keepdims=True)
-    return np.where(n > 1e-9, d / np.maximum(n, 1e-9), 0.0).astype(d.dtype)
+    out = d / np.maximum(n, 1e-9)  # the values np.where(n > 1e-9, d / max(n, 1e-9), 0) gives, without its copies
+    out[~(n[..., 0] > 1e-9)] = 0.0  # NaN norms too, like the np.where form
+    return out.astype(d.dtype, copy=False)
 
 
-def compensate_doppler(xyz, v_rel, v_ego, origin=(0.0, 0.0, 0.0)):
+def compensate_doppler(xyz, v_rel, v_ego, origin=(0.0, 0.0, 0.0), u=None):
     """Eq. (1): ego-compensated radial velocity ``v_r = v_rel + v_ego . u``.
 
     Args:
@@ -66,10 +68,13 @@ def compensate_doppler(xyz, v_rel, v_ego, origin=(0.0, 0.0, 0.0)):
         v_rel: (N,) relative radial (Doppler) velocity (m/s), positive receding.
         v_ego: (3,) ego (sensor) velocity (m/s) in that frame.
         origin: (3,) sensor origin or (N, 3) per-point origins (m); u = unit vector origin -> point.
+        u: the :func:`line_of_sight` of ``(xyz, origin)`` when the caller has it already (the same values; the
+            dataset needs ``u`` itself too), else None (computed here).
     Returns:
         (N,) absolute radial velocity of each point along the line of sight (m/s); ~0 for static points.
     """
-    u = line_of_sight(xyz, origin)
+    if u is None:
+        u = line_of_sight(xyz, origin)
     v = _as_like(v_ego, u)
     v_rel = _as_like(v_rel, u).reshape(-1) if u.ndim == 2 else _as_like(v_rel, u)
     return v_rel + (u * v).sum(-1)
@@ -215,8 +220,8 @@ def twist_between_poses(pose_from, pose_to, dt: float) -> Tuple[np.ndarray, np.n
     return twist_between_transforms(x_to_world(pose_from), x_to_world(pose_to), dt)
 
 
-def ego_motion_from_poses(pose_cur, pose_prev=None, pose_next=None, dt: float = 0.1, mode: str = "backward"
-                          ) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+def ego_motion_from_poses(pose_cur, pose_prev=None, pose_next=None, dt: float = 0.1, mode: str = "backward",
+                          dt_next: Optional[float] = None) -> Optional[Tuple[np.ndarray, np.ndarray]]:
     """Ego (LiDAR) linear and angular velocity ``(v, w)`` in the *current* LiDAR frame from neighbouring poses.
 
     ``mode``:
@@ -224,9 +229,12 @@ def ego_motion_from_poses(pose_cur, pose_prev=None, pose_next=None, dt: float = 
         (:func:`twist_between_poses`); only poses a vehicle has at the time of the scan are used.
       * ``central`` (offline only: reads the *next* frame): the twist from the previous to the next pose over
         ``2 dt`` (a constant twist is the same in the moving frame at every instant); one-sided at the ends.
+    ``dt`` is the time from the previous pose (or to the next one when there is no previous), ``dt_next`` the
+    time to the next pose (default ``dt``): the frames' own timestamps, so a dropped frame gives the true speed.
     Returns None when the needed neighbour is missing (``backward`` without a previous pose, ``central``
     with neither neighbour): the caller falls back to the recorded speed.
     """
+    dt_next = dt if dt_next is None else dt_next
     if mode == "backward":
         if pose_prev is None:
             return None
@@ -236,11 +244,11 @@ def ego_motion_from_poses(pose_cur, pose_prev=None, pose_next=None, dt: float = 
     # a constant body twist has the same (v, w) in the moving frame at every instant, so the twist over
     # [prev, next] is already expressed in the current frame
     if pose_prev is not None and pose_next is not None:
-        return twist_between_poses(pose_prev, pose_next, 2.0 * dt)
+        return twist_between_poses(pose_prev, pose_next, dt + dt_next)
     if pose_prev is not None:
         return twist_between_poses(pose_prev, pose_cur, dt)
     if pose_next is not None:
-        return twist_between_poses(pose_cur, pose_next, dt)
+        return twist_between_poses(pose_cur, pose_next, dt_next)
     return None
 
 

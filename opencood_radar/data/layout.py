@@ -9,18 +9,60 @@ from __future__ import annotations
 
 import os
 import re
+import warnings
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional
 
-import yaml
-
 from opencood_radar.errors import DataError
 from opencood_radar.registry import CONDITIONS
+from opencood_radar.utils import safe_yaml
 
 _TS = re.compile(r"^(\d+)\.yaml$")
 #: LiDAR file names tried for a frame ``ts``, in order (OPV2V ``.pcd`` first, Adver-City ``_lidar.ply``)
 LIDAR_NAMES = ("{ts}.pcd", "{ts}_lidar.ply", "{ts}.ply", "{ts}_lidar.pcd")
 _LIDAR = re.compile(r"^(\d+)(\.pcd|_lidar\.ply|\.ply|_lidar\.pcd)$")
+
+
+#: timestamp units per frame of the on-disk layout (OPV2V: ``000000``, ``000002``, ... one frame per
+#: ``radar.frame_dt`` seconds); a scenario's own step is the most common difference of its timestamps
+#: (:func:`timestamp_step`), this one only for a scenario of a single frame
+TS_STEP = 2
+
+
+def timestamp_key(ts: str):
+    """Sort key of a timestamp folder entry: its numeric value (``8 < 9 < 10``, not ``10 < 8``)."""
+    return (int(ts), ts)
+
+
+def timestamp_step(timestamps) -> int:
+    """Timestamp units of one frame (``radar.frame_dt`` seconds) in a numerically sorted list: the most common
+    difference of consecutive timestamps (the smallest on a tie), so a dropped frame (``0, 2, 6, 8``) stays a
+    gap of two steps; OPV2V's 2 (:data:`TS_STEP`) for a single frame."""
+    diffs = [int(b) - int(a) for a, b in zip(timestamps, timestamps[1:]) if int(b) > int(a)]
+    if not diffs:
+        return TS_STEP
+    counts: Dict[int, int] = {}
+    for d in diffs:
+        counts[d] = counts.get(d, 0) + 1
+    return min(counts, key=lambda d: (-counts[d], d))
+
+
+def seconds_between(ts_from: str, ts_to: str, frame_dt: float, step: int = TS_STEP) -> float:
+    """Seconds from frame ``ts_from`` to frame ``ts_to``: timestamp difference / ``step`` x ``frame_dt``."""
+    return (int(ts_to) - int(ts_from)) / step * float(frame_dt)
+
+
+def sorted_timestamps(ts, where: str = "") -> tuple:
+    """``(timestamps sorted numerically, duplicates)``: entries with the same numeric value (``8`` and ``008``)
+    are one frame time; the first (by name) is kept and the others returned, to be counted and warned about."""
+    out, dups, seen = [], [], set()
+    for t in sorted(ts, key=timestamp_key):
+        if int(t) in seen:
+            dups.append(t)
+            continue
+        seen.add(int(t))
+        out.append(t)
+    return out, dups
 
 
 def _cav_sort_key(name: str):
@@ -33,10 +75,14 @@ class Scenario:
     name: str
     path: str
     cavs: List[str]  # ego first
-    timestamps: List[str]  # sorted, from the ego folder
+    timestamps: List[str]  # sorted numerically (timestamp_key), from the ego folder, one per frame time
     cav_ts: Dict[str, set] = field(default_factory=dict)
     #: ``{cav: {ts: file name}}`` for frames whose LiDAR file is not ``<ts>.pcd`` (e.g. ``<ts>_lidar.ply``)
     lidar_files: Dict[str, Dict[str, str]] = field(default_factory=dict)
+    #: ego timestamps dropped because another file has the same numeric time (``8.yaml`` beside ``008.yaml``)
+    duplicate_timestamps: List[str] = field(default_factory=list)
+    #: timestamp units per frame of this scenario (:func:`timestamp_step`; OPV2V: 2)
+    ts_step: int = TS_STEP
 
     def cav_dir(self, cav: str) -> str:
         return os.path.join(self.path, cav)
@@ -79,7 +125,11 @@ def _scan_scenario(name: str, spath: str) -> Optional[Scenario]:
                 lidar_files[cav] = alt
     if not cavs:
         return None
-    return Scenario(name, spath, cavs, sorted(cav_ts[cavs[0]]), cav_ts, lidar_files)
+    ts, dups = sorted_timestamps(cav_ts[cavs[0]])
+    if dups:
+        warnings.warn(f"[opencood_radar.data] {os.path.join(spath, cavs[0])}: {len(dups)} frame(s) with a duplicate "
+                      f"timestamp skipped ({', '.join(dups[:5])}): the same numeric time as another frame", stacklevel=3)
+    return Scenario(name, spath, cavs, ts, cav_ts, lidar_files, dups, timestamp_step(ts))
 
 
 def index_split(split_dir: str) -> List[Scenario]:
@@ -180,8 +230,9 @@ def read_protocol(scenario_dir: str) -> dict:
     if not os.path.isfile(path):
         return {}
     try:
-        with open(path) as fh:
-            meta = yaml.safe_load(fh)
+        meta = safe_yaml.load_file(path, error=DataError)  # size / alias-expansion limits
+    except DataError:
+        raise
     except Exception as exc:
         raise DataError(f"{path}: cannot parse ({type(exc).__name__}: {exc})") from exc
     if not isinstance(meta, dict):
@@ -209,8 +260,9 @@ def read_split_map(source) -> Dict[str, dict]:
     if not isinstance(source, dict):
         where = os.fspath(source)
         try:
-            with open(where) as fh:
-                data = yaml.safe_load(fh)
+            data = safe_yaml.load_file(where, error=DataError)  # size / alias-expansion limits
+        except DataError:
+            raise
         except FileNotFoundError:
             raise FileNotFoundError(f"{where}: split map file not found") from None
         except Exception as exc:

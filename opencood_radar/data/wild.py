@@ -17,6 +17,8 @@ from typing import Optional
 
 import numpy as np
 
+from opencood_radar.errors import ConfigError
+
 _KEYS = {"seed", "async", "async_overhead", "async_mode", "loc_err", "xyz_std", "ryp_std", "data_size",
          "transmission_speed", "backbone_delay"}
 
@@ -29,6 +31,9 @@ class WildSetting:
         bad = set(params) - _KEYS
         if bad:
             raise ValueError(f"wild_setting: unknown key(s) {sorted(bad)}; expected a subset of {sorted(_KEYS)}")
+        for k in ("async", "loc_err"):  # bool("maybe") is True: refuse anything but a YAML boolean
+            if k in params and not isinstance(params[k], bool):
+                raise ConfigError(f"wild_setting.{k}: expected true or false, got {params[k]!r}")
         self.seed = int(params.get("seed", 20))
         self.async_on = bool(params.get("async", False))
         self.async_overhead = float(params.get("async_overhead", 100.0))

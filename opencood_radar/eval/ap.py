@@ -21,6 +21,8 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from opencood_radar.utils.safe_yaml import dump_yaml
+
 IOU_THRESHOLDS = (0.3, 0.5, 0.7)
 AP_KEYS = ("ap_30", "ap_50", "ap_70")
 
@@ -156,7 +158,7 @@ def eval_final_results(result_stat: dict, save_path: Optional[str] = None,
         from opencood_radar.utils.atomic import atomic_write_text
 
         name = "eval_global_sort.yaml" if global_sort_detections else "eval.yaml"
-        atomic_write_text(os.path.join(save_path, name), yaml.safe_dump(dump, sort_keys=False))
+        atomic_write_text(os.path.join(save_path, name), dump_yaml(dump, sort_keys=False))
     return out
 
 

@@ -19,8 +19,9 @@ from opencood_radar.eval.predictions import PredictionWriter
 from opencood_radar.eval.record import eval_record, write_eval_yaml
 from opencood_radar.eval.runner import evaluate_split
 from opencood_radar.eval.splits import split_folder
-from opencood_radar.eval.tables import fmt_ap_ci, fmt_ms
+from opencood_radar.eval.tables import fmt_ms, fmt_split_aps
 from opencood_radar.training.checkpoint import checkpoint_record, choose_epoch, load_trained
+from opencood_radar.utils.writable import require_writable_dir, require_writable_file
 
 
 def evaluate_run(model_dir: str, device, split: str = "test", data_dir: Optional[str] = None,
@@ -29,13 +30,18 @@ def evaluate_run(model_dir: str, device, split: str = "test", data_dir: Optional
                  global_sort: bool = False, output: Optional[str] = None, max_frames: Optional[int] = None,
                  progress: bool = True, skip_bad_frames: bool = False, save_predictions: Optional[str] = None,
                  bootstrap: int = 1000, bootstrap_seed: int = 0, range_bins: Optional[Sequence[float]] = None,
-                 log=print) -> Dict[str, Any]:
+                 log=print, trust_config_code: bool = False) -> Dict[str, Any]:
     """Evaluate the run folder ``model_dir`` on ``device`` and write ``eval.yaml`` (``output``, default
     ``<model_dir>/eval.yaml``). ``wild`` / ``data_overrides``: parsed ``--wild`` / ``--data`` items
     (:mod:`opencood_radar.eval.overrides`); ``save_predictions``: a folder ("" = ``<model_dir>/predictions``) or
-    None. Returns ``{record, output, split_dir}``."""
+    None. ``trust_config_code``: allow a ``module:`` of the run folder's config to be imported
+    (:func:`~opencood_radar.training.checkpoint.check_config_code`). Returns ``{record, output, split_dir}``."""
+    out = output or os.path.join(model_dir, "eval.yaml")
+    require_writable_file(out, "--output")  # before the work: a finished evaluation is never thrown away
+    if save_predictions is not None:
+        require_writable_dir(save_predictions or os.path.join(model_dir, "predictions"), "--save_predictions")
     _, how = choose_epoch(model_dir, epoch, last)
-    hypes, model, ep = load_trained(model_dir, device, epoch, last)
+    hypes, model, ep = load_trained(model_dir, device, epoch, last, trust_config_code=trust_config_code)
     hypes = apply_wild(hypes, wild or {})
     hypes = apply_data_overrides(hypes, data_overrides or {})
     folder = split_dir or split_folder(hypes, split, data_dir)
@@ -51,7 +57,6 @@ def evaluate_run(model_dir: str, device, split: str = "test", data_dir: Optional
     if res.get("bad_frames"):
         rec["bad_frames"] = res["bad_frames"]
         log(f"skipped {len(res['bad_frames'])} unreadable frame(s) (listed in eval.yaml: bad_frames)")
-    out = output or os.path.join(model_dir, "eval.yaml")
     if writer is not None:
         idx = writer.finish({"model_dir": os.path.abspath(model_dir), "epoch": ep,
                              "split_dir": os.path.abspath(folder), "wild": wild or None,
@@ -66,8 +71,6 @@ def summary_lines(record: Dict[str, Any], output: str) -> List[str]:
     """What ``opencood-radar inference`` prints of an ``eval.yaml`` record: one line per split, then comm / latency."""
     lines = []
     for tag, s in record["splits"].items():
-        lines.append(f"{tag}: AP@0.3 {fmt_ap_ci(s['ap_30'], s.get('ap_30_ci'))}  "
-                     f"AP@0.5 {fmt_ap_ci(s['ap_50'], s.get('ap_50_ci'))}  "
-                     f"AP@0.7 {fmt_ap_ci(s['ap_70'], s.get('ap_70_ci'))}  ({s['frames']} frames)")
+        lines.append(f"{tag}: {fmt_split_aps(s)}  ({s['frames']} frames)")
     lines.append(f"comm_rate {record['comm_rate']:.4f}  latency {fmt_ms(record['latency_ms'])} ms  -> {output}")
     return lines

@@ -7,11 +7,48 @@ from __future__ import annotations
 import copy
 from typing import Any, Callable, Dict, Iterable, Optional
 
+import math
+
 import yaml
+
+from opencood_radar.errors import ConfigError
+from opencood_radar.utils import safe_yaml
 
 # wild_setting keys of OpenCOOD's opencood/data_utils/datasets/basedataset.py (docs/host.md)
 WILD_KEYS = ("seed", "async", "async_overhead", "async_mode", "loc_err", "xyz_std", "ryp_std",
              "data_size", "transmission_speed", "backbone_delay")
+#: what each ``--wild`` value must be, as the YAML ``wild_setting`` section: ``bool``, ``int``, a tuple of
+#: choices, or ``(">=", 0)`` / ``(">", 0)`` for a finite number with that bound
+WILD_VALUES = {"seed": int, "async": bool, "loc_err": bool, "async_mode": ("sim", "real"),
+               "async_overhead": (">=", 0.0), "xyz_std": (">=", 0.0), "ryp_std": (">=", 0.0),
+               "data_size": (">=", 0.0), "backbone_delay": (">=", 0.0), "transmission_speed": (">", 0.0)}
+#: what each ``--data`` value must be (``lidar.file_name`` and ``classes`` are checked by the dataset)
+DATA_VALUES = {"fov": bool, "radar.velocity_encoding": ("auto", "mps", "flag"),
+               "radar.max_abs_doppler": (">", 0.0, "or null")}
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_value(flag: str, key: str, value, rule) -> None:
+    """Refuse ``value`` of ``key`` unless it fits ``rule`` (:data:`WILD_VALUES`): a :class:`ConfigError`
+    (exit status 2, one line) naming the flag, the key and what was expected."""
+    if rule is None:
+        return
+    if rule is bool:
+        ok, want = isinstance(value, bool), "true or false"
+    elif rule is int:
+        ok, want = isinstance(value, int) and not isinstance(value, bool), "an integer"
+    elif isinstance(rule, tuple) and rule and rule[0] in (">=", ">"):
+        op, lo = rule[0], rule[1]
+        nullable = len(rule) > 2
+        ok = (value is None and nullable) or (_is_num(value) and (value >= lo if op == ">=" else value > lo))
+        want = f"a number {op} {lo:g}" + (" or null" if nullable else "")
+    else:
+        ok, want = value in rule, "one of " + ", ".join(map(str, rule))
+    if not ok:
+        raise ConfigError(f"{flag} {key}={value!r}: expected {want}")
 
 
 
@@ -23,7 +60,7 @@ def parse_key_values(items: Optional[Iterable[str]], flag: str, example: str,
     out: Dict[str, Any] = {}
     for item in items or ():
         if "=" not in item:
-            raise ValueError(f"{flag} {item!r}: expected key=value, e.g. {example}")
+            raise ConfigError(f"{flag} {item!r}: expected key=value, e.g. {example}")
         key, val = item.split("=", 1)
         key = key.strip()
         check_key(key, item)
@@ -31,19 +68,23 @@ def parse_key_values(items: Optional[Iterable[str]], flag: str, example: str,
             out[key] = val
             continue
         try:
-            out[key] = yaml.safe_load(val)
+            out[key] = safe_yaml.load_text(val, f"{flag} {key}")  # bounded like every YAML read
         except yaml.YAMLError as exc:
-            raise ValueError(f"{flag} {item!r}: the value is not valid YAML ({exc})") from exc
+            raise ConfigError(f"{flag} {item!r}: the value is not valid YAML ({' '.join(str(exc).split())})") from exc
     return out
 
 
 def parse_wild(items: Optional[Iterable[str]]) -> Dict[str, Any]:
-    """``["xyz_std=0.2", "async=true"]`` -> ``{"xyz_std": 0.2, "async": True}`` (values parsed as YAML)."""
+    """``["xyz_std=0.2", "async=true"]`` -> ``{"xyz_std": 0.2, "async": True}`` (values parsed as YAML and checked
+    against :data:`WILD_VALUES`: ``loc_err=maybe`` is refused, not read as true)."""
     def check(key: str, item: str) -> None:
         if key not in WILD_KEYS:
-            raise ValueError(f"--wild {item!r}: unknown wild_setting key {key!r}; known: {', '.join(WILD_KEYS)}")
+            raise ConfigError(f"--wild {item!r}: unknown wild_setting key {key!r}; known: {', '.join(WILD_KEYS)}")
 
-    return parse_key_values(items, "--wild", "xyz_std=0.2", check)
+    out = parse_key_values(items, "--wild", "xyz_std=0.2", check)
+    for k, v in out.items():
+        check_value("--wild", k, v, WILD_VALUES.get(k))
+    return out
 
 
 def apply_wild(hypes: dict, overrides: Dict[str, Any]) -> dict:
@@ -73,11 +114,14 @@ def parse_data_overrides(items: Optional[Iterable[str]]) -> Dict[str, Any]:
     front-camera FOV setting)."""
     def check(key: str, item: str) -> None:
         if key not in DATA_OVERRIDE_KEYS:
-            raise ValueError(f"--data {item!r}: {key!r} cannot be overridden at evaluation; allowed (keys that "
+            raise ConfigError(f"--data {item!r}: {key!r} cannot be overridden at evaluation; allowed (keys that "
                              f"change what is read, not the model): {', '.join(DATA_OVERRIDE_KEYS)}")
 
-    return parse_key_values(items, "--data", "lidar.file_name={ts}_fog.pcd", check,
-                            raw_value=lambda k: k.endswith("file_name"))
+    out = parse_key_values(items, "--data", "lidar.file_name={ts}_fog.pcd", check,
+                           raw_value=lambda k: k.endswith("file_name"))
+    for k, v in out.items():
+        check_value("--data", k, v, DATA_VALUES.get(k))
+    return out
 
 
 def apply_data_overrides(hypes: dict, overrides: Dict[str, Any]) -> dict:

@@ -25,6 +25,7 @@ import numpy as np
 from opencood_radar.eval import ap
 from opencood_radar.eval.metrics import IOU_THRESHOLDS, final_aps
 from opencood_radar.utils.atomic import atomic_write_bytes, atomic_write_text
+from opencood_radar.utils.safe_yaml import dump_yaml
 
 INDEX = "index.yaml"
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
@@ -90,20 +91,20 @@ class PredictionWriter:
                           "pred_scores": "(K,) float32", "gt_corners": "(G, 8, 3) float32"},
                "meta": meta or {}, "frames": len(self.files), "files": self.files}
         path = os.path.join(self.root, INDEX)
-        atomic_write_text(path, yaml.safe_dump(doc, sort_keys=False))
+        atomic_write_text(path, dump_yaml(doc, sort_keys=False))
         return path
 
 
 def read_predictions(root: str, split: Optional[str] = None) -> Iterator[Dict[str, Any]]:
     """Yield the saved frames of ``root`` in the order they were evaluated (``index.yaml``), optionally one split
     tag only: ``{file, split, scenario, timestamp, index, pred_corners, pred_scores, gt_corners}``."""
-    import yaml
-
     path = os.path.join(root, INDEX)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: not found (is {root} a --save_predictions folder?)")
-    with open(path) as f:
-        doc = yaml.safe_load(f) or {}
+    from opencood_radar.errors import DataError
+    from opencood_radar.utils import safe_yaml
+
+    doc = safe_yaml.load_file(path, error=DataError) or {}  # size / alias-expansion limits
     for entry in doc.get("files") or []:
         if split is not None and entry["split"] != split:
             continue

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import tempfile
+import warnings
 from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
@@ -74,6 +75,7 @@ def run_inference(model: torch.nn.Module, hypes: dict, split_dir: str, device="c
     model.eval()
     n = len(loader) if max_frames is None else min(len(loader), max_frames)
     bad: List[dict] = []
+    no_gt = 0  # frames without a ground-truth box (warned once for the split, with the count)
     if skip_bad_frames:  # read in this process, frame by frame: a corrupt frame is listed and left out
         frames_iter = read_frames(dataset, limit=n, skip_bad_frames=True, bad_frames=bad)
     else:
@@ -89,6 +91,7 @@ def run_inference(model: torch.nn.Module, hypes: dict, split_dir: str, device="c
             with torch.autocast(device_type="cuda", dtype=torch.float16, enabled=bool(amp)):
                 out = model(batch["ego"])
         pred_box, pred_score, gt_box = _post_process(dataset, batch, out)
+        no_gt += int(gt_box is None or len(gt_box) == 0)
         if frame_sink is not None:
             frame_sink({"index": i, "scenario": frame_scenario(dataset, i), "timestamp": frame_timestamp(dataset, i),
                         "pred_corners": pred_box, "pred_scores": pred_score, "gt_corners": gt_box})
@@ -107,6 +110,9 @@ def run_inference(model: torch.nn.Module, hypes: dict, split_dir: str, device="c
         cr = out.get("comm_rate") if isinstance(out, dict) else None
         if cr is not None:
             comm.append(float(cr.detach().float().mean().item()) if torch.is_tensor(cr) else float(cr))
+    if no_gt:
+        warnings.warn(f"{split_dir}: {no_gt} of {n - len(bad)} evaluated frame(s) have no ground-truth box "
+                      "(AP there has nothing to find; check the frame yamls' vehicles and classes)", stacklevel=2)
     return {"result_stat": stat, "comm_rates": comm, "frames": n - len(bad), "scenario_stats": scen_stats,
             "range_stats": range_stats, "resample_unit": unit, "bad_frames": bad}
 

@@ -1,5 +1,7 @@
 """The paper's result tables (Tables 1, 3-6): variant labels, AP cell formatting, and a :class:`Table` rendered
-as GitHub Markdown or CSV. AP values are fractions in [0, 1]; tables print percentages.
+as GitHub Markdown or CSV. AP values are fractions in [0, 1] in files; every printer shows per cent (tables say
+"AP in %" in their title, the terminal writes the % sign). One rule for intervals: fewer than ``MIN_SCENARIOS``
+scenarios get none, and the cell says so (``[2 scenarios: no interval]``), in tables and terminal alike.
 """
 from __future__ import annotations
 
@@ -25,6 +27,8 @@ VARIANT_LABELS = {
     "bm2cp_rc_vel_a": "RC + Vel + A",
     "where2comm_lr_a": "LR + A",
     "where2comm_lr_vel_a": "LR + Vel + A",
+    "where2comm_r": "Where2comm-R (radar)",
+    "where2comm_r_a": "Where2comm-R+A (radar)",
     "attfuse_lr_mdd": "AttFuse w/MDD (LiDAR-radar)",
     "slimcomm_lr": "SlimComm* (LiDAR-radar)",
     "scope_l": "Scope (LiDAR)",
@@ -42,6 +46,7 @@ VARIANT_MODALITY = {
     "where2comm_l": "LiDAR", "where2comm_lr": "LiDAR-radar", "where2comm_lra": "LiDAR-radar",
     "bm2cp_rc_a": "radar-camera", "bm2cp_rc_vel_a": "radar-camera",
     "where2comm_lr_a": "LiDAR-radar", "where2comm_lr_vel_a": "LiDAR-radar",
+    "where2comm_r": "radar", "where2comm_r_a": "radar",
 }
 for _f in FUSER_LABELS:
     VARIANT_MODALITY[f"where2comm_l_{_f}"] = "LiDAR"
@@ -82,6 +87,30 @@ def fmt_ap_ci(v, ci=None) -> str:
     return f"{fmt_ap(v)} [{fmt_ap(ci[0])}, {fmt_ap(ci[1])}]"
 
 
+def few_scenarios_text(n) -> Optional[str]:
+    """``"2 scenarios: no interval"`` below ``MIN_SCENARIOS`` scenarios, else None (the one rule of every printer)."""
+    if n is None or int(n) >= MIN_SCENARIOS:
+        return None
+    return f"{int(n)} scenario{'s' if int(n) != 1 else ''}: no interval"
+
+
+def fmt_pct_ci(v, ci=None, scenarios=None) -> str:
+    """The terminal's AP: ``61.63 % [52.10, 70.02]``, ``1.44 % [1 scenario: no interval]`` or ``61.63 %``."""
+    if v is None or (isinstance(v, float) and np.isnan(v)):
+        return "n/a"
+    few = few_scenarios_text(scenarios)
+    if few:
+        return f"{fmt_ap(v)} % [{few}]"
+    txt = fmt_ap_ci(v, ci)
+    head, sep, tail = txt.partition(" [")
+    return f"{head} %{sep}{tail}"
+
+
+def fmt_split_aps(s: Dict[str, Any]) -> str:
+    """``AP@0.3 x % [lo, hi]  AP@0.5 ...  AP@0.7 ...`` of one split of an ``eval.yaml`` record."""
+    return "  ".join(f"AP@0.{k[-2]} {fmt_pct_ci(s.get(k), s.get(f'{k}_ci'), s.get('scenarios'))}" for k in AP_KEYS)
+
+
 def fmt_cell(v) -> str:
     """A table cell: a float (fraction) as ``fmt_ap``; an interval dict ``{value, lo, hi}`` (as
     :func:`opencood_radar.eval.bootstrap.bootstrap_ap` returns) as ``AP [lo, hi]``, with ``+- std`` of the
@@ -90,9 +119,9 @@ def fmt_cell(v) -> str:
         val = v.get("value")
         if val is None or not np.isfinite(val):
             return "n/a"
-        ns = v.get("n_scenarios")
-        if ns is not None and ns < MIN_SCENARIOS and v.get("n", 0):
-            return f"{fmt_ap(val)} [{ns} scenario{'s' if ns != 1 else ''}: no interval]"
+        few = few_scenarios_text(v.get("n_scenarios"))
+        if few and v.get("n", 0):
+            return f"{fmt_ap(val)} [{few}]"
         txt = fmt_ap_ci(val, (v.get("lo"), v.get("hi")))
         if v.get("std") is not None and int(v.get("n_seeds", 1) or 1) > 1:
             head, _, tail = txt.partition(" [")
@@ -149,7 +178,7 @@ class Table:
 def table1(results: Dict[str, Dict[str, float]], variants: Sequence[str], note: str = "") -> Table:
     """Table 1: clear test set, ``results[variant] = {ap_30, ap_50, ap_70}`` (combined split)."""
     rows = [[label(v)] + [fmt_cell(results.get(v, {}).get(k)) for k in AP_KEYS] for v in variants]
-    return Table("Table 1: clear weather (OPV2V-R test split, combined)", ["Model Variant", "AP@0.3", "AP@0.5", "AP@0.7"],
+    return Table("Table 1: clear weather (OPV2V-R test split, combined), AP in %", ["Model Variant", "AP@0.3", "AP@0.5", "AP@0.7"],
                  rows, note)
 
 
@@ -163,7 +192,7 @@ def table3(results: Dict[str, Dict[str, Dict[str, float]]], variants: Sequence[s
             cell = results.get(v, {}).get(w, {})
             row.append(f"{fmt_cell(cell.get('S'))} / {fmt_cell(cell.get('D'))}")
         rows.append(row)
-    return Table("Table 3: zero-shot AP@0.5 on the Adver-City-R-like sets (S / D)",
+    return Table("Table 3: zero-shot AP@0.5 (%) on the Adver-City-R-like sets (S / D)",
                  ["Weather"] + [f"{label(v)} S/D" for v in variants], rows, note)
 
 
@@ -176,7 +205,7 @@ def table_ranges(results: Dict[str, Dict[str, Dict[str, Any]]], variants: Sequen
         for w in weathers:
             cells = results.get(v, {}).get(w, {})
             rows.append([label(v), WEATHER_LABELS.get(w, w)] + [fmt_cell(cells.get(b)) for b in bands])
-    return Table("Table 3 by range: zero-shot AP@0.5 (combined split) per band of distance from the ego",
+    return Table("Table 3 by range: zero-shot AP@0.5 (%, combined split) per band of distance from the ego",
                  ["Model", "Weather"] + [f"{b} m" for b in bands], rows, note)
 
 
@@ -184,7 +213,7 @@ def table4(results: Dict[str, Dict[str, float]], variants: Sequence[str], note: 
     """Table 4 (our variants): combined split AP@0.5 / AP@0.7 and mean model latency (ms)."""
     rows = [[label(v), VARIANT_MODALITY.get(v, "?"), fmt_cell(results.get(v, {}).get("ap_50")),
              fmt_cell(results.get(v, {}).get("ap_70")), fmt_ms(results.get(v, {}).get("latency_ms"))] for v in variants]
-    return Table("Table 4: Adver-City-R-like, combined split (all weathers pooled)",
+    return Table("Table 4: Adver-City-R-like, combined split (all weathers pooled), AP in %",
                  ["Method", "Modality", "AP@0.5", "AP@0.7", "Latency (ms)"], rows, note)
 
 
@@ -199,7 +228,7 @@ def table5(results: Dict[str, float], note: str = "", flags: Optional[Dict[str, 
     for name, v, vel, a, temp in ABLATION_ROWS:
         vel, a, temp = flags.get(v, (vel, a, temp))
         rows.append([name, ck(vel), ck(a), ck(temp), fmt_cell(results.get(v))])
-    return Table("Table 5: ablation (AP@0.5, combined split, all weathers pooled)",
+    return Table("Table 5: ablation (AP@0.5 in %, combined split, all weathers pooled)",
                  ["Variant", "Vel", "A", "Temp", "AP@0.5"], rows, note)
 
 
@@ -207,5 +236,5 @@ def table6(results: Dict[str, Dict[str, float]], variants: Sequence[Sequence[str
     """Table 6: TruckScenes PP family, ``results[name] = {clear, foggy, latency_ms}``; ``variants`` = (name, label)."""
     rows = [[lab, fmt_cell(results.get(n, {}).get("clear")), fmt_cell(results.get(n, {}).get("foggy")),
              fmt_ms(results.get(n, {}).get("latency_ms"))] for n, lab in variants]
-    return Table("Table 6: MAN TruckScenes (single vehicle, car, AP@0.5)",
+    return Table("Table 6: MAN TruckScenes (single vehicle, car, AP@0.5 in %)",
                  ["Model Variant", "Clear/Overcast", "Foggy", "Latency (ms)"], rows, note)

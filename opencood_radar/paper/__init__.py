@@ -3,7 +3,7 @@ and sweeps (``opencood-radar reproduce`` and ``opencood-radar demo`` are thin CL
 
 - :mod:`~opencood_radar.paper.presets` presets (data, epochs, sweep points), the weather sets
 - :mod:`~opencood_radar.paper.variants` the variants, ablations, baselines and their hypes
-- :mod:`~opencood_radar.paper.steps` the step cache (``<out>/steps/<step>/done.json``, ``stats.pkl``)
+- :mod:`~opencood_radar.paper.steps` the step cache (``<out>/steps/<step>/done.json``, ``stats.json``)
 - :mod:`~opencood_radar.paper.datasets` data and weather steps
 - :mod:`~opencood_radar.paper.runs` train / eval steps and the scenario statistics of the intervals
 - :mod:`~opencood_radar.paper.sweeps` the Fig. 6 pose / latency sweeps

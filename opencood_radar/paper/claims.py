@@ -17,6 +17,8 @@ here, fixed before any run):
 - ``rc_fog_<v>``: radar-camera holds in fog: relative change of BM2CP-RC / -RCA > -10 %;
 - ``lra_vs_lr@<w>`` / ``rca_vs_rc@<w>``: LRA >= LR and RCA >= RC in every weather w: AP difference > 0;
 - ``lra_vs_l@<w>``: the LiDAR-radar model LRA >= LiDAR-only Where2comm in every weather (Table 3): difference > 0;
+- ``radar_only_<v>``: not the paper's: radar-only Where2comm (R, R+A) against LiDAR-only on clear reaches V2X-R's
+  published radar/LiDAR ratio band (0.68-0.86 on CARLA radar): relative change R vs L > -32 %, i.e. ratio > 0.68;
 - ``ladder_<k>``: the Table 5 ladder is monotone: each row minus the row above > 0 (pooled sets);
 - ``pose_<v>`` / ``latency_<v>``: robustness degrades gracefully: AP at the largest pose error (latency)
   keeps more than half of the AP at zero (relative change > -50 %);
@@ -101,13 +103,16 @@ RC_FOG = ClaimSpec("rc_fog", "radar-camera holds in fog (loses < 10 %)", ">", -0
 FUSION_GE = ClaimSpec("fusion_ge", "Doppler attention variant >= its plain radar variant", ">", 0.0, "pts")
 LADDER = ClaimSpec("ladder", "Table 5 ladder is monotone (each row above the previous)", ">", 0.0, "pts")
 ROBUST = ClaimSpec("robust", "degrades gracefully (keeps > 50 % of its AP)", ">", -0.50, "%")
+RADAR_ONLY = ClaimSpec("radar_only", "radar-only reaches V2X-R's radar/LiDAR ratio (> 0.68)", ">", -0.32, "%")
 LATENCY = ClaimSpec("latency", "Doppler modules cost little latency (< 25 %)", "<", 0.25, "%")
-CLAIMS = (LIDAR_FOG, RC_FOG, FUSION_GE, LADDER, ROBUST, LATENCY)
+CLAIMS = (LIDAR_FOG, RC_FOG, FUSION_GE, LADDER, ROBUST, LATENCY, RADAR_ONLY)
 
 # (attention variant, plain variant) pairs of the per-weather claims
 FUSION_PAIRS = (("where2comm_lra", "where2comm_lr"), ("bm2cp_rca", "bm2cp_rc"))
 # (radar variant, LiDAR-only variant): the paper's LiDAR-radar model above LiDAR-only in every weather (Table 3)
 RADAR_PAIRS = (("where2comm_lra", "where2comm_l"),)
+# (radar-only variant, LiDAR-only variant): the radar-only diagnostic, clear weather (opt-in variants)
+RADAR_ONLY_PAIRS = (("where2comm_r", "where2comm_l"), ("where2comm_r_a", "where2comm_l"))
 LADDER_ORDER = ("bm2cp_lc", "bm2cp_rc", "bm2cp_rc_a", "bm2cp_rc_vel_a", "bm2cp_rca")
 RC_VARIANTS = ("bm2cp_rc", "bm2cp_rca")
 LIDAR_VARIANTS = ("where2comm_l",)
@@ -156,6 +161,13 @@ def compute_claims(stats: StatsFn, weathers: Sequence[str], label: Callable[[str
             spec = ClaimSpec(f"{rad}_vs_{lid}@{w}", f"{label(rad)} >= {label(lid)}", ">", 0.0, "pts")
             out.append(result_from_interval(spec, f"{w}: {label(rad)} - {label(lid)}, AP@0.5 C",
                                             effect(stats(lid, w), stats(rad, w), "diff")))
+    if "clear" in weathers:  # radar-only / LiDAR-only - 1 (opt-in variants: a row only when R ran)
+        for rad, lid in RADAR_ONLY_PAIRS:
+            a, b = stats(lid, "clear"), stats(rad, "clear")
+            if b is not None:
+                spec = ClaimSpec(f"{RADAR_ONLY.key}_{rad}", RADAR_ONLY.text, ">", RADAR_ONLY.margin, "%")
+                out.append(result_from_interval(spec, f"clear: {label(rad)} / {label(lid)} - 1, AP@0.5 C",
+                                                effect(a, b, "rel")))
     # --- Table 5 ladder, pooled
     for lo_v, hi_v in zip(LADDER_ORDER, LADDER_ORDER[1:]):
         out.append(result_from_interval(ClaimSpec(f"ladder_{hi_v}", LADDER.text, ">", 0.0, "pts"),

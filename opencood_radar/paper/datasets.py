@@ -24,15 +24,21 @@ def simulate_root(root: str, specs: Dict[str, SimSpec], seed: int, image_size, c
         shutil.rmtree(stage)
     if os.path.isdir(root):
         shutil.rmtree(root)
+    parts = [(split, density) for split, spec in specs.items() for density in ("sparse", "dense")
+             if getattr(spec, density) > 0]
     for si, (split, spec) in enumerate(specs.items()):
         os.makedirs(os.path.join(root, split), exist_ok=True)
         for di, density in enumerate(("sparse", "dense")):
             n = getattr(spec, density)
             if n <= 0:
                 continue
+            if progress:  # one line per part, then the simulator's bar over its CAV-frames
+                print(f"simulate {split} {density} ({parts.index((split, density)) + 1}/{len(parts)}): {n} "
+                      f"scenario(s) x {spec.frames} frames x {spec.cavs} CAVs", flush=True)
             sroot = os.path.join(stage, density)
             generate(sroot, split=split, scenarios=n, frames=spec.frames, cavs=spec.cavs, density=density,
-                     seed=seed * 100 + di, image_size=tuple(image_size), cameras=cameras, progress=progress)
+                     seed=seed * 100 + di, image_size=tuple(image_size), cameras=cameras, progress=progress,
+                     radar_profile=spec.radar_profile)
             for scen in sorted(os.listdir(os.path.join(sroot, split))):
                 os.rename(os.path.join(sroot, split, scen), os.path.join(root, split, f"{density}_{scen}"))
     shutil.rmtree(stage, ignore_errors=True)

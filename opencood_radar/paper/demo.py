@@ -62,12 +62,12 @@ def demo_table(summary: dict, fog_visibility=None) -> T.Table:
 
 
 def run_demo(out: str = "demo_out", epochs=None, seed: int = 0, device=None, progress: bool = True, seeds: int = 1,
-             bootstrap: int = 1000) -> int:
+             bootstrap: int = 1000, radar_profile: str = "carla") -> int:
     """Run (or continue) the demo under ``out`` and print its tables, figures and wall time."""
     t0 = time.time()
     plan = Plan(preset="demo", out=out, variants=list(DEMO_VARIANTS), weathers=list(DEMO_WEATHERS),
                 seed=seed, device=device, epochs=epochs, sweeps=False, figures=True,
-                progress=progress, seeds=seeds, bootstrap=bootstrap)
+                progress=progress, seeds=seeds, bootstrap=bootstrap, radar_profile=radar_profile)
     summary = Reproduction(plan).run()
     t = demo_table(summary, PRESETS[plan.preset].fog_visibility)
     t.write(f"{out}/tables/demo")

@@ -63,7 +63,7 @@ def _radar_points(cav_dir: str, ts: str) -> np.ndarray:
     for i in range(16):
         p = os.path.join(cav_dir, f"{ts}_radar{i}.npy")
         if os.path.isfile(p):
-            a = np.load(p)
+            a = np.load(p, allow_pickle=False)
             if a.ndim == 2 and a.shape[1] >= 4:
                 pts.append(a[:, :4])
     return np.concatenate(pts, 0) if pts else np.zeros((0, 4), np.float32)
@@ -79,26 +79,64 @@ def _bev_axes(ax, rng, title):
     ax.tick_params(labelsize=7)
 
 
-def fig_lidar_radar_weather(clear_split: str, fog_split: str, path: str, bev_range=(-60, -30, -4, 60, 30, 4)) -> str:
-    """Fig. 1: the same CAV frame under clear weather and fog; LiDAR degrades, radar is untouched."""
+def _radar_doppler(hypes: Optional[dict], split: str, rel: str, ts: str, doppler: str):
+    """(N, 2) radar xy in the CAV's LiDAR frame and the Doppler speed drawn: ``compensated`` = v_r of Eq. (1)
+    (ego motion removed, so static walls read 0; through the dataset's own reader, one scan, no history), or
+    ``uncompensated`` = the raw v_rel as stored (the sensor's own motion included)."""
+    if doppler == "uncompensated":
+        rad = _radar_points(os.path.join(split, rel), ts)
+        return rad[:, :2], rad[:, 3]
+    scen, cav = os.path.dirname(rel), os.path.basename(rel)
+    from opencood_radar.eval.runner import build_eval_dataset
+
+    h = copy.deepcopy(hypes)
+    h.setdefault("radar", {})["history_frames"] = 0
+    ds = build_eval_dataset(h, split)
+    s = next((x for x in ds.scenarios if os.path.basename(os.path.normpath(x.path)) == scen), None)
+    if s is None or cav not in s.cavs or ts not in s.timestamps:
+        raise FileNotFoundError(f"{split}: no frame {rel}/{ts} for the Doppler figure")
+    f = ds.radar_features(s, cav, s.timestamps.index(ts))
+    if f is None:
+        return np.zeros((0, 2)), np.zeros(0)
+    return f[:, :2], f[:, radar_columns()["v_r"]]
+
+
+DOPPLER_TITLES = {"compensated": "compensated Doppler v_r (Eq. 1, m/s)",
+                  "uncompensated": "v_rel as measured, UNcompensated (m/s)"}
+
+
+def fig_lidar_radar_weather(clear_split: str, fog_split: str, path: str, bev_range=(-60, -30, -4, 60, 30, 4),
+                            hypes: Optional[dict] = None, doppler: str = "compensated") -> str:
+    """Fig. 1: the same CAV frame under clear weather and fog; LiDAR degrades, radar is untouched.
+
+    LiDAR points are coloured by intensity, radar points by their Doppler speed: ``compensated`` (default; needs
+    ``hypes`` of a radar variant, read through the dataset) or ``uncompensated`` (the raw v_rel, only when asked
+    for, and titled so). Both colour maps have their colour bar."""
     from opencood_radar.data.io.lidar import read_lidar_pcd
 
+    if doppler not in DOPPLER_TITLES:
+        raise ValueError(f"fig_lidar_radar_weather: doppler must be one of {sorted(DOPPLER_TITLES)}, got {doppler!r}")
+    if doppler == "compensated" and hypes is None:
+        raise ValueError("fig_lidar_radar_weather: compensated Doppler needs the hypes of a radar variant (hypes=)")
     plt = pyplot()
     scen, cav, ts = first_frame(clear_split)
     rel = os.path.relpath(os.path.join(scen, cav), clear_split)
-    fig, axes = plt.subplots(2, 2, figsize=(11, 6))
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6.4), layout="constrained")
+    li = sc = None
     for col, (name, split) in enumerate((("clear", clear_split), ("fog", fog_split))):
         cdir = os.path.join(split, rel)
         lid = read_lidar_pcd(os.path.join(cdir, f"{ts}.pcd"))
         ax = axes[0, col]
-        ax.scatter(lid[:, 0], lid[:, 1], s=0.3, c=lid[:, 3], cmap="viridis", vmin=0, vmax=1, rasterized=True)
+        li = ax.scatter(lid[:, 0], lid[:, 1], s=0.3, c=lid[:, 3], cmap="viridis", vmin=0, vmax=1, rasterized=True)
         _bev_axes(ax, bev_range, f"LiDAR, {name}: {len(lid)} points")
-        rad = _radar_points(cdir, ts)
+        xy, v = _radar_doppler(hypes, split, rel, ts, doppler)
         ax = axes[1, col]
-        sc = ax.scatter(rad[:, 0], rad[:, 1], s=3, c=rad[:, 3], cmap="coolwarm", vmin=-15, vmax=15)
-        _bev_axes(ax, bev_range, f"4D radar, {name}: {len(rad)} points (colour: v_rel, m/s)")
-    fig.colorbar(sc, ax=axes[1, :].tolist(), shrink=0.8, label="v_rel (m/s)")
-    fig.suptitle(f"LiDAR vs 4D radar under fog ({os.path.basename(scen)}, CAV {cav}, frame {ts})")
+        sc = ax.scatter(xy[:, 0], xy[:, 1], s=3, c=v, cmap="coolwarm", vmin=-15, vmax=15)
+        _bev_axes(ax, bev_range, f"4D radar, {name}: {len(xy)} points")
+    fig.colorbar(li, ax=axes[0, :].tolist(), shrink=0.8, label="LiDAR intensity (0..1)")
+    fig.colorbar(sc, ax=axes[1, :].tolist(), shrink=0.8, label=DOPPLER_TITLES[doppler])
+    fig.suptitle(f"LiDAR vs 4D radar under fog ({os.path.basename(scen)}, CAV {cav}, frame {ts}); radar colour: "
+                 f"{'compensated' if doppler == 'compensated' else 'UNCOMPENSATED'} Doppler")
     return save_png(fig, path)
 
 
@@ -252,12 +290,12 @@ def paper_figures(rep, fig_dir, opv2v, wsets, runs, sweep, t3_res) -> List[str]:
     the zero-shot bars) under ``fig_dir``; ``runs`` maps each variant to its first seed's run folder."""
     files = []
     fog = "fog" if "fog" in wsets else ("fog_rain" if "fog_rain" in wsets else None)
+    radar_v = next((v for v in ("where2comm_lra", "bm2cp_rca", "where2comm_lr", "bm2cp_rc") if v in rep.hypes), None)
+    rh = rep.hypes[radar_v] if radar_v else variant_hypes("where2comm_lra", rep.hypes_dir, rep.preset.geometry)
+    rh = override_data_dirs(rh, opv2v)
     if "clear" in wsets and fog:
         files.append(fig_lidar_radar_weather(wsets["clear"], wsets[fog],
-                                             os.path.join(fig_dir, "fig1_lidar_radar_fog.png")))
-    radar_v = next((v for v in ("where2comm_lra", "bm2cp_rca", "where2comm_lr", "bm2cp_rc") if v in rep.hypes), None)
-    rh = rep.hypes[radar_v] if radar_v else variant_hypes("where2comm_lra", rep.hypes_dir)
-    rh = override_data_dirs(rh, opv2v)
+                                             os.path.join(fig_dir, "fig1_lidar_radar_fog.png"), hypes=rh))
     files.append(fig_radar_history(rh, os.path.join(opv2v, "test"), os.path.join(fig_dir, "fig3_radar_history.png"),
                                    history_frames=max(int(get_dotted(rh, "radar.history_frames", 3) or 3), 1)))
     if radar_v:

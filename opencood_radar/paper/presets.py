@@ -1,14 +1,18 @@
 """The reproduction's presets: how much data each run simulates, how long it trains, which sweeps it runs.
 
-``tiny`` is a plumbing check, ``small`` and ``demo`` run on a CPU, ``paper`` and ``truckscenes`` need the real
-datasets (``--data_dir``). :data:`WEATHERS` are the weather sets of Tables 3-5 (the ``split`` conditions of
+``tiny`` is a plumbing check, ``small`` and ``demo`` run on a CPU at the tiny geometry (x +-32 m), ``wide`` runs on a
+CPU at x +-72 m (the tiny models on a wider grid: :data:`WIDE_GEOMETRY`), ``paper`` and ``truckscenes`` need
+the real datasets (``--data_dir``). Every simulated split carries the simulator's ``radar_profile``
+(:class:`SimSpec`; ``reproduce --radar_profile``, :func:`with_radar_profile`), so that the data steps' cache keys,
+and through them every later step's, differ between profiles. :data:`WEATHERS` are the weather sets of Tables 3-5 (the ``split`` conditions of
 :data:`opencood_radar.registry.CONDITIONS`).
 """
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from typing import Dict, Optional, Tuple
+from dataclasses import field, replace
+from typing import Any, Dict, Optional, Tuple
 
 from opencood_radar.config.hypes_files import resolve_hypes_path
 from opencood_radar.registry import CONDITIONS
@@ -34,12 +38,26 @@ def default_fog_mor() -> float:
 
 @dataclass
 class SimSpec:
-    """Scenarios per density, frames per scenario and CAVs for one simulated split."""
+    """Scenarios per density, frames per scenario and CAVs for one simulated split, and the simulator's radar
+    profile (``carla`` | ``realistic``, :data:`opencood_radar.sim.RADAR_PROFILES`)."""
 
     sparse: int
     dense: int
     frames: int
     cavs: int
+    radar_profile: str = "carla"
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """A preset's detection geometry over its hypes folder's YAMLs: the range (x_min, y_min, z_min, x_max, y_max,
+    z_max, m) and voxel size (m) replace the folder's in every key that holds a copy of them (the anchors, the
+    model, the fusion, a camera grid; :func:`opencood_radar.paper.variants.apply_geometry`), then the dotted-key
+    ``overrides`` are set (e.g. the voxel caps a wider grid needs)."""
+
+    lidar_range: Tuple[float, ...]
+    voxel_size: Tuple[float, ...]
+    overrides: Dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -58,6 +76,20 @@ class Preset:
     fog_visibility: Optional[float] = None
     # edges (m) of the AP-by-range bands; None = 0 / 30 / 50 / 100 m (protocol.DEFAULT_RANGE_EDGES)
     range_edges: Optional[Tuple[float, ...]] = None
+    # None: the hypes folder's own range and voxel size
+    geometry: Optional[Geometry] = None
+
+
+def with_radar_profile(pre: Preset, profile: str) -> Preset:
+    """A copy of ``pre`` whose simulated splits (``sim`` and ``adver``) use the radar profile ``profile``; raises
+    ValueError naming ``--radar_profile`` for an unknown one."""
+    from opencood_radar.sim import RADAR_PROFILES
+
+    if profile not in RADAR_PROFILES:
+        raise ValueError(f"--radar_profile: expected one of {', '.join(sorted(RADAR_PROFILES))}, got {profile!r}")
+    sim = None if pre.sim is None else {k: replace(v, radar_profile=profile) for k, v in pre.sim.items()}
+    adver = None if pre.adver is None else replace(pre.adver, radar_profile=profile)
+    return replace(pre, sim=sim, adver=adver)
 
 
 def preset_hypes_dir(pre: Preset) -> str:
@@ -68,6 +100,16 @@ def preset_hypes_dir(pre: Preset) -> str:
 # the tiny models see x +-32 m, y +-16 m (at most ~36 m): bands that split that range, the last one where a 30 m
 # fog has removed nearly every LiDAR return
 TINY_RANGES = (0.0, 10.0, 20.0, 40.0)
+# the wide preset: the tiny YAMLs on x +-72 m, y +-24 m at the tiny 0.8 m voxels (180 x 60 cells, 3.4x the tiny
+# grid's 80 x 40; the paper's x +-140 m at 0.4 m is 700 x 200), the tiny channels (16-64; the paper's 64-256). At
+# 1.2 m voxels (120 x 40 cells) the tiny Where2comm-L did not learn in this recipe (AP@0.5 3.6 on the clear test
+# split, 3 seeds, against 9.2 at 0.8 m, 1 seed; docs/analysis/radar_only.md). Voxel caps: the tiny 4000 would drop
+# pillars of the larger area (up to 21,600 voxels: 180 x 60 x 2 height slices)
+WIDE_GEOMETRY = Geometry((-72.0, -24.0, -4.0, 72.0, 24.0, 4.0), (0.8, 0.8, 4.0),
+                         {"preprocess.args.max_voxel_train": 16000, "preprocess.args.max_voxel_test": 16000})
+# the issue's radar range bands: 0-20 m (CARLA radar: ~45 returns per vehicle), 20-40 (~10), 40-76 m (2-3, where
+# the range falloff of a radar model shows); 76 m = the corner of the wide grid
+WIDE_RANGES = (0.0, 20.0, 40.0, 76.0)
 
 PRESETS: Dict[str, Preset] = {
     # plumbing check (seconds to minutes): every file is produced, the numbers mean nothing
@@ -99,6 +141,16 @@ PRESETS: Dict[str, Preset] = {
                    SimSpec(6, 6, 3, 2), 8, (0.0, 0.6), (0.0, 600.0),
                    note="demo preset: tiny CPU models, 8 epochs on 320 synthetic frames (40 scenarios)",
                    fog_visibility=30.0, range_edges=TINY_RANGES),
+    # the radar's reach tested on a CPU: small's data and epochs, the tiny models on WIDE_GEOMETRY (x +-72 m). The
+    # fog of 80 m MOR keeps 90 % of the LiDAR returns to 32 m and ~20 % at 32-45 m (docs/reproduce.md's retention
+    # table): the near band stays LiDAR's, the 40-76 m band is left to the radar, as the paper's fog does at its
+    # x +-140 m. Scenes: CAVs within 65 m of each other, traffic and buildings to +-130 m, so the grid is filled
+    "wide": Preset("hypes_yaml/tiny",
+                   {"train": SimSpec(12, 12, 6, 2), "validate": SimSpec(2, 2, 2, 2), "test": SimSpec(6, 6, 3, 2)},
+                   SimSpec(6, 6, 3, 2), 8, (0.0, 0.3, 0.6), (0.0, 300.0, 600.0),
+                   note="wide preset: tiny CPU models on x +-72 m, y +-24 m at 0.8 m voxels, 8 epochs on 144 "
+                        "synthetic frames (24 scenarios)",
+                   fog_visibility=80.0, range_edges=WIDE_RANGES, geometry=WIDE_GEOMETRY),
     # the paper's settings (real OPV2V-R / Adver-City-R, a GPU); not run on a CPU
     "paper": Preset("hypes_yaml/opv2v_r", None, None, None, (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6),
                     (0.0, 100.0, 200.0, 300.0, 400.0, 500.0, 600.0), note="paper preset"),

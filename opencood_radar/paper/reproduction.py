@@ -36,7 +36,9 @@ from opencood_radar.paper.runs import RunSteps
 from opencood_radar.paper.steps import Steps, config_key
 from opencood_radar.paper.sweeps import run_sweeps
 from opencood_radar.paper.tables import TableNotes, paper_tables, sweep_table
-from opencood_radar.paper.variants import ALL_VARIANTS, baseline_variants, mdd_variants, variant_hypes
+from opencood_radar.paper.presets import with_radar_profile
+from opencood_radar.paper.variants import (ALL_VARIANTS, baseline_variants, mdd_variants, radar_only_variants,
+                                           variant_hypes)
 from opencood_radar.training import resolve_device
 from opencood_radar.utils.atomic import atomic_write_text
 
@@ -62,6 +64,7 @@ class Plan:
     range_edges: Optional[List[float]] = None  # None: the preset's
     split_map: Optional[str] = None  # YAML {scenario: {density, weather}} overriding labels / data_protocol.yaml
     camera_weather: str = "auto"  # auto | on | off: degrade camera images when synthesising weather
+    radar_profile: str = "carla"  # the simulator's radar profile of the simulated data (carla | realistic)
 
 
 def check_plan(plan: Plan) -> None:
@@ -69,7 +72,7 @@ def check_plan(plan: Plan) -> None:
     if plan.preset not in PRESETS:
         raise ValueError(f"--preset: unknown {plan.preset!r}; known: {', '.join(PRESETS)}")
     hdir = preset_hypes_dir(PRESETS[plan.preset])
-    known = list(ALL_VARIANTS) + baseline_variants(hdir) + mdd_variants(hdir)
+    known = list(ALL_VARIANTS) + baseline_variants(hdir) + mdd_variants(hdir) + radar_only_variants(hdir)
     bad = [v for v in plan.variants if v not in known]
     if bad:
         raise ValueError(f"--variants: unknown {bad}; known: {', '.join(known)}")
@@ -88,7 +91,7 @@ class Reproduction(DataSteps, RunSteps, TableNotes):
     def __init__(self, plan: Plan, log=print):
         check_plan(plan)
         self.plan, self.log = plan, log
-        self.preset = PRESETS[plan.preset]
+        self.preset = with_radar_profile(PRESETS[plan.preset], plan.radar_profile)  # in the data steps' keys
         self.seeds = [plan.seed + k for k in range(plan.seeds)]
         self.range_edges = list(plan.range_edges) if plan.range_edges else (
             list(self.preset.range_edges) if self.preset.range_edges else None)
@@ -103,7 +106,7 @@ class Reproduction(DataSteps, RunSteps, TableNotes):
         self.hypes_dir = preset_hypes_dir(self.preset)
         self.steps = Steps(plan.out, log)
         self.device = resolve_device(plan.device)
-        self.hypes = {v: variant_hypes(v, self.hypes_dir) for v in plan.variants}
+        self.hypes = {v: variant_hypes(v, self.hypes_dir, self.preset.geometry) for v in plan.variants}
         self._models: Dict[str, Any] = {}
         self._stats: Dict[str, dict] = {}
         self.timing: Dict[str, float] = {}

@@ -9,7 +9,7 @@ from opencood_radar.eval.bootstrap import bootstrap_ap, merge_scenario_stats
 from opencood_radar.eval.overrides import apply_wild
 from opencood_radar.eval.record import eval_record, write_eval_yaml
 from opencood_radar.eval.runner import evaluate_split
-from opencood_radar.paper.steps import EVAL_VERSION, read_stats, selected_checkpoint, write_stats
+from opencood_radar.paper.steps import EVAL_VERSION, STATS_FILE, read_stats, selected_checkpoint, write_stats
 from opencood_radar.paper.variants import MDD_TRAIN_WEATHER, needs_reference
 from opencood_radar.training import find_last_checkpoint, override_data_dirs, plain, train
 from opencood_radar.training.checkpoint import load_trained
@@ -66,7 +66,7 @@ class RunSteps:
     def evaluate(self, variant: str, run_dir: str, set_name: str, split_dir: str,
                  wild: Optional[dict] = None, step_name: Optional[str] = None, seed: Optional[int] = None) -> dict:
         """Cached evaluation; the result holds the eval record, the raw stats (overall, per scenario, per
-        range band, forward times) live in ``stats.pkl``."""
+        range band, forward times) live in ``stats.json``."""
         seed = self.seeds[0] if seed is None else seed
         name = (step_name or f"eval_{variant}_{set_name}") + self.suffix(seed)
         cfg = {"run": run_dir, "train_key": self.steps.keys.get(f"train_{variant}{self.suffix(seed)}"),
@@ -83,7 +83,7 @@ class RunSteps:
             res = evaluate_split(model, h, split_dir, self.device, progress=self.plan.progress,
                                  max_frames=self.preset.max_eval_frames, range_edges=self.range_edges,
                                  split_map=self.plan.split_map)
-            write_stats(os.path.join(sd, "stats.pkl"), res)
+            write_stats(os.path.join(sd, STATS_FILE), res)
             rec = eval_record(res, bootstrap=self.plan.bootstrap, bootstrap_seed=self.plan.bootstrap_seed,
                               variant=variant, set=set_name, wild=wild or {}, seed=seed)
             write_eval_yaml(os.path.join(sd, "eval.yaml"), rec)
@@ -91,7 +91,7 @@ class RunSteps:
 
         rec = self.steps.run(name, cfg, fn)
         rec = dict(rec)
-        rec["_stats"] = os.path.join(self.steps.dir(name), "stats.pkl")
+        rec["_stats"] = os.path.join(self.steps.dir(name), STATS_FILE)
         return rec
 
     def stats(self, rec: dict) -> dict:

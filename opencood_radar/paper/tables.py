@@ -11,7 +11,8 @@ from typing import Dict, List, Tuple
 from opencood_radar.eval import tables as T
 from opencood_radar.eval.splits import scenario_densities
 from opencood_radar.paper.presets import SWEEP_SET
-from opencood_radar.paper.variants import ALL_VARIANTS, MDD_TRAIN_WEATHER, PAPER_VARIANTS, module_flags, needs_reference
+from opencood_radar.paper.variants import (ALL_VARIANTS, MDD_TRAIN_WEATHER, PAPER_VARIANTS, RADAR_ONLY_VARIANTS,
+                                           module_flags, needs_reference)
 
 
 class TableNotes:
@@ -57,7 +58,7 @@ class TableNotes:
                 per = [float(r["ap_50"]) for r in recs]
                 rows.append([T.label(v), name] + [T.fmt_ap(x) for x in per] +
                             [f"{100 * np.mean(per):.2f} +- {100 * np.std(per, ddof=1):.2f}"])
-        return T.Table("Seeds: AP@0.5 (combined split) of every training seed",
+        return T.Table("Seeds: AP@0.5 (%, combined split) of every training seed",
                        ["Model", "Set"] + [f"seed {s}" for s in self.seeds] + ["mean +- std"], rows,
                        "std: sample standard deviation over the seeds")
 
@@ -69,7 +70,7 @@ def sweep_table(rep, sweep: dict) -> T.Table:
         for v, curve in sweep.get(kind, {}).items():
             for val in sorted(curve):
                 rows.append([T.label(v), kind, f"{val:g} {unit}", T.fmt_cell(curve[val])])
-    return T.Table(f"Fig. 6 data: AP@0.5 on the {SWEEP_SET} set (combined split)",
+    return T.Table(f"Fig. 6 data: AP@0.5 (%) on the {SWEEP_SET} set (combined split)",
                    ["Model", "sweep", "setting", "AP@0.5"], rows,
                    rep.preset.note + "; " + rep.interval_note())
 
@@ -78,8 +79,9 @@ def paper_tables(rep, wsets: Dict[str, str], weathers: List[str], cells: dict) -
     """Tables 1, 3, 3 by range, 4 and 5 of a run from its interval ``cells`` (``t1``, ``zero_shot``, ``pooled``,
     ``ranges``, ``bands``); also returns the Table 3 cells (``{variant: {weather: {S|D: cell}}}``)."""
     p = rep.plan
-    paper_vars = [v for v in PAPER_VARIANTS if v in p.variants]
-    t4_vars = paper_vars + [v for v in p.variants if v not in ALL_VARIANTS]  # + registered-fuser baselines
+    # the paper's rows, then the opt-in radar-only Where2comm rows (the radar-only diagnostic) when they ran
+    paper_vars = [v for v in PAPER_VARIANTS + RADAR_ONLY_VARIANTS if v in p.variants]
+    t4_vars = paper_vars + [v for v in p.variants if v not in ALL_VARIANTS and v not in paper_vars]  # + baselines
     note1 = rep.preset.note + (" (synthetic stand-in data)" if not p.data_dir else "")
     note1 += "; " + rep.interval_note()
     note = note1 + ("; " + rep.weather_note() if rep.weather_note() else "") + \

@@ -29,6 +29,7 @@ from opencood_radar.sim.scene import DENSITIES, FRAME_DT, KIND_VEHICLE, ROAD_TYP
 from opencood_radar.sim.town import make_scene
 from opencood_radar.utils.atomic import atomic_write_bytes, atomic_write_text
 from opencood_radar.utils.transforms import x1_to_x2
+from opencood_radar.utils.safe_yaml import dump_yaml
 
 SPLITS = ("train", "validate", "test")
 SPLIT_CODE = {"train": 1, "validate": 2, "test": 3}
@@ -53,7 +54,7 @@ def _plain(x):
 
 
 def _dump_yaml(data) -> str:
-    return yaml.safe_dump(_plain(data), default_flow_style=None, sort_keys=True, width=200)
+    return dump_yaml(_plain(data), default_flow_style=None, sort_keys=True, width=200)
 
 
 def encode_pcd(points: np.ndarray) -> bytes:

@@ -24,13 +24,13 @@ The benchmark code lives in :mod:`opencood_radar.bench` (one module per section)
 from __future__ import annotations
 
 import json
-import sys
 import time
 
 from opencood_radar.bench.common import SECTIONS, variant_files
 from opencood_radar.bench.report import describe_machine
 from opencood_radar.bench.runner import run_sections
 from opencood_radar.host.opencood import register_opencood
+from opencood_radar.tools.cli import error_line
 
 
 def add_arguments(parser) -> None:
@@ -45,38 +45,44 @@ def add_arguments(parser) -> None:
                         help="models: timed repeats on the paper / TruckScenes grids (default: 1 with --quick, else 3)")
     parser.add_argument("--groups", nargs="+", default=None,
                         help="models: hypes_yaml groups to time (default: tiny with --quick, else all)")
+    parser.add_argument("--gpu-check", dest="gpu_check", metavar="OUT_DIR", default=None,
+                        help="run only the prepared GPU check (docs/gpu.md) and write OUT_DIR/gpu_check.json and "
+                             ".md; without CUDA its CPU fallback (tiny grid, few steps)")
     parser.add_argument("--section_timeout", type=float, default=1800.0,
                         help="seconds after which a section's child process is killed (default: 1800)")
 
 
 def run(args) -> int:
+    if getattr(args, "gpu_check", None):
+        from opencood_radar.bench.gpu_check import run_gpu_check
+        from opencood_radar.bench.gpu_report import check_failures
+
+        bad = check_failures(run_gpu_check(args.gpu_check))
+        for line in bad:
+            print(f"bench --gpu-check: {line}", file=sys.stderr)
+        return 1 if bad else 0
     if args.device == "cuda":
         import torch
 
         if not torch.cuda.is_available():
-            print("bench: --device cuda asked for, but torch sees no CUDA device", file=sys.stderr)
-            return 2
+            return error_line("bench", "--device cuda asked for, but torch sees no CUDA device")
     if args.threads < 1:
-        print(f"bench: --threads: expected >= 1, got {args.threads}", file=sys.stderr)
-        return 2
+        return error_line("bench", f"--threads: expected >= 1, got {args.threads}")
     repeats = args.repeats if args.repeats is not None else (3 if args.quick else 7)
     if repeats < 1:
-        print(f"bench: --repeats: expected >= 1, got {repeats}", file=sys.stderr)
-        return 2
+        return error_line("bench", f"--repeats: expected >= 1, got {repeats}")
     if args.groups:
         try:
             variant_files(args.groups)
         except ValueError as exc:
-            print(f"bench: {exc}", file=sys.stderr)
-            return 2
+            return error_line("bench", exc)
     results = {"machine": describe_machine(args.device, args.threads), "quick": bool(args.quick),
                "device": args.device, "repeats": repeats,
                "started_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())}
     print("machine: " + ", ".join(f"{k} {v}" for k, v in results["machine"].items()), flush=True)
     paper_repeats = args.paper_repeats if args.paper_repeats is not None else (1 if args.quick else 3)
     if paper_repeats < 1:
-        print(f"bench: --paper_repeats: expected >= 1, got {paper_repeats}", file=sys.stderr)
-        return 2
+        return error_line("bench", f"--paper_repeats: expected >= 1, got {paper_repeats}")
     results["paper_repeats"] = paper_repeats
     opts = {"quick": bool(args.quick), "device": args.device, "threads": args.threads, "repeats": repeats,
             "paper_repeats": paper_repeats, "groups": args.groups, "register_host": register_opencood}

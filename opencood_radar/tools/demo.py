@@ -2,9 +2,8 @@
 ``reproduce``'s cached steps: two tiny models, clear vs fog, with intervals, the claims table and the figures."""
 from __future__ import annotations
 
-import sys
-
 from opencood_radar.paper.demo import run_demo
+from opencood_radar.tools.cli import error_line
 
 
 def add_arguments(parser) -> None:
@@ -17,19 +16,21 @@ def add_arguments(parser) -> None:
                         help="torch CPU threads (default: %(default)s; 0 = torch's default). The tiny models gain "
                              "little from more, and on a shared machine several threads can run many times slower")
     parser.add_argument("--seeds", type=int, default=1, metavar="K", help="training seeds per model (default: %(default)s)")
+    parser.add_argument("--radar_profile", "--radar-profile", dest="radar_profile", default="carla",
+                        choices=("carla", "realistic"),
+                        help="the simulator's radar profile of the demo's data (default: %(default)s; docs/simulator.md)")
     parser.add_argument("--bootstrap", type=int, default=1000, metavar="N",
                         help="bootstrap replicates of the 95%% intervals, resampling scenarios (default: %(default)s)")
 
 
 def run(args) -> int:
     if args.threads < 0:
-        print(f"opencood-radar demo: --threads: expected 0 (torch default) or a positive count, got {args.threads}",
-              file=sys.stderr)
-        return 2
+        return error_line("demo", f"--threads: expected 0 (torch default) or a positive count, got {args.threads}")
     if args.threads:
         import torch
 
         torch.set_num_threads(args.threads)
     return run_demo(out=args.out, epochs=args.epochs, seed=args.seed, device=args.device,
                     progress=not args.no_progress, seeds=getattr(args, "seeds", 1),
-                    bootstrap=getattr(args, "bootstrap", 1000))
+                    bootstrap=getattr(args, "bootstrap", 1000),
+                    radar_profile=getattr(args, "radar_profile", "carla"))

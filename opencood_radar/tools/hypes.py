@@ -10,6 +10,7 @@ import argparse
 import sys
 
 from opencood_radar.errors import ConfigError
+from opencood_radar.tools.cli import error_line
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                    "variant, keeping its training parameters, ranges, anchors and fusion settings.")
     c.add_argument("--src", required=True, help="the Where2comm, BM2CP, AttFuse w/MDD or Scope hypes YAML")
     c.add_argument("--variant", required=True, type=str.upper, choices=list(VARIANTS),
-                   help="our variant: Where2comm L / LR / LRA, BM2CP LC / RC / RCA, LR_MDD (AttFuse w/MDD) or "
+                   help="our variant: Where2comm L / LR / LRA / R / R_A (R: 4D radar only), BM2CP LC / RC / RCA, LR_MDD (AttFuse w/MDD) or "
                         "SCOPE_L / SCOPE_LR (Scope, with the ego's previous frames)")
     c.add_argument("--out", default=None, help="output YAML (default: the YAML goes to stdout, the table to stderr)")
     c.add_argument("--template", default="opv2v_r",
@@ -30,7 +31,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--show_kept", action="store_true", help="list the kept keys in the table too")
     c.add_argument("--no_augment", action="store_true",
                    help="drop the source's data_augment list (our paper recipes use no geometric augmentation)")
-    c.add_argument("--strict", action="store_true", help="exit 3 when a key was not understood")
+    c.add_argument("--scale", default=None, choices=["tiny"],
+                   help="tiny: a CPU-sized model (range, voxel size and channel widths of our tiny template) with the "
+                        "source's structure (levels, blocks, strides, backbone kind, communication) kept")
+    c.add_argument("--strict", action="store_true",
+                   help="refuse a conversion that changes what the model does compared with the source's code (exit "
+                        "2, one line per key; --scale's own changes excepted), or exit 3 when a key was not understood")
     c.add_argument("--build", action="store_true",
                    help="also build the model of the converted file (create_model) to check it")
 
@@ -39,14 +45,17 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "hypes_command", None) != "convert":
         from opencood_radar.config.convert import VARIANTS
 
-        print(f"usage: opencood-radar hypes convert --src FILE --variant {'|'.join(VARIANTS)} [--out FILE]",
-              file=sys.stderr)
-        return 2
+        return error_line("hypes", f"usage: opencood-radar hypes convert --src FILE --variant "
+                                    f"{'|'.join(VARIANTS)} [--out FILE]")
     from opencood_radar.config.convert import conversion_text, convert_file
     try:
-        conv = convert_file(args.src, args.variant, args.template, keep_augment=not args.no_augment)
+        conv = convert_file(args.src, args.variant, args.template, keep_augment=not args.no_augment,
+                            scale=args.scale)
     except ConfigError as exc:
-        print(f"opencood-radar hypes convert: {exc}", file=sys.stderr)
+        return error_line("hypes convert", exc)
+    if args.strict and conv.effects():
+        for ch in conv.effects():
+            print(f"opencood-radar hypes convert --strict: {args.src}: {ch.key}: {ch.effect}", file=sys.stderr)
         return 2
     text = conversion_text(conv, args.src)
     table = conv.table(show_kept=args.show_kept)

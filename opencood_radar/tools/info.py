@@ -8,9 +8,7 @@ Reads files only with ``weights_only`` loading; never imports the model (:mod:`o
 """
 from __future__ import annotations
 
-import sys
-
-import yaml
+from opencood_radar.utils.safe_yaml import dump_yaml
 
 
 def add_arguments(parser) -> None:
@@ -21,13 +19,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from opencood_radar.errors import OpencoodRadarError
     from opencood_radar.training.run_info import collect_info, info_text
 
-    try:
-        info = collect_info(args.model_dir, args.epoch)
-    except (FileNotFoundError, OpencoodRadarError) as exc:
-        print(f"opencood-radar info: {exc}", file=sys.stderr)
-        return 2
-    print(yaml.safe_dump(info, sort_keys=False) if args.format == "yaml" else info_text(info))
+    info = collect_info(args.model_dir, args.epoch)  # errors: one line, exit 2 (tools/cli.py)
+    print(dump_yaml(info, sort_keys=False) if args.format == "yaml" else info_text(info))
     return 0

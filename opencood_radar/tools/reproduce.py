@@ -5,18 +5,18 @@ this is its command line.
 """
 from __future__ import annotations
 
-import sys
 import time
 
 from opencood_radar.paper.presets import PRESETS, WEATHERS
 from opencood_radar.paper.reproduction import Plan, Reproduction
 from opencood_radar.paper.truckscenes import run_truckscenes
 from opencood_radar.paper.variants import (ALL_VARIANTS, BASELINE_DETECTORS, BASELINE_FUSERS, MDD_TRAIN_WEATHER,
-                                           MDD_VARIANTS, default_variants)
+                                           MDD_VARIANTS, RADAR_ONLY_VARIANTS, default_variants)
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--preset", default="tiny", choices=list(PRESETS), help="tiny | small | demo | paper | truckscenes")
+    parser.add_argument("--preset", default="tiny", choices=list(PRESETS),
+                        help="tiny | small | demo | wide | paper | truckscenes (docs/reproduce.md, Presets)")
     parser.add_argument("--data_dir", default=None, help="OPV2V-R root (train/ validate/ test/); default: simulate a stand-in")
     parser.add_argument("--adver_dir", default=None,
                         help="clear-weather Adver-City-R root with test/ (default: a simulated set, or --data_dir's test)")
@@ -26,7 +26,8 @@ def add_arguments(parser) -> None:
                              f"(fuser: {', '.join(BASELINE_FUSERS)}) and {', '.join(BASELINE_DETECTORS)} the preset "
                              "ships (default: all of them); "
                              f"opt-in: {', '.join(MDD_VARIANTS)} (AttFuse w/MDD, trained on a {MDD_TRAIN_WEATHER} copy "
-                             "of the training split against the clear one)")
+                             "of the training split against the clear one), "
+                             f"{', '.join(RADAR_ONLY_VARIANTS)} (radar-only Where2comm, R and R+A)")
     parser.add_argument("--weathers", nargs="+", default=list(WEATHERS), help=f"subset of {', '.join(WEATHERS)}")
     parser.add_argument("--epochs", type=int, default=None, help="override the preset's epochs")
     parser.add_argument("--seed", type=int, default=0)
@@ -44,6 +45,15 @@ def add_arguments(parser) -> None:
     parser.add_argument("--range_bins", type=float, nargs="+", default=None, metavar="M",
                         help="edges (m) of the AP-by-range bands (default: the preset's; 0 30 50 100 for paper)")
     add_data_arguments(parser)
+    add_radar_profile_argument(parser)
+
+
+def add_radar_profile_argument(parser) -> None:
+    parser.add_argument("--radar_profile", "--radar-profile", dest="radar_profile", default="carla",
+                        choices=("carla", "realistic"),
+                        help="the simulator's radar for the simulated data: carla (CARLA's radar sensor, as OPV2V-R / "
+                             "Adver-City-R were recorded) or realistic (a real 4D radar's sparsity and range "
+                             "falloff); in the data steps' cache keys (default: %(default)s; docs/simulator.md)")
 
 
 def add_data_arguments(parser) -> None:
@@ -63,7 +73,8 @@ def plan_from_args(args) -> Plan:
                 seed=args.seed, device=args.device, epochs=args.epochs, sweeps=not args.no_sweeps,
                 figures=not args.no_figures, progress=not args.no_progress, seeds=args.seeds,
                 bootstrap=args.bootstrap, bootstrap_seed=args.bootstrap_seed, range_edges=args.range_bins,
-                split_map=args.split_map, camera_weather=args.camera_weather)
+                split_map=args.split_map, camera_weather=args.camera_weather,
+                radar_profile=getattr(args, "radar_profile", "carla"))
 
 
 def run(args) -> int:
@@ -72,9 +83,10 @@ def run(args) -> int:
     t0 = time.time()
     try:
         rep = Reproduction(plan_from_args(args))
-    except (ValueError, FileNotFoundError, KeyError) as exc:
-        print(f"opencood-radar reproduce: {exc}", file=sys.stderr)
-        return 2
+    except (ValueError, KeyError) as exc:  # a bad plan: one line, exit 2 (tools/cli.py)
+        from opencood_radar.tools.cli import UsageError
+
+        raise UsageError(str(exc).strip("'\"")) from exc
     summary = rep.run()
     print(summary["markdown"])
     for line in summary.get("routes", []):

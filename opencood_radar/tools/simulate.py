@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 
 
@@ -66,17 +65,13 @@ def run(args) -> int:
         return run_truckscenes(args)
     args.scenarios = 1 if args.scenarios is None else args.scenarios
     args.frames = 10 if args.frames is None else args.frames
-    from opencood_radar.sim import SimulationError, generate
+    from opencood_radar.sim import generate
 
     t0 = time.perf_counter()
-    try:
-        folders = generate(args.out, split=args.split, scenarios=args.scenarios, frames=args.frames,
-                           cavs=args.cavs, density=args.density, seed=args.seed, overwrite=args.overwrite,
-                           image_size=args.image_size, cameras=not args.no_camera, progress=not args.quiet,
-                           road=args.road, radar_profile=args.radar_profile, radar=dict(args.radar_param))
-    except SimulationError as exc:
-        print(f"opencood-radar simulate: error: {exc}", file=sys.stderr)
-        return 2
+    folders = generate(args.out, split=args.split, scenarios=args.scenarios, frames=args.frames,
+                       cavs=args.cavs, density=args.density, seed=args.seed, overwrite=args.overwrite,
+                       image_size=args.image_size, cameras=not args.no_camera, progress=not args.quiet,
+                       road=args.road, radar_profile=args.radar_profile, radar=dict(args.radar_param))
     dt = time.perf_counter() - t0
     n = args.scenarios * args.frames
     print(f"wrote {len(folders)} scenario(s) to {args.out}/{args.split} (radar_profile {args.radar_profile}): "

@@ -2,7 +2,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
+
+from opencood_radar.utils.safe_yaml import dump_yaml
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,18 +31,13 @@ def run(args) -> int:
     import yaml
 
     from opencood_radar.data.stats import dataset_stats, format_stats
-    from opencood_radar.errors import DataError
     from opencood_radar.utils.atomic import atomic_write_text
 
-    try:
-        stats = dataset_stats(args.data_dir, splits=args.splits, radar_format=args.radar_format,
-                              points_frame=args.points_frame, fov_deg=args.fov, box_margin=args.box_margin,
-                              max_frames=args.max_frames, lidar=not args.no_lidar)
-    except (DataError, FileNotFoundError) as exc:
-        print(f"opencood-radar stats: error: {exc}", file=sys.stderr)
-        return 2
+    stats = dataset_stats(args.data_dir, splits=args.splits, radar_format=args.radar_format,
+                          points_frame=args.points_frame, fov_deg=args.fov, box_margin=args.box_margin,
+                          max_frames=args.max_frames, lidar=not args.no_lidar)  # DataError: one line (tools/cli.py)
     print(format_stats(stats, args.sensors))
     if args.out:
-        atomic_write_text(args.out, yaml.safe_dump(stats, sort_keys=False, width=200))
+        atomic_write_text(args.out, dump_yaml(stats, sort_keys=False, width=200))
         print(f"wrote {args.out}")
     return 0

@@ -11,6 +11,12 @@ The engine is :mod:`opencood_radar.training` (see docs/training.md); the validat
 """
 from __future__ import annotations
 
+if __name__ == "__main__" and not __package__:  # python opencood_radar/tools/train.py (OpenCOOD's habit):
+    import os as _os  # the repository root, not this folder, goes first on the import path
+    import sys as _sys
+
+    _sys.path[0] = _os.path.dirname(_os.path.dirname(_os.path.dirname(_os.path.abspath(__file__))))
+
 from opencood_radar import training
 from opencood_radar.eval.runner import validation_ap50
 
@@ -23,7 +29,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--logs_dir", default=training.DEFAULT_LOGS_DIR, help="where new run folders go (default: %(default)s)")
     parser.add_argument("--epochs", type=int, default=None, help="total epochs (overrides train_params.epoches)")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default: train_params.seed or 0)")
-    parser.add_argument("--amp", action="store_true", help="mixed precision (CUDA only)")
+    parser.add_argument("--amp", "--half", dest="amp", action="store_true",
+                        help="mixed precision (CUDA only; --half is OpenCOOD's name for it)")
     parser.add_argument("--device", default=None, help="cpu | cuda | cuda:K (default: cuda when available)")
     parser.add_argument("--num_workers", type=int, default=None,
                         help="DataLoader workers per process (default: one less than the cores per process, at most 4; "
@@ -35,16 +42,14 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    import sys
+    from opencood_radar.tools.cli import UsageError
 
     try:
         hypes = training.load_hypes_for(args.hypes_yaml, args.model_dir)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"opencood-radar train: {exc}", file=sys.stderr)
-        return 2
+    except ValueError as exc:  # ConfigError, or "give --hypes_yaml": one line, exit 2
+        raise UsageError(str(exc)) from exc
     if args.num_workers is not None and args.num_workers < 0:
-        print(f"opencood-radar train: --num_workers: expected >= 0, got {args.num_workers}", file=sys.stderr)
-        return 2
+        raise UsageError(f"--num_workers: expected >= 0, got {args.num_workers}")
     hypes = training.override_data_dirs(hypes, args.data_dir)
     run_dir = training.train(hypes, model_dir=args.model_dir, logs_dir=args.logs_dir, epochs=args.epochs,
                              seed=args.seed, amp=args.amp, device=args.device, num_workers=args.num_workers,
@@ -54,3 +59,11 @@ def run(args) -> int:
     if rank == 0:
         print(f"run folder: {run_dir}")
     return 0
+
+
+if __name__ == "__main__":  # python -m opencood_radar.tools.train ... (OpenCOOD's entry point, OpenCOOD's flags)
+    import sys as _sys
+
+    from opencood_radar.tools.cli import module_main
+
+    _sys.exit(module_main("train"))

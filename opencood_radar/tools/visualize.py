@@ -13,9 +13,9 @@ and draws that copy; ``--split_dir`` draws any folder (e.g. an existing fog copy
 from __future__ import annotations
 
 import os
-import sys
 
 from opencood_radar.config import load_hypes
+from opencood_radar.utils.writable import require_writable_dir
 from opencood_radar.eval.splits import split_folder
 from opencood_radar.vis.pictures import draw_runs, open_runs, weather_copy
 
@@ -37,23 +37,26 @@ def add_arguments(parser) -> None:
     parser.add_argument("--score_threshold", type=float, default=None, help="override the post-processor's")
     parser.add_argument("--epoch", type=int, default=None, help="checkpoint epoch (default: selected, else latest)")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--trust_config_code", action="store_true",
+                        help="allow a `module:` of the run folder's config.yaml to be imported (runs its code)")
 
 
 def run(args) -> int:
+    from opencood_radar.tools.cli import UsageError
+
     cfg = os.path.join(args.model_dir, "config.yaml")
     if not os.path.isfile(cfg):
-        print(f"visualize: {cfg}: not found (is --model_dir a run folder?)", file=sys.stderr)
-        return 2
+        raise UsageError(f"{cfg}: not found (is --model_dir a run folder?)")
+    require_writable_dir(args.out, "--out")  # before loading anything: pictures that cannot be written are lost work
     split_dir = args.split_dir or split_folder(load_hypes(cfg), args.split, args.data_dir)
     if args.weather:
         split_dir = weather_copy(split_dir, args.weather, args.out)
     try:
         runs, idx = open_runs([args.model_dir] + ([args.compare] if args.compare else []), split_dir, args.device,
                               args.epoch, args.score_threshold, args.layers, args.frames, args.sequence,
-                              args.max_frames)
+                              args.max_frames, trust_config_code=args.trust_config_code)
     except ValueError as exc:
-        print(f"visualize: {exc}", file=sys.stderr)
-        return 2
+        raise UsageError(str(exc)) from exc
     draw_runs(runs, idx, args.out, sequence=args.sequence, fps=args.fps,
               tag=f" [{args.weather}]" if args.weather else "")
     return 0

@@ -2,10 +2,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 from opencood_radar.weather.conditions import names as condition_names
 from opencood_radar.weather.physics import DEFAULT_FOG_CONVENTION, FOG_CONVENTIONS
+from opencood_radar.tools.cli import error_line
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,8 +48,7 @@ def run(args) -> int:
                             progress=not args.no_progress, fog_convention=args.fog_convention,
                             camera_weather=args.camera_weather, skip_bad_frames=args.skip_bad_frames)
     except (ConvertError, ValueError) as exc:
-        print(f"opencood-radar weather: {exc}", file=sys.stderr)
-        return 2
+        return error_line("weather", exc)
     lid = s.lidar
     kept = f"{100.0 * lid['kept'] / lid['points_in']:.1f}" if lid["points_in"] else "-"
     routes = ", ".join(f"{k} {v}" for k, v in sorted(s.camera_routes.items())) or "none"

@@ -28,7 +28,7 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import torch
 
-from opencood_radar.errors import CheckpointError
+from opencood_radar.errors import CheckpointError, ConfigError
 from opencood_radar.training.ddp import unwrap
 from opencood_radar.training.provenance import check_hypes, command_line, environment
 from opencood_radar.training.rng import capture_rng, restore_rng
@@ -232,9 +232,11 @@ def stored_hypes(train_state: Optional[dict]) -> Optional[dict]:
     text = (train_state or {}).get("hypes_yaml")
     if not isinstance(text, str):
         return None
+    from opencood_radar.utils import safe_yaml
+
     try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError:
+        return safe_yaml.load_text(text, "train state hypes_yaml")  # size / alias-expansion limits
+    except (yaml.YAMLError, ConfigError):
         return None
 
 
@@ -330,8 +332,46 @@ def choose_epoch(model_dir: str, epoch=None, last: bool = False):
     return None, "latest"
 
 
-def load_trained(model_dir: str, device, epoch=None, last: bool = False):
+#: hypes keys whose value names a Python module the pipeline imports (a user's fuser / radar reader package)
+CODE_KEYS = ("module",)
+TRUST_FLAG = "--trust_config_code"
+
+
+def config_code_keys(hypes, prefix: str = "") -> List[str]:
+    """Dotted paths of every ``module:`` entry (non-empty) in ``hypes``: keys that make the pipeline import code."""
+    out: List[str] = []
+    if isinstance(hypes, dict):
+        for k, v in hypes.items():
+            path = f"{prefix}.{k}" if prefix else str(k)
+            if k in CODE_KEYS and v not in (None, "", False):
+                out.append(path)
+            else:
+                out += config_code_keys(v, path)
+    elif isinstance(hypes, list):
+        for i, v in enumerate(hypes):
+            out += config_code_keys(v, f"{prefix}[{i}]")
+    return out
+
+
+def check_config_code(hypes: dict, cfg_path: str, trust: bool) -> None:
+    """Refuse a run folder's config that would import a module unless the user said ``--trust_config_code``
+    (a run folder from elsewhere is data; importing a module it names runs that module's code)."""
+    keys = config_code_keys(hypes)
+    if keys and not trust:
+        k = keys[0]
+        val = hypes
+        for part in k.split("."):
+            val = val.get(part) if isinstance(val, dict) else None
+        raise ConfigError(f"{cfg_path}: {k}: {val!r} would import code named by the run folder; refused. Pass "
+                          f"{TRUST_FLAG} if you trust this run folder" + (f" (also: {', '.join(keys[1:])})"
+                                                                          if len(keys) > 1 else ""))
+
+
+def load_trained(model_dir: str, device, epoch=None, last: bool = False, trust_config_code: bool = False):
     """(hypes, model, epoch) of a run folder, model in eval mode on ``device``.
+
+    A ``module:`` key in the run folder's ``config.yaml`` (``model.args.fusion_args.fuser.module``,
+    ``radar.module``) is refused unless ``trust_config_code`` (:func:`check_config_code`): nothing is imported.
 
     ``epoch`` None: the epoch ``selected.yaml`` names (``train_params.select_by``), else the latest; ``last``:
     the latest. A ``config.yaml`` edited since training is warned about (the changed keys are named); weights
@@ -344,6 +384,7 @@ def load_trained(model_dir: str, device, epoch=None, last: bool = False):
     if not os.path.isfile(cfg):
         raise FileNotFoundError(f"{cfg}: not found (is --model_dir a run folder?)")
     hypes = load_hypes(cfg)
+    check_config_code(hypes, cfg, trust_config_code)
     model = create_model(hypes)
     ep, _ = choose_epoch(model_dir, epoch, last)
     ep = load_model_weights(model, model_dir, ep, map_location="cpu", hypes=hypes)

@@ -16,7 +16,7 @@ import opencood_radar.training.ddp as ddp
 from opencood_radar.training.epoch import train_epoch
 from opencood_radar.training.rng import capture_rng
 from opencood_radar.training.run_folder import DEFAULT_LOGS_DIR, write_bad_frames
-from opencood_radar.training.select import (plot_learning_curves, select_epoch, should_stop,
+from opencood_radar.training.select import (plot_learning_curves, select_epoch, selection_reason, should_stop,
                                             write_learning_curves, write_selected)
 from opencood_radar.training.setup import TrainRun, ValAp, setup_run
 from opencood_radar.training.validate import validate_epoch
@@ -40,7 +40,8 @@ def selection_record(run: TrainRun, done: int, stopped: bool) -> dict:
     return {"epoch": ep_sel, "checkpoint": None if ep_sel is None else f"net_epoch{ep_sel}.pth",
             "select_by": sel["select_by"], "requested": sel["requested"], "value": val,
             "last_epoch": done, "early_stop_patience": sel["early_stop_patience"], "early_stopped": bool(stopped),
-            "evaluated_epochs": [int(r["epoch"]) for r in history if r.get("val_loss") is not None]}
+            "evaluated_epochs": [int(r["epoch"]) for r in history if r.get("val_loss") is not None],
+            "reason": selection_reason(history, sel["select_by"], run.params["eval_freq"])}
 
 
 def _end_epoch(run: TrainRun, row: dict, msg: str) -> bool:
@@ -138,5 +139,7 @@ def train(hypes: dict, model_dir: Optional[str] = None, logs_dir: str = DEFAULT_
     finally:
         if run.writer is not None:
             run.writer.close()
+        if run.lock is not None:
+            run.lock.release()
         ddp.destroy(run.world, ok=finished)
     return run.run_dir

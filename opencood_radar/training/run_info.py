@@ -8,9 +8,8 @@ from __future__ import annotations
 
 import os
 
-import yaml
-
-from opencood_radar.errors import CheckpointError
+from opencood_radar.errors import CheckpointError, ConfigError
+from opencood_radar.utils import safe_yaml
 import opencood_radar.training.provenance as prov
 from opencood_radar.training.checkpoint import list_checkpoints, read_train_state, stored_hypes
 from opencood_radar.training.select import read_selected, selected_epoch
@@ -24,8 +23,9 @@ def collect_info(model_dir: str, epoch=None) -> dict:
     cfg_path = os.path.join(model_dir, "config.yaml")
     cfg = None
     if os.path.isfile(cfg_path):
-        with open(cfg_path, encoding="utf-8") as fh:
-            cfg = yaml.safe_load(fh)
+        cfg = safe_yaml.load_file(cfg_path, error=ConfigError)  # size / alias-expansion limits
+        if not isinstance(cfg, dict):
+            raise ConfigError(f"{cfg_path}: expected a mapping at the top level, got {type(cfg).__name__}")
         info["name"] = cfg.get("name")
         info["model"] = (cfg.get("model") or {}).get("core_method")
     epochs = list_checkpoints(model_dir)
@@ -54,12 +54,12 @@ def collect_info(model_dir: str, epoch=None) -> dict:
                 info["history_last"] = hist[-1]
     bad = os.path.join(model_dir, "bad_frames.yaml")
     if os.path.isfile(bad):
-        with open(bad, encoding="utf-8") as fh:
-            info["bad_frames"] = (yaml.safe_load(fh) or {}).get("count")
+        doc = safe_yaml.load_file(bad, error=ConfigError)
+        info["bad_frames"] = doc.get("count") if isinstance(doc, dict) else None
     ev = os.path.join(model_dir, "eval.yaml")
     if os.path.isfile(ev):
-        with open(ev, encoding="utf-8") as fh:
-            e = yaml.safe_load(fh) or {}
+        e = safe_yaml.load_file(ev, error=ConfigError)
+        e = e if isinstance(e, dict) else {}
         info["eval"] = {k: e.get(k) for k in ("ap_30", "ap_50", "ap_70", "epoch", "split", "split_dir", "frames")}
     return info
 
@@ -77,6 +77,8 @@ def info_text(info: dict) -> str:
         val = "" if s.get("value") is None else f" = {s['value']:.4f}"
         lines.append(f"selected     epoch {s['epoch']} by {s['select_by']}{val}"
                      + (" (stopped early)" if s.get("early_stopped") else ""))
+        if s.get("reason"):
+            lines.append(f"selection    {s['reason']}")
     lines.append(f"described    epoch {info.get('epoch')}")
     if info.get("train_state_error"):
         lines.append(f"train state  {info['train_state_error']}")
@@ -101,12 +103,16 @@ def info_text(info: dict) -> str:
                                          "CHANGED since training: " + ", ".join(info["config_changed_keys"][:12])))
     h = info.get("history_last")
     if h:
-        parts = [f"{k} {h[k]:.4f}" for k in ("train_loss", "val_loss", "val_ap50") if isinstance(h.get(k), float)]
+        parts = [f"{k} {h[k]:.4f}" for k in ("train_loss", "val_loss") if isinstance(h.get(k), float)]
+        if isinstance(h.get("val_ap50"), float):
+            parts.append(f"val AP@0.5 {100.0 * h['val_ap50']:.2f} %")
         lines.append(f"last epoch   {h.get('epoch')}: " + ", ".join(parts))
     if info.get("bad_frames") is not None:
         lines.append(f"bad frames   {info['bad_frames']} skipped (bad_frames.yaml)")
     e = info.get("eval")
     if e:
-        lines.append(f"eval.yaml    AP@0.5 {e.get('ap_50')} (epoch {e.get('epoch')}, {e.get('frames')} frames, "
+        ap50 = e.get("ap_50")
+        ap50 = f"{100.0 * ap50:.2f} %" if isinstance(ap50, (int, float)) else "n/a"
+        lines.append(f"eval.yaml    AP@0.5 {ap50} (epoch {e.get('epoch')}, {e.get('frames')} frames, "
                      f"{e.get('split') or e.get('split_dir')})")
     return "\n".join(lines)

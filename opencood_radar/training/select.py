@@ -22,6 +22,7 @@ from typing import Any, Dict, List, Optional, Tuple
 import yaml
 
 from opencood_radar.utils.atomic import atomic_path, atomic_write_text
+from opencood_radar.utils.safe_yaml import dump_yaml
 
 SELECTED_FILE = "selected.yaml"
 CURVES_CSV = "learning_curves.csv"
@@ -67,6 +68,27 @@ def select_epoch(history: List[Dict[str, Any]], select_by: str) -> Tuple[Optiona
     return best
 
 
+def rule_warning(select_by: str, eval_freq: int, total_epochs: int) -> Optional[str]:
+    """The warning training gives at its start when ``select_by`` cannot be applied because no epoch of the run
+    will be validated (``eval_freq`` larger than the epochs); None when the rule can be applied."""
+    if select_by not in _HIGHER_BETTER or int(eval_freq) <= int(total_epochs):
+        return None
+    return (f"train_params.select_by {select_by} cannot be applied: eval_freq {eval_freq} is larger than the "
+            f"{total_epochs} epoch(s), so no epoch is validated; the last epoch will be selected "
+            f"(set eval_freq <= epochs, or select_by: last)")
+
+
+def selection_reason(history: List[Dict[str, Any]], select_by: str, eval_freq: int) -> Optional[str]:
+    """Why ``selected.yaml`` names the last epoch instead of applying ``select_by`` (no row has the metric);
+    None when the rule was applied (or is ``last``)."""
+    if select_by not in _HIGHER_BETTER or not history or any(_num(r.get(select_by)) is not None for r in history):
+        return None
+    done = int(history[-1]["epoch"])
+    why = (f"eval_freq {eval_freq} is larger than the {done} epoch(s) trained, so no epoch was validated"
+           if int(eval_freq) > done else f"no epoch has {select_by} (no validation ran)")
+    return f"select_by {select_by} could not be applied: {why}; the last epoch ({done}) is selected"
+
+
 def should_stop(history: List[Dict[str, Any]], select_by: str, patience: int) -> bool:
     """True when the last ``patience`` eval epochs (rows with the metric) brought no better value than
     the best before them. Never for ``patience <= 0`` or ``select_by: last``."""
@@ -82,7 +104,7 @@ def should_stop(history: List[Dict[str, Any]], select_by: str, patience: int) ->
 
 def write_selected(run_dir: str, record: Dict[str, Any]) -> str:
     path = os.path.join(run_dir, SELECTED_FILE)
-    atomic_write_text(path, yaml.safe_dump(record, sort_keys=False))
+    atomic_write_text(path, dump_yaml(record, sort_keys=False))
     return path
 
 
@@ -91,10 +113,11 @@ def read_selected(run_dir: str) -> Optional[Dict[str, Any]]:
     path = os.path.join(run_dir, SELECTED_FILE)
     if not os.path.isfile(path):
         return None
-    with open(path, encoding="utf-8") as fh:
-        rec = yaml.safe_load(fh)
+    from opencood_radar.errors import CheckpointError
+    from opencood_radar.utils import safe_yaml
+
+    rec = safe_yaml.load_file(path, error=CheckpointError)  # size / alias-expansion limits
     if not isinstance(rec, dict) or not isinstance(rec.get("epoch"), int):
-        from opencood_radar.errors import CheckpointError
 
         raise CheckpointError(f"{path}: expected a mapping with an integer 'epoch', got {rec!r}")
     return rec

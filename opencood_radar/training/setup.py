@@ -10,7 +10,6 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Dict, List, Optional
 
 import torch
-import yaml
 
 from opencood_radar.errors import TrainConfigError
 from opencood_radar.registry import build_dataset, create_loss, create_model
@@ -23,7 +22,11 @@ from opencood_radar.training.optim import setup_lr_scheduler, setup_optimizer
 from opencood_radar.training.params import find_unused_setting, require, selection_params, src
 from opencood_radar.training.provenance import check_hypes, collect
 from opencood_radar.training.rng import capture_rng, restore_rng, seed_everything
-from opencood_radar.training.run_folder import create_run_dir, dump_hypes, plain, remove_stale_temporaries
+from opencood_radar.training.run_folder import (acquire_run_lock, create_run_dir, dump_hypes, plain,
+                                                remove_stale_temporaries)
+from opencood_radar.utils.writable import require_writable_dir
+from opencood_radar.training.select import rule_warning
+from opencood_radar.utils.safe_yaml import dump_yaml
 
 #: ``val_ap(model, hypes, split_dir, device, amp) -> AP@0.5``: the validation AP the caller hands in
 #: (``opencood-radar train`` passes :func:`opencood_radar.eval.runner.validation_ap50`)
@@ -106,6 +109,7 @@ class TrainRun:
     writer: Any = None
     show: bool = False
     nonfinite_run: int = 0
+    lock: Any = None  # the run folder's train.lock (rank 0), released when training ends
 
 
 def _build_data(run: TrainRun, num_workers: int) -> None:
@@ -120,6 +124,9 @@ def _build_data(run: TrainRun, num_workers: int) -> None:
     run.sel = selection_params(hypes, run.val_set is not None)
     if run.sel["requested"] != run.sel["select_by"]:
         run.say(f"train_params.select_by {run.sel['requested']}: no validation set, the last epoch is selected")
+    rule_note = rule_warning(run.sel["select_by"], p["eval_freq"], p["total_epochs"]) if run.val_set else None
+    if rule_note:
+        run.say(f"warning: {rule_note}")
     if run.sel["eval_ap"] and run.val_ap is None:
         raise TrainConfigError(
             f"{src(hypes)}: train_params.select_by val_ap50 / eval_ap: the validation AP needs val_ap= (e.g. "
@@ -224,17 +231,30 @@ def setup_run(hypes: dict, model_dir: Optional[str], logs_dir: str, epochs: Opti
     run = TrainRun(hypes=hypes, params=params, dev=dev, rank=rank, world=world, amp=bool(amp), log=log,
                    say=log if rank == 0 else (lambda *_: None), sel={}, skip_bad_frames=bool(skip_bad_frames),
                    val_ap=val_ap)
-    _build_data(run, num_workers)
-    _build_model(run)
-    if model_dir:
-        _resume(run, model_dir)
-    else:
-        run.run_dir = create_run_dir(hypes, logs_dir) if rank == 0 else ""
+    if rank == 0:  # before any work: the run folder is writable and no other trainer uses it
+        if model_dir and os.path.isdir(model_dir):
+            require_writable_dir(model_dir, "--model_dir")
+            run.lock = acquire_run_lock(model_dir, log)
+        elif not model_dir:
+            require_writable_dir(logs_dir, "logs folder")
+    try:
+        _build_data(run, num_workers)
+        _build_model(run)
+        if model_dir:
+            _resume(run, model_dir)
+        else:
+            run.run_dir = create_run_dir(hypes, logs_dir) if rank == 0 else ""
+            if rank == 0:
+                run.lock = acquire_run_lock(run.run_dir, log)
+    except BaseException:
+        if run.lock is not None:
+            run.lock.release()
+        raise
     if world > 1:
         _wrap_ddp(run)
     run.provenance = collect(hypes, params["seed"], split_fingerprint(run.train_set, hypes.get("root_dir")),
                              world) if rank == 0 else {}
-    run.hypes_text = yaml.safe_dump(plain(hypes), sort_keys=False)
+    run.hypes_text = dump_yaml(plain(hypes), sort_keys=False)
     run.writer = _tb_writer(run.run_dir) if rank == 0 else None
     run.show = progress and rank == 0
     return run

@@ -52,6 +52,6 @@ def validate_epoch(run, row: Dict[str, Any]) -> str:
     if run.sel["eval_ap"]:
         ap = run.val_ap(model, run.hypes, run.val_dir, dev, run.amp) if run.rank == 0 else 0.0
         row["val_ap50"] = ddp.all_reduce_sum([ap], world, dev)[0]
-        msg += f", validation AP@0.5 {row['val_ap50']:.4f}"
+        msg += f", validation AP@0.5 {100.0 * row['val_ap50']:.2f} %"
     restore_rng(saved)
     return msg

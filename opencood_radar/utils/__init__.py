@@ -1,1 +1,2 @@
-"""Small shared helpers: pose transforms, box geometry, atomic file writes."""
+"""Small shared helpers (layer 0): pose transforms, atomic file writes, size-limited YAML reading and plain
+YAML writing, writable-folder checks, a host-synchronisation counter."""

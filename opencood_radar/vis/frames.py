@@ -89,7 +89,7 @@ class RunFrames:
     """A trained run folder over one split folder: ``view(i)`` gives the i-th frame's view."""
 
     def __init__(self, model_dir: str, split_dir: str, device="cpu", epoch: Optional[int] = None,
-                 score_threshold: Optional[float] = None, layers: Sequence[str] = ()):
+                 score_threshold: Optional[float] = None, layers: Sequence[str] = (), trust_config_code: bool = False):
         from opencood_radar.registry import build_dataset
         from opencood_radar.training.checkpoint import load_trained
 
@@ -97,7 +97,8 @@ class RunFrames:
         if bad:
             raise ValueError(f"--layers: unknown {bad}; known: {list(LAYERS)}")
         self.device = torch.device(device)
-        self.hypes, self.model, self.epoch = load_trained(model_dir, self.device, epoch)
+        self.hypes, self.model, self.epoch = load_trained(model_dir, self.device, epoch,
+                                                          trust_config_code=trust_config_code)
         h = copy.deepcopy(self.hypes)
         h["validate_dir"] = h["test_dir"] = split_dir
         if score_threshold is not None:

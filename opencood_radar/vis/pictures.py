@@ -18,9 +18,10 @@ def weather_copy(split_dir: str, condition: str, out: str) -> str:
     return dst
 
 
-def save_first_frames(model_dir: str, split_dir: str, n: int, out: str, device="cpu") -> list:
+def save_first_frames(model_dir: str, split_dir: str, n: int, out: str, device="cpu",
+                      trust_config_code: bool = False) -> list:
     """PNG pictures of the first ``n`` frames of ``split_dir`` (``inference --save_vis N``); returns their paths."""
-    rf = RunFrames(model_dir, split_dir, device=device)
+    rf = RunFrames(model_dir, split_dir, device=device, trust_config_code=trust_config_code)
     paths = []
     for i in range(min(int(n), len(rf))):
         scen, ts = rf.frame_key(i)
@@ -31,13 +32,13 @@ def save_first_frames(model_dir: str, split_dir: str, n: int, out: str, device="
 def open_runs(model_dirs: Sequence[str], split_dir: str, device="cpu", epoch: Optional[int] = None,
               score_threshold: Optional[float] = None, layers: Sequence[str] = (),
               frames: Optional[Sequence[int]] = None, sequence: bool = False,
-              max_frames: int = 4) -> Tuple[List[RunFrames], List[int]]:
+              max_frames: int = 4, trust_config_code: bool = False) -> Tuple[List[RunFrames], List[int]]:
     """The runs (``epoch`` applies to the first, the others load their selected / latest checkpoint) and the
     frame indices to draw; ValueError for unknown layers, frames out of range, or runs that index the split
     differently (so that their frames cannot be paired)."""
-    runs = [RunFrames(model_dirs[0], split_dir, device, epoch, score_threshold, layers)]
+    runs = [RunFrames(model_dirs[0], split_dir, device, epoch, score_threshold, layers, trust_config_code)]
     for d in model_dirs[1:]:
-        runs.append(RunFrames(d, split_dir, device, None, score_threshold, layers))
+        runs.append(RunFrames(d, split_dir, device, None, score_threshold, layers, trust_config_code))
     idx = resolve_frames(runs[0], frames, sequence, max_frames)
     for r in runs[1:]:
         if [r.frame_key(i) for i in idx] != [runs[0].frame_key(i) for i in idx]:

@@ -46,6 +46,7 @@ import numpy as np
 
 from opencood_radar.errors import ConvertError
 from opencood_radar.utils.atomic import atomic_write_bytes, atomic_write_text
+from opencood_radar.utils.safe_yaml import dump_yaml
 
 from .camera import augment_camera
 from .conditions.base import resolve
@@ -367,6 +368,6 @@ def convert_dataset(src: str, dst: str, condition: str, *, seed: int = 0, worker
     summary.seconds = time.time() - t0
     manifest = _manifest(src, params, fingerprint, summary, camera_weather, seeds)
     import yaml
-    atomic_write_text(os.path.join(dst, MANIFEST), yaml.safe_dump(manifest, sort_keys=False))
+    atomic_write_text(os.path.join(dst, MANIFEST), dump_yaml(manifest, sort_keys=False))
     publish(os.path.join(dst, MANIFEST))
     return summary

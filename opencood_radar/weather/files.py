@@ -149,8 +149,12 @@ def remove_stale_temporaries(dst_dir: str, names: List[str]) -> None:
 def frame_yaml(path: str) -> dict:
     import yaml
     try:
-        with open(path, "r", encoding="utf-8") as fh:
-            meta = yaml.load(fh, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+        from opencood_radar.utils import safe_yaml
+
+        meta = safe_yaml.load_text(safe_yaml.read_regular_text(path, CorruptFrameError), path,
+                                   getattr(yaml, "CSafeLoader", yaml.SafeLoader), CorruptFrameError)
+    except CorruptFrameError:
+        raise
     except Exception as exc:
         raise CorruptFrameError(f"{path}: cannot read the frame YAML ({type(exc).__name__}: {exc})") from exc
     return meta if isinstance(meta, dict) else {}

@@ -51,7 +51,7 @@ def qext_table(m: float = 1.328, wavelength_m: float = 905e-9, disk_cache: bool 
     table = None
     if disk_cache and os.path.isfile(fname):
         try:
-            with np.load(fname) as z:
+            with np.load(fname, allow_pickle=False) as z:
                 d, q = z["d"], z["q"]
             if d.shape == (N_TABLE,) and q.shape == (N_TABLE,) and np.all(np.isfinite(q)):
                 table = (d, q)

@@ -98,3 +98,16 @@ def test_radar_over_lidar_claim_per_weather():
     res = {r.key: r.verdict for r in C.compute_claims(_stats(table), ["clear", "fog"], n=200)}
     assert res["where2comm_lra_vs_where2comm_l@fog"] == "holds"
     assert res["where2comm_lra_vs_where2comm_l@clear"] == "fails"
+
+
+def test_radar_only_ratio_claim_only_when_the_radar_only_row_ran():
+    """R / L - 1 on clear against V2X-R's lower bound 0.68 (margin -32 %): a row only when where2comm_r ran."""
+    lidar = scen_set(24, seed=3, quality=0.9)
+    weak, equal = scen_set(24, seed=3, quality=0.2), scen_set(24, seed=3, quality=0.9)
+    keys = lambda rs: [r.key for r in rs]  # noqa: E731
+    assert not [k for k in keys(C.compute_claims(_stats({("where2comm_l", "clear"): lidar}), ["clear"], n=50))
+                if k.startswith("radar_only")]
+    for radar, want in ((weak, "fails"), (equal, "holds")):
+        table = {("where2comm_l", "clear"): lidar, ("where2comm_r", "clear"): radar}
+        (r,) = [x for x in C.compute_claims(_stats(table), ["clear"], n=200) if x.key == "radar_only_where2comm_r"]
+        assert r.margin == -0.32 and r.verdict == want, (r.value, r.lo, r.hi)

@@ -92,7 +92,7 @@ def test_official_config_builds_at_the_paper_grid_with_the_expected_parameter_co
     trunk = 3_595_388  # efficientnet_pytorch's efficientnet-b0 without its head (test_efficientnet.py checks the keys)
     neck = conv(320 + 112, chain, 3) + bn(chain) + conv(chain + 40, chain, 3) + bn(chain)  # Up s32->16, Up 16->8
     heads_img = conv(chain, D, 1, True) + conv(chain, C, 1, True)
-    fusion = conv(C, C, 1, True) + conv(2 * C, C, 1, True) + conv(C * Z, 1, 3, True) + (C * C + C)  # 3D 1x1 = 2D 1x1 count
+    fusion = conv(C, C, 1, True) + conv(2 * C, C, 1, True) + (C * C + C)  # 3D 1x1 = 2D 1x1 count; no adapt_conv (released)
     backbone = res_levels(basic_block, C * Z, [3, 4, 5], [64, 128, 256], [2, 2, 2])
     deblocks = sum(conv(c, 128, k) + bn(128) for c, k in ((64, 1), (128, 2), (256, 4)))
     shrink = conv(384, 256, 3, True) + conv(256, 256, 3, True)
@@ -145,7 +145,7 @@ def test_one_training_step_on_the_tiny_grid(v):
     assert _grad(enc.depth_head.weight) > 0 and _grad(enc.image_head.weight) > 0  # depth net, context head
     mf = model.modality_fusion
     assert _grad(mf.multifuse.weight) > 0 and _grad(mf.multigate.weight) > 0  # voxels seen by both modalities
-    assert _grad(mf.img_fusion.proj.weight) > 0  # cross-attention mask (straight-through)
+    assert _grad(mf.img_fusion.proj.weight) == 0.0  # the released hard mask: proj gets no detection gradient
     assert _grad(model.pillar.vfe.pfn_layers[0].point_net[0].weight) > 0  # pillar VFE
     assert _grad(next(model.pipeline.backbone.parameters())) > 0
     before = enc.trunk.conv1.weight.detach().clone()
@@ -162,10 +162,26 @@ def test_threshold_map_learns_only_with_the_straight_through_option():
         torch.manual_seed(0)
         h = hypes("rc")
         h["model"]["args"]["collaborative_fusion"]["communication"] = {"threshold_grad": mode}
+        h["model"]["args"]["modality_fusion"]["learned_threshold"] = True  # our option: the learned part
         model = create_model(h).train()
         out = model(make_batch(h, record_len=(3,), proj_first=False))
         (out["psm"].pow(2).mean() + out["rm"].pow(2).mean()).backward()
         grads[mode] = _grad(model.modality_fusion.adapt_conv.weight)
+    assert grads["none"] == 0.0 and grads["straight_through"] > 0
+
+
+def test_camera_mask_learns_only_with_the_straight_through_option():
+    """Released backward: the camera-only keep-mask is a hard threshold (``proj`` gets no gradient);
+    ``mask_grad: straight_through`` (our option) passes the sigmoid's gradient."""
+    grads = {}
+    for mode in ("none", "straight_through"):
+        torch.manual_seed(0)
+        h = hypes("lc")
+        h["model"]["args"]["modality_fusion"]["mask_grad"] = mode
+        model = create_model(h).train()
+        out = model(make_batch(h, record_len=(2, 1), proj_first=False, n_pillars=60))
+        (out["psm"].pow(2).mean() + out["rm"].pow(2).mean()).backward()
+        grads[mode] = _grad(model.modality_fusion.img_fusion.proj.weight)
     assert grads["none"] == 0.0 and grads["straight_through"] > 0
 
 
@@ -350,10 +366,29 @@ def test_depth_loss_adds_to_the_detection_loss_through_the_registry():
 
 
 # ---- voxel-level modality fusion and the adaptive threshold ---------------------------------------------------------
+def test_default_threshold_map_is_the_released_fixed_one_and_the_learned_conv_an_option():
+    C, Z = 4, 2
+    assert MultiModalFusion(C, Z).adapt_conv is None
+    assert sum(p.numel() for p in MultiModalFusion(C, Z, learned_threshold=True).parameters()) - \
+        sum(p.numel() for p in MultiModalFusion(C, Z).parameters()) == C * Z * 9 + 1
+    pc = torch.zeros(1, C, Z, 2, 2)
+    img = torch.zeros(1, C, Z, 2, 2)
+    pc[:, :, 0, 0, 0] = 1.0  # point cloud only
+    img[:, :, 1, 0, 1] = 1.0  # camera only
+    pc[:, :, 1, 1, 1] = 1.0  # both (slice 1)
+    img[:, :, 1, 1, 1] = 1.0
+    with torch.no_grad():
+        t = MultiModalFusion(C, Z)(img, pc, [1])["thres_map"][0, 0]
+    # by hand, the released rule: 0 where some slice holds both, 0.5 elsewhere (min over Z)
+    assert t.tolist() == [[0.5, 0.5], [0.5, 0.0]]
+    with pytest.raises(ModelConfigError, match="learned_threshold"):
+        MultiModalFusion(C, Z, learned_threshold="yes")
+
+
 def test_modality_fusion_per_voxel_cases_and_static_threshold():
     torch.manual_seed(0)
     C, Z, Y, X = 4, 2, 3, 3
-    f = MultiModalFusion(C, Z)
+    f = MultiModalFusion(C, Z, learned_threshold=True)
     torch.nn.init.zeros_(f.adapt_conv.weight)
     torch.nn.init.zeros_(f.adapt_conv.bias)  # learned part = sigmoid(0) = 0.5
     pc = torch.zeros(2, C, Z, Y, X)

@@ -49,8 +49,8 @@ def test_resnet_parameter_names_follow_torchvision():
 
 
 def test_one_resnet_bev_implementation_with_each_upstream_names():
-    """Where2comm's and BM2CP's ResNet BEV backbones are one class; only the stage names differ (Where2comm
-    ``resnet.layer1..``, HEAL / BM2CP ``resnet.layer0..``), so either upstream checkpoint maps by name."""
+    """Where2comm's and BM2CP's ResNet BEV backbones are one class with the released stage names (both
+    ``resnet.layer1..``, their ``ResNetModified``), so either upstream checkpoint loads by name."""
     from opencood_radar.models.bm2cp import ResNetBEVBackbone as Bm2cpResNet
 
     args = (16, [2, 1], [2, 2], [16, 24], [1, 2], [8, 8])
@@ -60,12 +60,9 @@ def test_one_resnet_bev_implementation_with_each_upstream_names():
     b = Bm2cpResNet(*args)
     assert issubclass(Bm2cpResNet, ResNetBEVBackbone) and Bm2cpResNet.forward is ResNetBEVBackbone.forward
     kw, kb = list(w.state_dict()), list(b.state_dict())
-    assert kw[0] == "resnet.layer1.0.conv1.weight" and kb[0] == "resnet.layer0.0.conv1.weight"
+    assert kw[0] == "resnet.layer1.0.conv1.weight" and kb == kw
     assert "resnet.layer1.0.downsample.0.weight" in kw and "resnet.layer2.0.conv2.weight" in kw
-    assert [k.replace("resnet.layer0.", "resnet.layerA.").replace("resnet.layer1.", "resnet.layerB.") for k in kb] == \
-        [k.replace("resnet.layer1.", "resnet.layerA.").replace("resnet.layer2.", "resnet.layerB.") for k in kw]
-    b.load_state_dict({k.replace("resnet.layer1.", "resnet.layer0.", 1).replace("resnet.layer2.", "resnet.layer1.", 1)
-                       if k.startswith("resnet.layer") else k: v for k, v in w.state_dict().items()})
+    b.load_state_dict(w.state_dict(), strict=True)
     w.eval()
     b.eval()
     x = torch.randn(1, 16, 16, 16)

@@ -19,6 +19,8 @@ W2C_COMPONENT_KEYS = {
 }
 #: Table 4 baselines built on the Where2comm files: fuser, single scale, every cell sent
 W2C_BASELINES = {"attfuse": "att_fuse", "fcooper": "fcooper", "s_adafusion": "s_adafusion"}
+#: radar-only Where2comm: (row, the LiDAR-radar row it drops the LiDAR branch of)
+RADAR_ONLY = {"r": "lr", "r_a": "lr_a"}
 TOP_KEYS = {"name", "root_dir", "validate_dir", "test_dir", "yaml_parser", "train_params", "fusion", "modality",
             "radar", "camera", "preprocess", "data_augment", "postprocess", "model", "loss", "optimizer",
             "lr_scheduler", "wild_setting"}
@@ -135,7 +137,8 @@ def test_bm2cp_ablation_ladder_adds_one_component_per_row(geo):
 @pytest.mark.parametrize("geo", GEOS)
 @pytest.mark.parametrize("name", [f"{f}_{v}" for f, vs in FAMILIES.items() for v in vs]
                          + [f"where2comm_{v}" for v, _ in W2C_LADDER[1:3]]
-                         + [f"where2comm_{b}_{lab}" for b in ("l", "lr") for lab in W2C_BASELINES])
+                         + [f"where2comm_{b}_{lab}" for b in ("l", "lr") for lab in W2C_BASELINES]
+                         + [f"where2comm_{v}" for v in RADAR_ONLY])
 def test_complete_schema_loads_and_parses(geo, name):
     path = os.path.join(ROOT, geo, f"{name}.yaml")
     with open(path) as f:
@@ -192,3 +195,25 @@ def test_tiny_bm2cp_recipes_use_a_schedule_that_decays_within_a_short_run():
     for v in FAMILIES["bm2cp"]:
         s = raw("tiny", "bm2cp", v)["lr_scheduler"]
         assert s["core_method"] == "cosineannealwarm" and s["lr_min"] < raw("tiny", "bm2cp", v)["optimizer"]["lr"]
+
+
+@pytest.mark.parametrize("geo", GEOS)
+@pytest.mark.parametrize("var", sorted(RADAR_ONLY))
+def test_radar_only_rows_drop_only_the_lidar_branch(geo, var):
+    """R (R+A) = LR (LR+A) with the LiDAR switched off and its pillar branch removed: the radar branch, the Doppler
+    mask, the backbone, fusion, heads, recipe and (R+A) the attention section are LR's (LR+A's) exactly."""
+    lr, r = raw(geo, "where2comm", RADAR_ONLY[var]), raw(geo, "where2comm", var)
+    lidar = _under(leaves(lr), "model.args.lidar_pillar")
+    assert lidar and differing(lr, r) == {"name", "modality.lidar"} | lidar
+    assert r["modality"] == {"lidar": False, "radar": True, "camera": False}
+    assert "lidar_pillar" not in r["model"]["args"] and r["name"] == f"{geo}_where2comm_{var}"
+
+
+@pytest.mark.parametrize("geo", GEOS)
+def test_radar_only_a_adds_only_the_attention(geo):
+    r, ra, lra = (raw(geo, "where2comm", v) for v in ("r", "r_a", "lra"))
+    att = _under(leaves(ra), "model.args.attention")
+    assert att and differing(r, ra) - {"name"} == att
+    assert ra["model"]["args"]["attention"] == lra["model"]["args"]["attention"]  # the attention as LRA has it
+    vfe = ra["model"]["args"]["radar_pillar"]["pillar_vfe"]
+    assert vfe["use_velocity_mlp"] is False and ra["radar"]["history_frames"] == 0  # no Vel, no Temp

@@ -115,8 +115,13 @@ def test_overhead_ratios_and_targets():
                                 "voxeliser": {"max_ratio": 0.9, "max_ratio_at": "lidar 250000",
                                               "all_voxel_sets_equal": True}})
     assert [x["target"].split(":")[0] for x in t] == ["voxeliser", "models", "models", "data", "data"]
-    # LRA/LR 1.1 is over the 1.05 target; cold getitem 12/s meets 10/s; wait share 0.3 misses 0.25
+    # LRA/LR 1.1 is over the 1.05 target; cold getitem 12/s meets 12/s; wait share 0.3 misses 0.1
     assert [x["met"] for x in t] == [True, False, False, True, False], t
+    # the carla-density figure and the realistic one beside it, each with met / not met; wait 0.09 meets 0.1
+    t = evaluate_targets({"data": {"wait_share": 0.09, "getitem_cold_samples_per_s": 11.9, "radar_profile": "carla",
+                                   "getitem_cold_realistic_samples_per_s": 14.0}})
+    assert [(("carla" in x["target"]) or ("realistic" in x["target"]), x["met"]) for x in t] == \
+        [(True, False), (True, True), (False, True)], t
     # unequal voxel sets fail the voxeliser target whatever the time
     t = evaluate_targets({"voxeliser": {"max_ratio": 0.5, "all_voxel_sets_equal": False}})
     assert t[0]["met"] is False

@@ -10,7 +10,7 @@ import torch
 import yaml
 
 from opencood_radar.config import load_hypes, parse_hypes, read_yaml
-from opencood_radar.config.convert import VARIANTS, target_roles, convert_file, convert_hypes
+from opencood_radar.config.convert import VARIANTS, conversion_text, target_roles, convert_file, convert_hypes
 from opencood_radar.config.validate import dotted_leaves, get_dotted
 from opencood_radar.errors import ConfigError
 from opencood_radar.config.hypes_files import shipped_hypes
@@ -260,9 +260,10 @@ def test_v2xr_attfuse_mdd_file_to_ours():
     assert by_src["model.args.mdd_block.diffusion.beta_start"].status == "changed"
     # one 4 m height slice in the source range: the denoiser is 16 x 1 wide
     assert get_dotted(h, "model.args.mdd_block.model.in_channels", None) == get_dotted(h, "model.args.mdd_block.model.out_ch", None) == 16
+    dropped = {c.source: c for c in conv.by_status("dropped")}
     for k in ("train_sim", "sim_weather", "use_DeLidar", "eval_sim"):
-        assert by_src[k].status == "dropped" and by_src[k].reason
-    assert "reference_lidar" in by_src["use_DeLidar"].reason and h["fov"] is True
+        assert dropped[k].reason
+    assert "reference_lidar" in dropped["use_DeLidar"].reason and h["fov"] is True
     assert get_dotted(h, "postprocess.anchor_args.feature_stride", None) == 2  # AttFuse's head reads the stride-2 map
     # the same file read for a Where2comm variant: the MDD block has nowhere to go and says so
     w = convert_file(V2XR_MDD, "LR", "opv2v_r")
@@ -319,3 +320,136 @@ def test_camera_grid_follows_the_source_voxel_size():
         g = convert_hypes(copy.deepcopy(raw), variant, "tiny").hypes["model"]["args"]["img_params"]["grid_conf"]
         assert g["xbound"] == [-140.8, 140.8, 0.4] and g["ybound"] == [-40.0, 40.0, 0.4]
         assert g["zbound"] == [-3.0, 1.0, 4.0]
+
+
+# ------------------------------------------------------------------ issue 29 / 31: conversions keep meaning, train
+def _added_effects(conv):
+    return [c for c in conv.by_status("added") if c.effect]
+
+
+def test_what_the_source_left_unset_is_what_its_code_does():
+    """No `resnet` key -> the plain backbone (V2X-R's and BM2CP's Where2comm files; before: our template's ResNet);
+    no `communication` block -> every cell sent (MediaBrain's DAIR file; before: our threshold 0.01 + smoothing);
+    no `gaussian_smooth` -> none; random top-K in training only where the source's code draws it (V2X-R)."""
+    v = convert_file(V2XR_W2C, "LRA", "tiny")
+    fa = get_dotted(v.hypes, "model.args.fusion_args", None)
+    assert get_dotted(v.hypes, "model.args.base_bev_backbone.resnet", None) is False
+    assert "gaussian_smooth" not in fa["communication"] and fa["communication"]["train_random_k"] is True
+    b = convert_file(BM2CP_W2C, "LR", "tiny")
+    fb = get_dotted(b.hypes, "model.args.fusion_args", None)
+    assert get_dotted(b.hypes, "model.args.base_bev_backbone.resnet", None) is False
+    assert fb["communication"]["train_random_k"] is False and fb["communication"]["gaussian_smooth"]["k_size"] == 5
+    assert any("reads communication.thre" in w for w in b.warnings)  # BM2CP's own code would stop at this file
+    d = convert_file(W2C_DAIR, "LRA", "tiny")
+    assert get_dotted(d.hypes, "model.args.base_bev_backbone.resnet", None) is True
+    assert "communication" not in get_dotted(d.hypes, "model.args.fusion_args", None)
+    assert d.hypes["fusion"]["args"]["comm_range"] == 90  # the fixture sets one; the official DAIR file does not
+    raw = read_yaml(W2C_DAIR)
+    del raw["comm_range"]
+    assert convert_hypes(raw, "LRA", "tiny").hypes["fusion"]["args"]["comm_range"] >= 1000  # no range in its code
+    for conv in (v, b, d):
+        assert conv.effects() == [] and _added_effects(conv) == [], conv.effects_text()
+        assert conv.table().startswith("## Changes what the model does (0)")
+        derived = {c.key: c.reason for c in conv.by_status("derived")}
+        assert "model.args.base_bev_backbone.resnet" in derived or conv is d
+
+
+def test_strict_refuses_changes_of_the_model(tmp_path, capsys):
+    """A template key that makes the model differ from the source's code is listed first and refused by --strict
+    (exit 2, one line each); so is a dropped source setting ours does not reproduce."""
+    out = str(tmp_path / "o.yaml")
+    assert main(["hypes", "convert", "--src", V2XR_W2C, "--variant", "LRA", "--template", "tiny", "--out", out,
+                 "--strict"]) == 0
+    conv = convert_file(BM2CP, "RCA", "opv2v_r")  # the camera trunk: ImageNet weights in BM2CP, none here
+    keys = [c.key for c in conv.effects()]
+    assert keys == ["model.args.img_params.image_encoder.pretrained"], conv.effects_text()
+    assert conv.effects_text().splitlines()[1].startswith("- model.args.img_params.image_encoder.pretrained:")
+    raw = read_yaml(W2C_DAIR)
+    raw["model"]["args"]["compression"] = 4
+    raw["model"]["args"]["backbone_fix"] = True
+    p = tmp_path / "src.yaml"
+    p.write_text(yaml.safe_dump(raw))
+    capsys.readouterr()
+    assert main(["hypes", "convert", "--src", str(p), "--variant", "LRA", "--template", "tiny", "--out",
+                 str(tmp_path / "x.yaml"), "--strict"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all("--strict" in line for line in err)
+    assert any("model.args.compression" in line for line in err) and any("backbone_fix" in line for line in err)
+    assert not os.path.exists(tmp_path / "x.yaml")
+    # without --strict the file is written, its header naming the change
+    assert main(["hypes", "convert", "--src", str(p), "--variant", "LRA", "--template", "tiny", "--out",
+                 str(tmp_path / "x.yaml")]) == 0
+    assert "# CHANGES THE MODEL: model.args.compression" in (tmp_path / "x.yaml").read_text()
+
+
+def test_lr_mdd_gets_its_clean_lidar_target(tmp_path):
+    """LR_MDD trains against reference_lidar (before: dropped use_DeLidar, added nothing, failed at batch 1):
+    V2X-R's clean <ts>.pcd next to its weather file; any other source its own splits, with the weather command."""
+    v = convert_file(V2XR_MDD, "LR_MDD", "tiny")
+    assert v.hypes["reference_lidar"] == {"file_name": "{ts}.pcd"}
+    assert v.hypes["lidar"] == {"file_name": "{ts}_fog_0.060.pcd"}  # train_sim + sim_weather of the source
+    assert [c.key for c in v.effects()] == ["lidar.file_name"]  # V2X-R swaps it into 3 of 7 samples only
+    b = convert_file(BM2CP, "LR_MDD", "tiny")
+    raw = read_yaml(BM2CP)
+    assert b.hypes["reference_lidar"] == {"root_dir": raw["root_dir"], "validate_dir": raw["validate_dir"]}
+    text = conversion_text(b, BM2CP)
+    assert "# BEFORE TRAINING:" in text and "opencood-radar weather --src" in text
+    assert "opencood-radar weather" in b.table()
+    parse_hypes(yaml.safe_load(text), source="converted")  # the written file passes our checks
+
+
+def test_v2xr_radar_format_and_paths_follow_the_source():
+    """V2X-R's folders: radar.format pcd with its dynamic flag (before: the template's npy_multi); a split the
+    source does not name is left for the user (before: the template's data/... test_dir)."""
+    conv = convert_file(V2XR_W2C, "LRA", "opv2v_r")
+    r = conv.hypes["radar"]
+    assert r["format"] == "pcd" and r["velocity_encoding"] == "flag" and "num_sensors" not in r
+    assert "test_dir" not in conv.hypes and conv.hypes["root_dir"] == read_yaml(V2XR_W2C)["root_dir"]
+    assert any(n.startswith("set test_dir") for n in conv.notes)
+    d = convert_file(W2C_DAIR, "LRA", "opv2v_r")  # names all three splits; its dataset has no radar
+    assert d.hypes["test_dir"] == read_yaml(W2C_DAIR)["test_dir"] and d.hypes["radar"]["format"] == "npy_multi"
+    assert any("has no 4D radar" in n for n in d.notes)
+
+
+def test_scale_tiny_makes_a_cpu_model_with_the_source_structure(tmp_path):
+    """--scale tiny: range, voxel and widths of our tiny template (before: the DAIR file kept 201.6 x 80 m and
+    ~9 M parameters), the source's depth, strides, ResNet backbone and full communication kept."""
+    raw = read_yaml(W2C_DAIR)  # the official DAIR geometry and widths on the fixture's structure
+    rng = [-100.8, -40, -3, 100.8, 40, 1]
+    raw["preprocess"]["cav_lidar_range"] = raw["postprocess"]["gt_range"] = rng
+    raw["postprocess"]["anchor_args"]["cav_lidar_range"] = raw["model"]["args"]["lidar_range"] = rng
+    raw["preprocess"]["args"]["voxel_size"] = raw["model"]["args"]["voxel_size"] = [0.4, 0.4, 4]
+    a = raw["model"]["args"]
+    a["pillar_vfe"]["num_filters"], a["point_pillar_scatter"]["num_features"] = [64], 64
+    a["base_bev_backbone"].update(layer_nums=[3, 4, 5], num_filters=[64, 128, 256], num_upsample_filter=[128] * 3)
+    a["shrink_header"].update(dim=[256], input_dim=384)
+    a["fusion_args"].update(in_channels=256, layer_nums=[3, 4, 5], num_filters=[64, 128, 256])
+    a["fusion_args"]["agg_operator"]["feature_dim"] = 256
+    full = convert_hypes(copy.deepcopy(raw), "LRA", "opv2v_r")
+    small = convert_hypes(copy.deepcopy(raw), "LRA", "opv2v_r", scale="tiny")
+    tiny = read_yaml(shipped_hypes("tiny")["where2comm_lra"])
+    h = small.hypes
+    assert h["preprocess"]["cav_lidar_range"] == tiny["preprocess"]["cav_lidar_range"] == h["postprocess"]["gt_range"]
+    assert h["preprocess"]["args"]["voxel_size"] == tiny["preprocess"]["args"]["voxel_size"]
+    bb = h["model"]["args"]["base_bev_backbone"]
+    assert bb["num_filters"] == tiny["model"]["args"]["base_bev_backbone"]["num_filters"]
+    assert bb["layer_nums"] == [3, 4, 5] and bb["resnet"] is True  # the source's structure
+    assert "communication" not in h["model"]["args"]["fusion_args"]
+    n_full = sum(p.numel() for p in create_model(copy.deepcopy(full.hypes)).parameters())
+    n_small = sum(p.numel() for p in create_model(copy.deepcopy(h)).parameters())
+    assert n_small * 5 < n_full, (n_small, n_full)
+    assert small.effects() == [] and small.effects(asked=True)  # asked for: listed apart, not refused
+    assert "## Asked for by the command" in small.table()
+    one_step(load_hypes_dict(h))
+
+
+@pytest.mark.parametrize("variant", ["R", "R_A"])
+def test_radar_only_variants(variant):
+    """--variant R / R_A: the radar-only Where2comm templates; the source's pillar settings feed the radar branch."""
+    conv = convert_file(V2XR_W2C, variant, "tiny")
+    h = conv.hypes
+    assert h["modality"]["lidar"] is False and "lidar_pillar" not in h["model"]["args"]
+    assert h["model"]["args"]["radar_pillar"]["pillar_vfe"]["num_filters"] == [16]  # the source's width
+    assert ("attention" in h["model"]["args"]) == (variant == "R_A")
+    assert not conv.by_status("unknown"), conv.table()
+    create_model(copy.deepcopy(h))

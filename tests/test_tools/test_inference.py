@@ -1,5 +1,6 @@
 """Inference plumbing on the toy task: AP from a trained model, S/D/C splits, eval.yaml keys."""
 import os
+import re
 
 import yaml
 
@@ -80,7 +81,7 @@ def test_data_overrides_parse_apply_and_refuse_model_keys():
         overrides.parse_data_overrides(["fov"])
 
 
-def test_inference_cli_data_overrides_reach_the_dataset_and_eval_yaml(tiny_opv2v, tmp_path):
+def test_inference_cli_data_overrides_reach_the_dataset_and_eval_yaml(tiny_opv2v, tmp_path, capsys):
     """``inference --data``: on a real tiny run, ``lidar.file_name`` makes the dataset read the V2X-R-style fog
     file (a split without it fails naming the file; with it the evaluation runs) and eval.yaml records it."""
     import copy
@@ -104,8 +105,11 @@ def test_inference_cli_data_overrides_reach_the_dataset_and_eval_yaml(tiny_opv2v
     test = os.path.join(str(tiny_opv2v), "test")
     args = ["inference", "--model_dir", run, "--no_progress", "--bootstrap", "0", "--data",
             "lidar.file_name={ts}_fog.pcd", "fov=false"]
-    with pytest.raises(DataError, match=r"_fog\.pcd: not found \(lidar.file_name"):
-        main(args + ["--split_dir", test, "--output", str(tmp_path / "e0.yaml")])
+    assert main(args + ["--split_dir", test, "--output", str(tmp_path / "e0.yaml")]) == 2  # one line, exit 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(r"inference: error: .*_fog\.pcd: not found \(lidar.file_name", err[0]), err
+    with pytest.raises(DataError, match=r"_fog\.pcd: not found \(lidar.file_name"):  # --debug: the exception
+        main(args + ["--split_dir", test, "--output", str(tmp_path / "e0.yaml"), "--debug"])
     fog = str(tmp_path / "fog_test")
     shutil.copytree(test, fog)
     for p in glob.glob(os.path.join(fog, "*", "*", "*.pcd")):

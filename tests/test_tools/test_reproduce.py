@@ -339,3 +339,94 @@ def test_reproduce_attfuse_mdd_trains_on_a_weather_copy_against_the_clear_split(
     assert "reference_lidar" not in plain and os.path.samefile(plain["root_dir"], clear / "train")  # zero-shot rows
     t4 = (tmp_path / "tables" / "table4.md").read_text()
     assert "| AttFuse w/MDD (LiDAR-radar) | LiDAR-radar |" in t4 and "AttFuse w/MDD is not zero-shot" in t4
+
+
+def test_wide_preset_puts_its_geometry_into_every_variant(tmp_path):
+    """``--preset wide``: the tiny YAMLs on x +-72 m at 1.2 m voxels, every copy of the range / voxel size
+    replaced, the grid sizes and anchors refilled, the model built on that grid; the shipped files untouched."""
+    from opencood_radar.paper.presets import WIDE_GEOMETRY
+    from opencood_radar.registry import create_model
+    from opencood_radar.testing.synthetic_batch import make_batch
+
+    pre = PRESETS["wide"]
+    assert pre.geometry is WIDE_GEOMETRY and pre.sim is not None
+    rng, vox = list(WIDE_GEOMETRY.lidar_range), list(WIDE_GEOMETRY.voxel_size)
+    assert rng[3] >= 70.0 and vox[0] >= 0.8  # wider than small's x +-32 m, coarser than the paper's 0.4 m voxels
+    rep = Reproduction(Plan(preset="wide", out=str(tmp_path), variants=["where2comm_l", "where2comm_r", "bm2cp_rca"]))
+    assert rep.range_edges[-1] > 70.0
+    nx, ny = round((rng[3] - rng[0]) / vox[0]), round((rng[4] - rng[1]) / vox[1])
+    for v, h in rep.hypes.items():
+        m = h["model"]["args"]
+        assert h["preprocess"]["cav_lidar_range"] == rng and h["postprocess"]["gt_range"] == rng
+        assert h["postprocess"]["anchor_args"]["cav_lidar_range"] == rng and m["lidar_range"] == rng
+        assert h["preprocess"]["args"]["voxel_size"] == vox and m["voxel_size"] == vox
+        assert h["preprocess"]["args"]["max_voxel_train"] == WIDE_GEOMETRY.overrides["preprocess.args.max_voxel_train"]
+        a = h["postprocess"]["anchor_args"]
+        assert (a["W"], a["H"]) == (nx // a["feature_stride"], ny // a["feature_stride"])
+        for key in ("lidar_pillar", "radar_pillar", "pc_params"):
+            if key in m:
+                assert m[key]["point_pillar_scatter"]["grid_size"] == [nx, ny, 2]
+        if "img_params" in m:
+            assert m["img_params"]["grid_conf"]["xbound"] == [rng[0], rng[3], vox[0]]
+        out = create_model(h).eval()(make_batch(h, record_len=(2,), proj_first=False, n_pillars=40))
+        assert out["psm"].shape[-2:] == (a["H"], a["W"]), v
+    assert variant_hypes("where2comm_l", TINY)["preprocess"]["cav_lidar_range"][3] == 32.0  # no shared state edited
+
+
+def test_radar_profile_reaches_the_simulator_and_the_cache_keys(tmp_path, monkeypatch):
+    """``--radar_profile`` goes through the SimSpecs into the simulator and into the data steps' configuration, so
+    a cache of one profile is never taken for the other; an unknown profile is refused naming the flag."""
+    import argparse
+
+    from opencood_radar import sim
+    from opencood_radar.paper.presets import with_radar_profile
+    from opencood_radar.tools import demo as demo_tool
+    from opencood_radar.tools import reproduce as rep_tool
+
+    seen = []
+
+    def fake_generate(root, split, **kw):
+        seen.append(kw["radar_profile"])
+        os.makedirs(os.path.join(root, split, "scene_0000"), exist_ok=True)
+        return []
+
+    monkeypatch.setattr(sim, "generate", fake_generate)
+    keys = {}
+    for prof in ("carla", "realistic"):
+        rep = Reproduction(Plan(preset="tiny", out=str(tmp_path / prof), variants=["where2comm_l"],
+                                radar_profile=prof))
+        assert {s.radar_profile for s in rep.preset.sim.values()} == {prof} == {rep.preset.adver.radar_profile}
+        seen.clear()
+        rep.data()
+        assert seen and set(seen) == {prof}
+        keys[prof] = (rep.steps.keys["data_opv2v_r"], rep.steps.keys["data_adver_src"])
+        done = json.load(open(tmp_path / prof / "steps" / "data_opv2v_r" / "done.json"))
+        assert {s["radar_profile"] for s in done["config"]["sim"].values()} == {prof}
+    assert keys["carla"][0] != keys["realistic"][0] and keys["carla"][1] != keys["realistic"][1]
+    assert PRESETS["tiny"].sim["train"].radar_profile == "carla"  # the preset itself is not edited
+    with pytest.raises(ValueError, match="--radar_profile"):
+        with_radar_profile(PRESETS["tiny"], "lidar")
+    for tool, argv in ((rep_tool, ["--preset", "wide"]), (demo_tool, [])):
+        p = argparse.ArgumentParser()
+        tool.add_arguments(p)
+        assert p.parse_args(argv).radar_profile == "carla"
+        assert p.parse_args(argv + ["--radar_profile", "realistic"]).radar_profile == "realistic"
+        with pytest.raises(SystemExit):
+            p.parse_args(argv + ["--radar_profile", "lidar"])
+    p = argparse.ArgumentParser()
+    rep_tool.add_arguments(p)
+    plan = rep_tool.plan_from_args(p.parse_args(["--radar_profile", "realistic", "--variants", "where2comm_r"]))
+    assert plan.radar_profile == "realistic" and plan.variants == ["where2comm_r"]
+
+
+def test_radar_only_variants_are_opt_in_rows(tmp_path):
+    from opencood_radar.eval.tables import label
+    from opencood_radar.paper.variants import RADAR_ONLY_VARIANTS, radar_only_variants
+
+    assert radar_only_variants(TINY) == list(RADAR_ONLY_VARIANTS)
+    assert not set(RADAR_ONLY_VARIANTS) & set(default_variants("small"))  # opt-in: not in every default run
+    rep = Reproduction(Plan(preset="small", out=str(tmp_path), variants=["where2comm_l", "where2comm_r"]))
+    assert rep.hypes["where2comm_r"]["modality"]["lidar"] is False
+    assert module_flags(rep.hypes["where2comm_r"]) == (False, False, False)
+    assert module_flags(variant_hypes("where2comm_r_a", TINY)) == (False, True, False)
+    assert label("where2comm_r") == "Where2comm-R (radar)"

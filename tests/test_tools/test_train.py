@@ -120,3 +120,25 @@ def test_train_cli_without_hypes_fails_clearly(capsys):
 
     assert main(["train"]) == 2
     assert "give --hypes_yaml" in capsys.readouterr().err
+
+
+def test_select_rule_that_cannot_apply_is_warned_and_explained(toy_data, tmp_path):
+    """eval_freq larger than the epochs: no epoch is validated, so select_by val_loss cannot be applied; training
+    says so at its start and selected.yaml says why it names the last epoch (not a silent ``value: null``)."""
+    from opencood_radar import training
+    from opencood_radar.training.select import read_selected
+
+    said = []
+    run = training.train(toy_hypes(toy_data, epochs=2, eval_freq=5, select_by="val_loss"),
+                         logs_dir=str(tmp_path), device="cpu", progress=False, log=said.append)
+    warn = [m for m in said if "cannot be applied" in str(m)]
+    assert warn and "eval_freq 5" in str(warn[0]) and "2 epoch" in str(warn[0]), said
+    first_epoch = next(i for i, m in enumerate(said) if "epoch 1" in str(m))
+    assert said.index(warn[0]) < first_epoch  # at the start, before the first epoch's line
+    sel = read_selected(run)
+    assert sel["epoch"] == 2 and sel["value"] is None
+    assert "could not be applied" in sel["reason"] and "eval_freq 5" in sel["reason"], sel
+    # a rule that applies carries no reason
+    run2 = training.train(toy_hypes(toy_data, epochs=1), logs_dir=str(tmp_path / "b"), device="cpu", progress=False,
+                          log=lambda *_: None)
+    assert read_selected(run2)["reason"] is None

@@ -32,9 +32,11 @@ from __future__ import annotations
 import os
 from typing import Dict
 
+from opencood_radar.config.convert.dataset import apply_dataset_rules
 from opencood_radar.config.convert.derive import derive_keys
-from opencood_radar.config.convert.reasons import _ADDED_REASONS, _match
+from opencood_radar.config.convert.effects import apply_source_defaults, classify_added
 from opencood_radar.config.convert.report import Change, Conversion
+from opencood_radar.config.convert.scale import SCALES, apply_scale, scale_temporal_grid
 from opencood_radar.config.convert.roles import source_family, source_roles, target_roles
 from opencood_radar.config.convert.sections import (Converting, convert_augment, convert_camera, convert_other,
                                                     convert_part)
@@ -52,14 +54,20 @@ def _known_augmentations() -> Dict[str, tuple]:
 
 
 def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: str = "<source>",
-                  keep_augment: bool = True) -> Conversion:
+                  keep_augment: bool = True, scale: str = None) -> Conversion:
     """Rewrite the Where2comm / BM2CP hypes dict ``src`` into our hypes of ``variant`` (L, LR, LRA, LC, RC, RCA).
 
     ``template`` names the shipped group whose YAML of that variant is the base (``opv2v_r``: paper geometry,
     ``tiny``) or a YAML path. The source's ``data_augment`` entries that our dataset knows are kept
     (``keep_augment=False`` drops them, as our paper recipes use none). The result is validated with
     :func:`opencood_radar.config.load.parse_hypes` and, for the augmentation list, by building its augmentor.
+
+    What the source leaves to its code gets that code's default (:mod:`.effects`), the data keys follow the
+    source's dataset (:mod:`.dataset`); ``scale='tiny'`` makes the model CPU-sized, its structure kept
+    (:mod:`.scale`). Rows that make the model differ from the source's code carry an ``effect``.
     """
+    if scale is not None and scale not in SCALES:
+        raise ConfigError(f"--scale: expected one of {', '.join(SCALES)}, got {scale!r}")
     variant = str(variant).upper()
     if variant not in VARIANTS:
         raise ConfigError(f"--variant: expected one of {', '.join(VARIANTS)}, got {variant!r}")
@@ -85,11 +93,18 @@ def convert_hypes(src: dict, variant: str, template: str = "opv2v_r", source: st
         else:  # 2. the rest of the file, key by key
             convert_other(c, key, value)
     convert_camera(c)
+    apply_source_defaults(c)
+    apply_dataset_rules(c)
+    if scale:
+        apply_scale(c, scale, read_yaml(template_path(variant, scale)))
     derive_keys(c)
+    if scale:
+        scale_temporal_grid(c)
     _report_added(c)
+    _flag_effects(c)
     _check(c, source)
     return Conversion(c.out, c.changes, variant, fam_in,
-                      os.path.relpath(tpath, os.path.dirname(os.path.dirname(tpath))), c.warnings)
+                      os.path.relpath(tpath, os.path.dirname(os.path.dirname(tpath))), c.warnings, c.notes)
 
 
 def _report_added(c: Converting) -> None:
@@ -97,8 +112,30 @@ def _report_added(c: Converting) -> None:
     for key, value in dotted_leaves(c.out).items():
         if key in c.fed or any(key.startswith(f + ".") for f in c.fed) or any(ch.key == key for ch in c.changes):
             continue
-        reason = next((r for pat, r in _ADDED_REASONS if _match(key, pat)), "from our template (no counterpart)")
-        c.changes.append(Change("added", key, "", value, reason))
+        reason, effect = classify_added(c, key, value)
+        c.changes.append(Change("added", key, "", value, reason, effect))
+
+
+#: (status, source-key pattern, neutral values, what the dropped key did in the source's code)
+_DROPPED_EFFECTS = [
+    ("model.args.*compression", (0, None, False), "feature compression in the source; ours sends uncompressed features"),
+    ("model.args.backbone_fix", (False, None), "the source freezes its backbone; ours trains the whole model"),
+    ("model.args.supervise_single", (False, None), "the source also supervises each agent; ours the fused output only"),
+    ("model.args.*fusion_args.dropout_rate", (0, 0.0, None), "attention dropout in the source; ours has none"),
+    ("model.args.*.communication.round", (1, None), "several communication rounds in the source; ours runs one"),
+]
+
+
+def _flag_effects(c: Converting) -> None:
+    """Dropped source keys whose value made the source's model do something ours does not."""
+    from opencood_radar.config.convert.reasons import _match
+    for ch in c.changes:
+        if ch.status != "dropped" or ch.effect or not ch.source:
+            continue
+        for pat, neutral, what in _DROPPED_EFFECTS:
+            if _match(ch.source, pat) and (neutral is None or ch.value not in neutral):
+                ch.effect = f"{what} ({ch.source}: {ch.value!r})"
+                break
 
 
 def _check(c: Converting, source: str) -> None:
@@ -111,7 +148,8 @@ def _check(c: Converting, source: str) -> None:
         raise ConfigError(f"{source}: the converted {c.variant} hypes fail our checks: {exc}") from exc
 
 
-def convert_file(src_path: str, variant: str, template: str = "opv2v_r", keep_augment: bool = True) -> Conversion:
+def convert_file(src_path: str, variant: str, template: str = "opv2v_r", keep_augment: bool = True,
+                 scale: str = None) -> Conversion:
     """:func:`convert_hypes` on a YAML file (errors name the file)."""
     src = read_yaml(src_path)
-    return convert_hypes(src, variant, template, source=os.fspath(src_path), keep_augment=keep_augment)
+    return convert_hypes(src, variant, template, source=os.fspath(src_path), keep_augment=keep_augment, scale=scale)

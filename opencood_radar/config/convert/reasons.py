@@ -1,5 +1,5 @@
-"""The converter's tables: why a source key is dropped, how Scope's collaboration keys map, why a key of ours is
-added, and the few facts of other layers it needs (held here so that ``config/`` imports nothing above it)."""
+"""The converter's tables: why a source key is dropped, how Scope's collaboration keys map, and the few facts of
+other layers it needs (held here so that ``config/`` imports nothing above it)."""
 from __future__ import annotations
 
 import fnmatch
@@ -110,22 +110,6 @@ _CAM_DROPS = {
     "W": "ours reads the image size from the files",
     "Ncams": "follows camera.cams",
 }
-# reasons printed for template keys with no source counterpart
-_ADDED_REASONS = [
-    ("modality.*", "which sensors the variant reads"),
-    ("radar.*", "radar reading, ego-velocity and history aggregation (Eq. (1), Eq. (2))"),
-    ("camera.*", "camera settings of our dataset"),
-    ("model.args.radar_pillar.*", "radar pillar branch (Eq. (5) VFE)"),
-    ("model.args.doppler_mask.*", "Doppler-guided mask (Eq. (3))"),
-    ("model.args.attention.*", "Doppler-guided attention stages (Eq. (4)), A variants"),
-    ("model.args.pillar_modality", "which point cloud feeds pc_params (BM2CP family)"),
-    ("model.args.modality_fusion.*", "our modality gate fusion"),
-    ("*.grid_size", "filled by the yaml parser"),
-    ("model.args.pc_params.pillar_vfe.*", "radar pillar VFE options (Eq. (5))"),
-    ("model.args.img_params.*", "our camera trunk"),
-    ("preprocess.args.backend", "our voxeliser's backend"),
-    ("model.args.*.communication*", "our confidence-map communication"),
-]
 # copies of the range / voxel / counts that always follow the user's values (reported as derived)
 _COPY_SUFFIXES = ("model.args.voxel_size", "model.args.lidar_range", "model.args.max_cav", "model.args.anchor_number",
                   "fusion_args.voxel_size", "collaborative_fusion.voxel_size", "anchor_args.cav_lidar_range", "postprocess.gt_range")

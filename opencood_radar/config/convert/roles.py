@@ -37,8 +37,10 @@ _SOURCE_ROLES = {
 # ... and where it may live in ours: the first of these paths our template has (so a re-organised template is
 # followed without a change here); None when the template has none (e.g. no camera branch in Where2comm)
 _TARGET_ROLES = {
-    "vfe": ["model.args.lidar_pillar.pillar_vfe", "model.args.pc_params.pillar_vfe"],
-    "scatter": ["model.args.lidar_pillar.point_pillar_scatter", "model.args.pc_params.point_pillar_scatter"],
+    # a radar-only Where2comm (R, R_A) has no LiDAR branch: the source's pillar settings feed its radar branch
+    "vfe": ["model.args.lidar_pillar.pillar_vfe", "model.args.pc_params.pillar_vfe", "model.args.radar_pillar.pillar_vfe"],
+    "scatter": ["model.args.lidar_pillar.point_pillar_scatter", "model.args.pc_params.point_pillar_scatter",
+                "model.args.radar_pillar.point_pillar_scatter"],
     "backbone": ["model.args.base_bev_backbone", "model.args.modality_fusion.bev_backbone"],
     "shrink": ["model.args.shrink_header", "model.args.modality_fusion.shrink_header"],
     "collab": ["model.args.fusion_args", "model.args.collaborative_fusion"],

@@ -36,9 +36,11 @@ class Converting:
         self.out = copy.deepcopy(tmpl)
         self.tleaves = dotted_leaves(tmpl)
         self.roles_in, self.roles_out = roles_in, roles_out
-        self.radar_pc = fam_out == "bm2cp" and variant in ("RC", "RCA")
+        # the source's (LiDAR) pillar settings feed a radar branch: BM2CP's RC / RCA, Where2comm's R / R_A
+        self.radar_pc = (fam_out == "bm2cp" and variant in ("RC", "RCA")) or variant in ("R", "R_A")
         self.changes: List[Change] = []
         self.warnings: List[str] = []
+        self.notes: List[str] = []  # what the user must still do (the report's "Before training")
         self.fed: Dict[str, str] = {}  # our key -> source key that set it
         self.scheduler_replaced = False
 
@@ -115,7 +117,8 @@ def convert_part(c: Converting, key: str, value: Any, role: str) -> None:
         return
     if role == "vfe" and c.radar_pc and rel in ("with_distance", "use_absolute_xyz") and not c.target_ok(
             f"{tgt}.{rel}"):
-        c.note("dropped", key, value, f"{c.variant} feeds radar pillars into pc_params; our radar VFE has no {rel}")
+        c.note("dropped", key, value, f"{c.variant} feeds radar pillars into {tgt.rsplit('.', 1)[0]}; our radar VFE "
+               f"has no {rel}")
         return
     if role == "img" and rel.startswith("grid_conf."):
         c.carry(f"{tgt}.{rel}", key, value)

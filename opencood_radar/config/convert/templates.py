@@ -11,6 +11,8 @@ VARIANTS: Dict[str, Tuple[str, str]] = {
     "L": ("where2comm", "where2comm_l"),
     "LR": ("where2comm", "where2comm_lr"),
     "LRA": ("where2comm", "where2comm_lra"),
+    "R": ("where2comm", "where2comm_r"),  # 4D radar only (no LiDAR branch, no Doppler attention)
+    "R_A": ("where2comm", "where2comm_r_a"),  # 4D radar only + Doppler-guided attention
     "LC": ("bm2cp", "bm2cp_lc"),
     "RC": ("bm2cp", "bm2cp_rc"),
     "RCA": ("bm2cp", "bm2cp_rca"),

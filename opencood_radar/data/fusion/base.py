@@ -28,8 +28,37 @@ from opencood_radar.data.doppler import dynamic_mask
 from opencood_radar.config.fleet import FLEET_MODALITIES, FleetSpec
 from opencood_radar.data.fusion.temporal_frames import HISTORY_KEY, collate_history
 from opencood_radar.config.radar_schema import radar_columns, radar_feature_dim
-from opencood_radar.errors import ConfigError
+from opencood_radar.errors import ConfigError, DataError
 from opencood_radar.registry import build_preprocessor
+
+_BOX_FIELDS = ("location", "center", "angle", "extent")
+
+
+def check_objects(objects: dict, path: str) -> dict:
+    """The ground-truth objects of one frame yaml, checked before any box is built: every object a mapping with
+    ``location``, ``center``, ``angle`` and ``extent`` of 3 finite numbers, ``extent`` (half sizes) > 0. A fault
+    is a :class:`DataError` naming the frame file and the object (so ``--skip_bad_frames`` skips the frame)."""
+    for oid, obj in (objects or {}).items():
+        if not isinstance(obj, dict):
+            raise DataError(f"{path}: vehicles.{oid}: expected a mapping with {', '.join(_BOX_FIELDS)}, got "
+                            f"{type(obj).__name__}")
+        for key in _BOX_FIELDS:
+            v = obj.get(key)
+            if not isinstance(v, (list, tuple)) or len(v) != 3:
+                raise DataError(f"{path}: vehicles.{oid}.{key}: expected 3 numbers, got "
+                                + ("nothing (key missing)" if key not in obj else repr(v)))
+            try:
+                a = np.asarray(v, np.float64)
+            except (TypeError, ValueError):
+                raise DataError(f"{path}: vehicles.{oid}.{key}: expected 3 numbers, got {v!r}") from None
+            if not np.isfinite(a).all():
+                raise DataError(f"{path}: vehicles.{oid}.{key}: non-finite value in {v!r}; a ground-truth box "
+                                "must be finite")
+            if key == "extent" and not (a > 0).all():
+                raise DataError(f"{path}: vehicles.{oid}.extent: {v!r}: every half size must be > 0 (a zero-length "
+                                "box cannot be matched)")
+    return objects
+
 
 PAPER_RANGE = [-140.0, -40.0, -4.0, 140.0, 40.0, 4.0]
 PAPER_VOXEL = [0.4, 0.4, 4.0]

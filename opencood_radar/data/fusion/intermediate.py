@@ -20,6 +20,7 @@ run folders, ``class`` per object, ``walkers``); GT classes from ``classes:`` (d
 """
 from __future__ import annotations
 
+import os
 from collections import OrderedDict
 from typing import List, Optional
 
@@ -28,7 +29,7 @@ import numpy as np
 from opencood_radar.data.voxel_preprocessor import RadarVoxelPreprocessor  # noqa: F401  (registers it)
 from opencood_radar.data.doppler import dynamic_mask, rotate_radar_features
 from opencood_radar.config.validate import check_keys as _check_keys
-from opencood_radar.data.fusion.base import PAPER_RANGE, PAPER_VOXEL, RadarDatasetBase
+from opencood_radar.data.fusion.base import PAPER_RANGE, PAPER_VOXEL, RadarDatasetBase, check_objects
 from opencood_radar.ops.point_masks import mask_ego_points, mask_points_by_range
 from opencood_radar.data.fusion.temporal_frames import TemporalFramesMixin, parse_temporal
 from opencood_radar.data.io.issues import DataIssues
@@ -95,6 +96,8 @@ class RadarIntermediateFusionDataset(OPV2VRSource, V2XRSource, TemporalFramesMix
         if self.history_frames < 0:
             raise ValueError(f"radar.history_frames: expected >= 0, got {self.history_frames}")
         self.frame_dt = float(rad.get("frame_dt", 0.1))
+        if not self.frame_dt > 0 or not np.isfinite(self.frame_dt):
+            raise ConfigError(f"{src}: radar.frame_dt: expected seconds per frame > 0, got {rad.get('frame_dt')!r}")
         self.ego_velocity_source = self._ego_velocity_key(rad.get("ego_velocity", "backward"), src)
         self.history_compensation = bool(rad.get("history_compensation", True))
         self.lever_arm = rad.get("lever_arm", True)
@@ -115,6 +118,8 @@ class RadarIntermediateFusionDataset(OPV2VRSource, V2XRSource, TemporalFramesMix
         fargs = _check_keys(fus.get("args"), _FUSION_ARGS, "fusion.args")
         self.proj_first = bool(fargs.get("proj_first", False))
         self.comm_range = float(fargs.get("comm_range", 70.0))
+        if not self.comm_range > 0:
+            raise ConfigError(f"{src}: fusion.args.comm_range: expected metres > 0, got {fargs.get('comm_range')!r}")
         self.max_cav = int((params.get("train_params") or {}).get("max_cav", 5))
 
         pre = params.get("preprocess")
@@ -177,8 +182,9 @@ class RadarIntermediateFusionDataset(OPV2VRSource, V2XRSource, TemporalFramesMix
         objects = OrderedDict()
         for cav, _, _, _ in chosen:
             meta_now = self._yaml(scen, cav, ts_now)
-            for oid, box in project_world_objects(frame_objects(meta_now, self.classes), ego_pose, self.gt_range,
-                                                  skip=objects).items():
+            where = os.path.join(scen.cav_dir(cav), f"{ts_now}.yaml")
+            found = check_objects(frame_objects(meta_now, self.classes), where)
+            for oid, box in project_world_objects(found, ego_pose, self.gt_range, skip=objects).items():
                 if oid not in objects:
                     objects[oid] = box
         return objects

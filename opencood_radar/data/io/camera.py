@@ -9,7 +9,9 @@ from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
+from opencood_radar.data.io.files import require_regular
 from opencood_radar.data.io.issues import DataIssues
+from opencood_radar.errors import CorruptFileError, DataError
 from opencood_radar.utils.transforms import x1_to_x2
 
 # optical (x right, y down, z forward) from camera body (x forward, y left, z up): p_opt = R @ p_body
@@ -23,7 +25,10 @@ def read_camera_image(path: str, final_dim: Optional[Sequence[int]], mean: np.nd
     from PIL import Image
 
     try:
+        require_regular(path, "camera image")  # a FIFO would block, a directory is no image
         im = Image.open(path).convert("RGB")
+    except CorruptFileError:
+        raise
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: camera image not found (modality.camera is true)")
     except Exception as exc:
@@ -36,10 +41,35 @@ def read_camera_image(path: str, final_dim: Optional[Sequence[int]], mean: np.nd
     return arr.transpose(2, 0, 1), (W0, H0), (Hi, Wi)
 
 
+#: how far the image size may be from the size the intrinsics' principal point implies (``2 cx``, ``2 cy``)
+IMAGE_SIZE_TOLERANCE = 0.1
+
+
+def check_image_intrinsics(path: str, size_wh, K, where: str) -> np.ndarray:
+    """The 3x3 intrinsics ``K`` (float64 copy) after checking that the image at ``path`` of ``size_wh`` is the
+    one they describe: OPV2V-style (CARLA) cameras have their principal point at the image centre, so the
+    image must be ``(2 cx, 2 cy)`` within :data:`IMAGE_SIZE_TOLERANCE` (+ 2 px). A 33x7 picture against 160x96
+    intrinsics is refused (:class:`DataError` naming the file) instead of being rescaled silently."""
+    try:
+        Km = np.asarray(K, np.float64)
+    except (TypeError, ValueError):
+        Km = np.zeros(0)
+    if Km.shape != (3, 3) or not np.isfinite(Km).all():
+        raise DataError(f"{where}: expected a finite 3x3 camera matrix, got {K!r}")
+    W0, H0 = (int(v) for v in size_wh)
+    want_w, want_h = 2.0 * Km[0, 2], 2.0 * Km[1, 2]
+    for got, want, name in ((W0, want_w, "width"), (H0, want_h, "height")):
+        if abs(got - want) > IMAGE_SIZE_TOLERANCE * want + 2.0:
+            raise DataError(f"{path}: image is {W0}x{H0} but {where} (principal point {Km[0, 2]:g}, {Km[1, 2]:g}) "
+                            f"describes a {want_w:g}x{want_h:g} image ({name} differs); refused, not rescaled")
+    return Km.copy()
+
+
 def image_size(path: str) -> Tuple[int, int]:
     """``(W, H)`` of an image file (header only)."""
     from PIL import Image
 
+    require_regular(path, "camera image")
     with Image.open(path) as im:
         W, H = im.size
     return int(W), int(H)

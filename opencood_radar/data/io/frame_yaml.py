@@ -15,6 +15,7 @@ from typing import Dict
 import yaml
 
 from opencood_radar.errors import DataError
+from opencood_radar.utils import safe_yaml
 
 _LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
@@ -195,18 +196,23 @@ def clear_yaml_memo() -> None:
     _MemoLoader._memo.clear()
 
 
-def load_yaml_text(text: str):
+def load_yaml_text(text: str, source: str = "<frame yaml>"):
     """``yaml.load(text, Loader=CSafeLoader)`` (same result), faster: documents in the subset that PyYAML's
     dumper writes for frame yamls are parsed line by line (:func:`_fast_parse`; scalars resolved and built by
     PyYAML's own resolver and constructors); otherwise a faster constructor for documents made of plain
-    mappings, sequences and null/bool/int/float/str scalars; anything else takes the stock path."""
+    mappings, sequences and null/bool/int/float/str scalars; anything else takes the stock path.
+
+    Limits first (:mod:`opencood_radar.utils.safe_yaml`): a text over the size limit, or a document whose
+    aliases expand past the node limit, is a :class:`DataError` naming ``source`` (the fast subset has no
+    aliases, so its size is its text's)."""
+    safe_yaml.check_text_size(text, source, DataError)
     try:
         return _fast_parse(text)
     except _Fallback:
         pass
     loader = _MemoLoader(text)
     try:
-        node = loader.get_single_node()
+        node = safe_yaml.compose_checked(loader, source, DataError)
         if node is None:
             return None
         try:
@@ -274,9 +280,8 @@ def read_frame_yaml(path: str) -> dict:
     """Per-frame metadata; a missing file raises ``FileNotFoundError``, a malformed one :class:`DataError`
     naming the path (and the key, for a bad pose or extrinsic: :func:`validate_frame`)."""
     try:
-        with open(path, "r") as fh:
-            data = load_yaml_text(fh.read())
-    except FileNotFoundError:
+        data = load_yaml_text(safe_yaml.read_regular_text(path, DataError, "frame yaml"), path)
+    except (FileNotFoundError, DataError):
         raise
     except Exception as exc:
         raise DataError(f"{path}: cannot parse frame yaml ({type(exc).__name__}: {exc})") from exc
@@ -302,8 +307,7 @@ def read_frame_yaml_keys(path: str, keep, keep_prefixes=("radar",)) -> dict:
     def full() -> dict:
         return {k: v for k, v in read_frame_yaml(path).items() if kept(k)}
 
-    with open(path, "r") as fh:
-        text = fh.read()
+    text = safe_yaml.read_regular_text(path, DataError, "frame yaml")  # regular file, size limit
     starts = [(m.start(), m.group(1)) for m in _TOP_KEY.finditer(text)]
     if not starts or text[: starts[0][0]].strip(" \n-") or "*" in text and "&" in text:
         return full()  # a document header, flow style or aliases: take the exact path
@@ -314,7 +318,7 @@ def read_frame_yaml_keys(path: str, keep, keep_prefixes=("radar",)) -> dict:
     if not parts:
         return full()
     try:
-        data = load_yaml_text("".join(parts))
+        data = load_yaml_text("".join(parts), path)
     except Exception:
         return full()
     if not isinstance(data, dict) or not all(kept(k) for k in data):

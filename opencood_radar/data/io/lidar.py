@@ -12,6 +12,7 @@ from typing import Optional
 import numpy as np
 
 from opencood_radar.data.io import pcd as _pcd
+from opencood_radar.data.io.files import require_regular
 from opencood_radar.data.io.issues import DataIssues, drop_nonfinite
 from opencood_radar.data.io.npy import read_npy_points
 from opencood_radar.data.io.ply import read_lidar_ply as _read_ply_points
@@ -42,9 +43,7 @@ def read_lidar_npy(path: str, issues: Optional[DataIssues] = None) -> np.ndarray
 
 def read_lidar_bin(path: str, issues: Optional[DataIssues] = None) -> np.ndarray:
     """KITTI-style LiDAR ``.bin``: raw float32 records ``[x, y, z, intensity]`` (16 bytes per point)."""
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{path}: point cloud file not found")
-    size = os.path.getsize(path)
+    size = require_regular(path, "point cloud file").st_size
     if size % 16:
         raise CorruptFileError(f"{path}: .bin LiDAR size {size} bytes is not a multiple of 16 (float32 x y z "
                                f"intensity per point): truncated or another layout")

@@ -22,6 +22,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from opencood_radar.data.io.files import require_regular
 from opencood_radar.errors import CorruptFileError
 from opencood_radar.utils.atomic import atomic_write_bytes
 
@@ -50,9 +51,7 @@ class PcdHeader:
 
 def parse_pcd_header(path: str) -> PcdHeader:
     """Parse the header of ``path`` (no data read). Malformed header -> CorruptFileError naming the file."""
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{path}: point cloud file not found")
-    if os.path.getsize(path) == 0:
+    if require_regular(path, "point cloud file").st_size == 0:
         raise CorruptFileError(f"{path}: empty file, expected a PCD header")
     with open(path, "rb") as fh:
         head = fh.read(_MAX_HEADER)

@@ -18,6 +18,7 @@ from typing import Dict, List, Tuple
 
 import numpy as np
 
+from opencood_radar.data.io.files import require_regular
 from opencood_radar.errors import CorruptFileError
 
 _TYPES = {
@@ -80,9 +81,7 @@ def _parse_header(path: str, head: bytes):
 
 def read_ply(path: str) -> Tuple[List[str], Dict[str, np.ndarray]]:
     """Read the ``vertex`` element of a PLY -> (property names, {name: 1-D array}), checked against the header."""
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{path}: point cloud file not found")
-    size = os.path.getsize(path)
+    size = require_regular(path, "point cloud file").st_size
     if size == 0:
         raise CorruptFileError(f"{path}: empty file, expected a PLY header")
     with open(path, "rb") as fh:

@@ -23,7 +23,6 @@ Error policy (see docs/data.md):
 """
 from __future__ import annotations
 
-import glob
 import os
 import re
 import warnings
@@ -298,10 +297,15 @@ class NpyMultiRadarReader(RadarReader):
 
     def files(self, cav_dir: str, ts: str) -> List[tuple]:
         out = []
-        for p in glob.glob(os.path.join(glob.escape(cav_dir), f"{ts}_radar*.npy")):
-            m = self._pat.search(os.path.basename(p))
-            if m and os.path.basename(p) == f"{ts}_radar{m.group(1)}.npy":
-                out.append((int(m.group(1)), p))
+        head = f"{ts}_radar"
+        try:  # the names glob ``<ts>_radar*.npy`` matches, from one directory listing (glob fnmatches every name)
+            names = [e.name for e in os.scandir(cav_dir) if e.name.startswith(head) and e.name.endswith(".npy")]
+        except (FileNotFoundError, NotADirectoryError):
+            names = []
+        for name in names:
+            m = self._pat.search(name)
+            if m and name == f"{ts}_radar{m.group(1)}.npy":
+                out.append((int(m.group(1)), os.path.join(cav_dir, name)))
         out.sort()
         if self.num_sensors is not None:
             out = [(i, p) for i, p in out if i < self.num_sensors]
@@ -370,7 +374,7 @@ class PcdRadarReader(RadarReader):
 
     def __call__(self, cav_dir, ts, frame_yaml, issues=None) -> RadarScan:
         path = self.path(cav_dir, ts)
-        if not os.path.isfile(path):
+        if not os.path.lexists(path):  # a directory / FIFO in its place is refused by the PCD reader
             raise MissingRadar(f"{path}: radar file not found")
         names, cols = _pcd.read_pcd(path)
         for k in ("x", "y", "z"):
@@ -414,7 +418,7 @@ def import_reader_module(module: str, where: str = "radar.module") -> None:
 
     try:
         importlib.import_module(module)
-    except ImportError as e:
+    except (ImportError, TypeError, ValueError) as e:  # TypeError: a relative name ('.x') without a package
         raise DataError(f"{where}: cannot import {module!r} ({e}); is it installed or on PYTHONPATH?") from None
 
 

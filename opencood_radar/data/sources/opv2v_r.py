@@ -22,8 +22,10 @@ from opencood_radar.data.doppler import (aggregate_scan_features, compensate_dop
                                          ego_velocity_from_speed, estimate_ego_velocity_robust, line_of_sight,
                                          sensor_velocity)
 from opencood_radar.config.validate import check_keys as _check_keys
+import opencood_radar.data.frame_time as frame_time
 from opencood_radar.data.io import frame_yaml
-from opencood_radar.data.io.camera import camera_to_lidar, optical_to_lidar, read_camera_image, sparse_depth
+from opencood_radar.data.io.camera import (camera_to_lidar, check_image_intrinsics, optical_to_lidar, read_camera_image,
+                                            sparse_depth)
 from opencood_radar.data.io.frame_yaml import read_frame_yaml, read_frame_yaml_keys
 from opencood_radar.data.io.radar import RadarScan
 from opencood_radar.data.layout import LIDAR_NAMES
@@ -263,7 +265,7 @@ class OPV2VRSource:
             if flag:
                 zero = np.zeros_like(v_rel)
                 return xyz, zero, zero, u, v_rel > 0.5
-            v_r = compensate_doppler(xyz, v_rel, self.sensor_velocities(scen, cav, ti, scan), origins)
+            v_r = compensate_doppler(xyz, v_rel, self.sensor_velocities(scen, cav, ti, scan), origins, u=u)
             return xyz, v_rel, v_r, u, None
 
         return self._eq1_cache.get((scen.path, cav, ts), load)
@@ -279,33 +281,50 @@ class OPV2VRSource:
           yaw rate from the backward pose difference;
         * ``estimate``: robust fit to the scan's own Doppler (:func:`doppler.estimate_ego_velocity_robust`),
           else ``backward``.
-        Road-side units are static: ``(0, 0)``.
+        Road-side units are static: ``(0, 0)``. Time steps come from the timestamps, a repeated frame takes the
+        previous frame's motion and an implausible speed is refused (:mod:`opencood_radar.data.frame_time`).
         """
         ts = scen.timestamps
         zero = np.zeros(3)
         if self.is_rsu(scen, cav, ts[ti]):
             return zero, zero
+        pose_of = lambda t: self._slim(scen, cav, t)["lidar_pose"]  # noqa: E731
+        if frame_time.is_repeat(scen, cav, ti, pose_of):
+            self.issues.add("repeated_frame", 1, f"{frame_time.frame_path(scen, cav, ts[ti])}: same lidar_pose as "
+                            f"frame {ts[ti - 1]} while moving (a repeated frame): its ego motion is that frame's")
+            return self.ego_motion(scen, cav, ti - 1, scan)
+        v, w = self._ego_motion_from_data(scen, cav, ti, scan, pose_of)
+        frame_time.check_ego_speed(v, scen, cav, ts[ti], f"radar.ego_velocity: {self.ego_velocity_source}")
+        return v, w
+
+    def _ego_motion_from_data(self, scen, cav: str, ti: int, scan, pose_of) -> Tuple[np.ndarray, np.ndarray]:
+        """:meth:`ego_motion` of a frame that is not a repeat (time steps from the timestamps)."""
+        ts = scen.timestamps
+        zero = np.zeros(3)
         cur = self._slim(scen, cav, ts[ti])
-        prev = self._slim(scen, cav, ts[ti - 1])["lidar_pose"] if ti > 0 and scen.has(cav, ts[ti - 1]) else None
+        back_frame = frame_time.previous_frame(scen, cav, ti, pose_of, self.frame_dt)
+        prev, dt_prev = (None, self.frame_dt) if back_frame is None else back_frame[:2]
         src = self.ego_velocity_source
         if src == "estimate" and scan is not None:
             sc = scan_columns()
             v, ratio, _ = estimate_ego_velocity_robust(scan.points[:, sc.xyz], scan.points[:, sc["v_rel"]],
                                                                scan.origins)
             if ratio > 0:
-                back = ego_motion_from_poses(cur["lidar_pose"], prev, None, self.frame_dt, "backward")
+                back = ego_motion_from_poses(cur["lidar_pose"], prev, None, dt_prev, "backward")
                 return v, (zero if back is None else back[1])
         if src in ("backward", "central", "estimate"):
-            nxt = None
-            if src == "central" and ti + 1 < len(ts) and scen.has(cav, ts[ti + 1]):
-                nxt = self._slim(scen, cav, ts[ti + 1])["lidar_pose"]
+            nxt, dt_next = None, None
+            if src == "central":
+                fwd = frame_time.next_frame(scen, cav, ti, pose_of, self.frame_dt)
+                nxt, dt_next = (None, None) if fwd is None else fwd[:2]
             mode = "central" if src == "central" else "backward"
-            vw = ego_motion_from_poses(cur["lidar_pose"], prev, nxt, self.frame_dt, mode)
+            vw = ego_motion_from_poses(cur["lidar_pose"], prev, nxt, dt_prev if prev is not None else dt_next, mode,
+                                       dt_next=dt_next)
             if vw is not None:
                 return vw
         vehicle_pose = cur.get("true_ego_pos", cur["lidar_pose"])
         v = ego_velocity_from_speed(float(cur.get("ego_speed", 0.0) or 0.0), vehicle_pose, cur["lidar_pose"])
-        back = ego_motion_from_poses(cur["lidar_pose"], prev, None, self.frame_dt, "backward")
+        back = ego_motion_from_poses(cur["lidar_pose"], prev, None, dt_prev, "backward")
         return v, (zero if back is None else back[1])
 
     def _ego_velocity(self, scen, cav: str, ti: int, scan: RadarScan) -> np.ndarray:
@@ -350,7 +369,8 @@ class OPV2VRSource:
             if xyz.shape[0] == 0:
                 continue
             T = None if k == 0 else x1_to_x2(self._slim(scen, cav, ts[tk])["lidar_pose"], cur_pose)
-            feats.append(aggregate_scan_features(xyz, v_rel, v_r, u, k * self.frame_dt, T, self.dynamic_eps,
+            age = frame_time.seconds_back(scen, ts[tk], ts[ti], self.frame_dt)  # from the timestamps (a gap counts)
+            feats.append(aggregate_scan_features(xyz, v_rel, v_r, u, age, T, self.dynamic_eps,
                                                          self.history_compensation))
             flags.append(dyn)
         if not have_current:
@@ -379,7 +399,7 @@ class OPV2VRSource:
                 raise ValueError(f"{where}: {key}: missing camera calibration")
             arr, (W0, H0), (Hi, Wi) = read_camera_image(path, self.final_dim, self.img_mean, self.img_std)
             imgs.append(arr)
-            K = np.asarray(meta[key]["intrinsic"], np.float64).copy()
+            K = check_image_intrinsics(path, (W0, H0), meta[key].get("intrinsic"), f"{where}: {key}.intrinsic")
             K[0] *= Wi / W0
             K[1] *= Hi / H0
             E = optical_to_lidar(camera_to_lidar(meta[key], meta["lidar_pose"], f"{where}: {key}", self.issues))

@@ -109,7 +109,7 @@ model:
       depth_supervision: false   # true: also return depth logits / targets; use loss point_pillar_depth_loss
     modality_fusion:
       img_mask_threshold: 0.5
-      mask_grad: straight_through
+      mask_grad: none   # the released hard threshold (straight_through: our option)
       bev_backbone:   # ResNet BEV backbone
         layer_nums: [3, 4, 5]
         layer_strides: [2, 2, 2]

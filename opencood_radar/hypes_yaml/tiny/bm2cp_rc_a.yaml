@@ -110,7 +110,7 @@ model:
       depth_supervision: false   # true: also return depth logits / targets; use loss point_pillar_depth_loss
     modality_fusion:
       img_mask_threshold: 0.5
-      mask_grad: straight_through
+      mask_grad: none   # the released hard threshold (straight_through: our option)
       bev_backbone:   # ResNet BEV backbone
         layer_nums: [1, 1, 1]
         layer_strides: [2, 2, 2]

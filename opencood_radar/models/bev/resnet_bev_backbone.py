@@ -4,11 +4,10 @@ Where2comm's ``base_bev_backbone.resnet: true`` and BM2CP's fused-map backbone.
 Structure (Where2comm's ``ResNetBEVBackbone`` over ``ResNetModified``, HEAL's / BM2CP's the same): stage ``i`` =
 ``layer_nums[i]`` BasicBlocks of ``num_filters[i]`` channels, the first with stride ``layer_strides[i]`` and a
 1x1-conv + BN shortcut when the stride or width changes; the deblocks, the concatenation and the optional
-extra deblock are those of :class:`BaseBEVBackbone`. The two upstream code bases name the stages differently:
-Where2comm ``resnet.layer1`` .. ``layer3`` (``first_level=1``, the default), HEAL / BM2CP ``resnet.layer0`` ..
-``layer2`` (``first_level=0``, :class:`opencood_radar.models.bm2cp.ResNetBEVBackbone`); inside a stage the
-names are torchvision's (``0.conv1.weight``, ``0.bn1``, ``0.downsample.0``), so checkpoints of either map by
-name. Written in plain torch (torchvision is not required).
+extra deblock are those of :class:`BaseBEVBackbone`. Where2comm's and BM2CP's released code both name the stages
+``resnet.layer1`` .. ``layer3`` (``first_level=1``, the default; ``first_level=0`` gives ``layer0`` ..); inside a
+stage the names are torchvision's (``0.conv1.weight``, ``0.bn1``, ``0.downsample.0``), so checkpoints of either
+map by name. Written in plain torch (torchvision is not required).
 """
 from __future__ import annotations
 

@@ -27,7 +27,12 @@ from .communication import AdaptiveCommunication
 from .resnet_bev_backbone import ResNetBEVBackbone
 
 COLLAB_KEYS = ["voxel_size", "downsample_rate", "in_channels", "multi_scale", "agg_operator", "communication",
-               "layer_nums", "num_filters"]
+               "layer_nums", "num_filters", "multi_scale_levels"]
+#: ``official``: BM2CP's ``AttenComm``: every level from the unmasked fused map, only level 0 masked;
+#: ``masked_chain`` (our earlier variant): levels 1.. recomputed from the masked level 0
+MULTI_SCALE_LEVELS = ("official", "masked_chain")
+#: how the send mask (confidence grid) is brought to level 0's grid: ``bilinear`` (released code), ``nearest``
+MASK_RESIZE_MODES = ("bilinear", "nearest")
 SHRINK_KEYS = ["use", "kernal_size", "stride", "padding", "dim", "input_dim"]
 
 
@@ -80,8 +85,16 @@ class Bm2cpCollaboration(nn.Module):
             raise ModelConfigError(f"{w}.agg_operator.feature_dim: {fd} disagrees with in_channels {head_in}")
         name, args = fuser_spec_from_config({"agg_operator": agg}, w)  # ATTEN -> where2comm, MAX -> fcooper
         self.agg = build_fuser(name, args, head_in, f"{w}.agg_operator")
-        comm = check_args(c.get("communication") or {}, f"{w}.communication", ["threshold_grad"])
+        comm = check_args(c.get("communication") or {}, f"{w}.communication", ["threshold_grad", "mask_resize"])
         self.communication = AdaptiveCommunication(str(comm.get("threshold_grad", "none")))
+        self.mask_resize = str(comm.get("mask_resize", "bilinear"))
+        if self.mask_resize not in MASK_RESIZE_MODES:
+            raise ModelConfigError(f"{w}.communication.mask_resize: expected one of {MASK_RESIZE_MODES}, "
+                                   f"got {self.mask_resize!r}")
+        self.multi_scale_levels = str(c.get("multi_scale_levels", "official"))
+        if self.multi_scale_levels not in MULTI_SCALE_LEVELS:
+            raise ModelConfigError(f"{w}.multi_scale_levels: expected one of {MULTI_SCALE_LEVELS}, "
+                                   f"got {self.multi_scale_levels!r}")
         self.head = AnchorHead(head_in, int(anchor_number))
         r = as_float_list(lidar_range, f"{where}.lidar_range", 6)
         self.bev_origin = (r[0], r[1])
@@ -103,6 +116,15 @@ class Bm2cpCollaboration(nn.Module):
         if self.attention.spatial is not None:
             x = self.attention.spatial(x, DopplerMask.resample(M, tuple(x.shape[-2:])))
         return self.head(x)
+
+    def _resize_send_mask(self, masks: torch.Tensor, size) -> torch.Tensor:
+        """The send mask (N, 1, h, w) at level 0's grid: bilinear (``align_corners=False``, the released
+        ``AttenComm``; soft values at the edges of sent regions) or nearest (option); unchanged when equal."""
+        if tuple(masks.shape[-2:]) == tuple(size):
+            return masks
+        if self.mask_resize == "bilinear":
+            return F.interpolate(masks, size=tuple(size), mode="bilinear", align_corners=False)
+        return F.interpolate(masks, size=tuple(size), mode="nearest")
 
     def _fuse_level(self, x: torch.Tensor, record_len, affine: Optional[torch.Tensor]) -> torch.Tensor:
         """x (N, C, H, W) -> (B, C, H, W): each sample's agents warped onto its ego's grid, fused per cell by the
@@ -157,7 +179,9 @@ class Bm2cpCollaboration(nn.Module):
             x = None
             for i, block in enumerate(self.backbone.blocks):
                 if i == 0:  # level 0 of the single-agent pass, masked: what the collaborators send
-                    x = levels[0] * F.interpolate(masks, size=levels[0].shape[-2:], mode="nearest")
+                    x = levels[0] * self._resize_send_mask(masks, levels[0].shape[-2:])
+                elif self.multi_scale_levels == "official":  # AttenComm: levels 1.. of the unmasked map
+                    x = levels[i]
                 else:
                     x = block(x)
                 fused_levels.append(self._fuse_level(x, record_len, affine))

@@ -10,9 +10,10 @@ channel):
   cross-attention :class:`ImgModalFusion` (each sample's ego keeps all its camera voxels);
 * neither: 0.
 
-The static threshold is 0 where both modalities saw the voxel and 0.5 elsewhere (minimum over Z); it is
-averaged with a learned map ``sigmoid(adapt_conv(fused))`` into the threshold map the communication
-compares the confidence with (:func:`adaptive_threshold_map`).
+The communication threshold map is BM2CP's released one (``point_pillar_bm2cp.py``, ``MultiModalFusion``):
+0 where both modalities saw the voxel and 0.5 elsewhere, minimum over Z (:func:`fixed_threshold_map`).
+``learned_threshold: true`` (off by default; not in the released code) averages it with a learned map
+``sigmoid(adapt_conv(fused))`` (:func:`adaptive_threshold_map`, one 3x3 conv of ``C*Z*9+1`` parameters).
 """
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ import torch.nn.functional as F
 
 from opencood_radar.errors import ModelConfigError
 
-MASK_GRAD_MODES = ("straight_through", "none")
+MASK_GRAD_MODES = ("none", "straight_through")
 
 
 def channel_cross_attention(query: torch.Tensor, key: torch.Tensor, value: torch.Tensor, dim: int) -> torch.Tensor:
@@ -38,6 +39,14 @@ def channel_cross_attention(query: torch.Tensor, key: torch.Tensor, value: torch
     q, k, v = query.float(), key.float(), value.float()
     score = torch.bmm(q, k.transpose(1, 2)) / math.sqrt(float(dim))
     return torch.bmm(torch.softmax(score, dim=-1), v)
+
+
+def fixed_threshold_map(both: torch.Tensor) -> torch.Tensor:
+    """BM2CP's released threshold map: 0.5 * (1 - [both modalities present]) per voxel, minimum over Z.
+
+    Reads both (N, 1, Z, Y, X) in {0, 1}; returns (N, 1, Y, X) in {0, 0.5}: 0 where some height slice holds
+    both modalities (every confident cell is sent), 0.5 elsewhere."""
+    return (0.5 * (1 - both)).amin(dim=2)
 
 
 def adaptive_threshold_map(static_thres: torch.Tensor, learned: torch.Tensor) -> torch.Tensor:
@@ -76,11 +85,12 @@ def ego_rows(record_len: Sequence[int], n: int, device) -> torch.Tensor:
 class ImgModalFusion(nn.Module):
     """Binary per-channel keep-mask for camera-only voxels: ``[sigmoid(proj(CrossAtt(pc, img, img))) > threshold]``.
 
-    ``mask_grad``: ``straight_through`` (default) passes the sigmoid's gradient through the binarisation so
-    ``proj`` learns; ``none`` is the official code's hard threshold (``proj`` then gets no gradient).
+    ``mask_grad``: ``none`` (default) is the released code's hard threshold (``proj`` then gets no gradient
+    from the detection loss); ``straight_through`` (our option) passes the sigmoid's gradient through the
+    binarisation so ``proj`` learns.
     """
 
-    def __init__(self, dim: int, threshold: float = 0.5, mask_grad: str = "straight_through"):
+    def __init__(self, dim: int, threshold: float = 0.5, mask_grad: str = "none"):
         super().__init__()
         if mask_grad not in MASK_GRAD_MODES:
             raise ModelConfigError(f"model.args.modality_fusion.mask_grad: expected one of {MASK_GRAD_MODES}, got {mask_grad!r}")
@@ -112,16 +122,23 @@ class MultiModalFusion(nn.Module):
         dim: C, channels of both voxel grids (``bev_dim`` = ``point_pillar_scatter.num_features``).
         nz: Z, height slices of the shared voxel grid.
         img_mask_threshold, mask_grad: of :class:`ImgModalFusion`.
+        learned_threshold: add the learned ``adapt_conv`` map to the released fixed threshold map (off by
+            default: the released code has no such conv).
     """
 
-    def __init__(self, dim: int, nz: int, img_mask_threshold: float = 0.5, mask_grad: str = "straight_through"):
+    def __init__(self, dim: int, nz: int, img_mask_threshold: float = 0.5, mask_grad: str = "none",
+                 learned_threshold: bool = False):
         super().__init__()
+        if not isinstance(learned_threshold, bool):
+            raise ModelConfigError(f"model.args.modality_fusion.learned_threshold: expected true or false, "
+                                   f"got {learned_threshold!r}")
         self.dim, self.nz = int(dim), int(nz)
         self.img_fusion = ImgModalFusion(self.dim, img_mask_threshold, mask_grad)
         self.multigate = nn.Conv3d(self.dim, self.dim, 1)
         self.act = nn.ReLU(inplace=False)
         self.multifuse = nn.Conv3d(2 * self.dim, self.dim, 1)
-        self.adapt_conv = nn.Conv2d(self.dim * self.nz, 1, 3, padding=1)
+        self.learned_threshold = learned_threshold
+        self.adapt_conv = nn.Conv2d(self.dim * self.nz, 1, 3, padding=1) if learned_threshold else None
         self.out_channels = self.dim * self.nz
 
     def forward(self, img_voxel: torch.Tensor, pc_voxel: torch.Tensor, record_len) -> dict:
@@ -145,9 +162,10 @@ class MultiModalFusion(nn.Module):
         fused = fused + pc_voxel * m_pc * (1 - m_img)
         cam_only = (1 - m_pc) * m_img
         fused = fused + img_voxel * self.img_fusion(img_voxel, pc_voxel, record_len) * cam_only
-        static = (0.5 * (1 - both)).amin(dim=2)  # 0 where both saw the voxel, else 0.5; min over Z
+        thres = fixed_threshold_map(both)  # 0 where both saw the voxel, else 0.5; min over Z
         code = (both + m_pc * (1 - m_img) * 2 + cam_only * 3 + (1 - m_pc) * (1 - m_img) * 4).amin(dim=2)
         bev = fused.reshape(N, C * Z, Y, X)
-        thres = adaptive_threshold_map(static, torch.sigmoid(self.adapt_conv(bev)))
+        if self.adapt_conv is not None:  # our option: not in the released code
+            thres = adaptive_threshold_map(thres, torch.sigmoid(self.adapt_conv(bev)))
         return {"fused": bev, "thres_map": thres, "modality_mask": code,
                 "each_mask": torch.stack([m_pc.amax(dim=2), m_img.amax(dim=2)])}

@@ -1,5 +1,5 @@
 """BM2CP's ResNet BEV backbone: :class:`opencood_radar.models.bev.ResNetBEVBackbone` (the one implementation)
-with BM2CP's / HEAL's stage names ``resnet.layer0`` .. ``layer{n-1}`` (Where2comm's start at ``layer1``) and
+with BM2CP's stage names ``resnet.layer1`` .. ``layer{n}`` (its ``ResNetModified``, as Where2comm's) and
 BM2CP's YAML section (``modality_fusion.bev_backbone``, with the optional ``inplanes``).
 
 Level ``i`` is ``layer_nums[i]`` BasicBlocks of ``num_filters[i]`` channels, the first with stride
@@ -17,9 +17,10 @@ RESNET_BEV_KEYS = ("layer_nums", "layer_strides", "num_filters", "upsample_strid
 
 
 class ResNetBEVBackbone(_ResNetBEVBackbone):
-    """BM2CP's names (``resnet.layer0`` ..) and section; everything else is the shared implementation."""
+    """BM2CP's names (``resnet.layer1`` .., as the released ``ResNetModified``) and section; everything else is
+    the shared implementation."""
 
-    first_level = 0
+    first_level = 1
 
     def __init__(self, input_channels: int, layer_nums, layer_strides, num_filters, upsample_strides=(),
                  num_upsample_filter=(), where: str = "modality_fusion.bev_backbone"):

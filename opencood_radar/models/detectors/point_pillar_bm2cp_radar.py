@@ -42,7 +42,7 @@ BM2CP_KEYS = [
     "img_params", "modality_fusion", "collaborative_fusion", "doppler_mask", "attention",
 ]
 IMG_KEYS = ["grid_conf", "data_aug_conf", "img_downsample", "bev_dim", "image_encoder", "depth_supervision"]
-MODALITY_FUSION_KEYS = ["bev_backbone", "shrink_header", "img_mask_threshold", "mask_grad"]
+MODALITY_FUSION_KEYS = ["bev_backbone", "shrink_header", "img_mask_threshold", "mask_grad", "learned_threshold"]
 PILLAR_MODALITIES = ("lidar", "radar", "both")
 WHERE = "model.args (point_pillar_bm2cp_radar)"
 
@@ -54,7 +54,7 @@ class PointPillarBm2cpRadar(nn.Module):
     ``radar_pc_params`` (the radar branch of ``both``), ``img_params {grid_conf, img_downsample, bev_dim,
     image_encoder {name, pretrained, base_channels, chain_channels, freeze_bn}, depth_supervision,
     data_aug_conf (accepted for OpenCOOD compatibility, unused: the dataset resizes to camera.final_dim)}``,
-    ``modality_fusion {bev_backbone, shrink_header, img_mask_threshold, mask_grad}``, ``collaborative_fusion``,
+    ``modality_fusion {bev_backbone, shrink_header, img_mask_threshold, mask_grad, learned_threshold}``, ``collaborative_fusion``,
     ``doppler_mask`` and ``attention`` (RCA)."""
 
     def __init__(self, args: dict):
@@ -110,7 +110,8 @@ class PointPillarBm2cpRadar(nn.Module):
 
         mf = check_args(a["modality_fusion"], "model.args.modality_fusion", MODALITY_FUSION_KEYS, ["bev_backbone"])
         self.modality_fusion = MultiModalFusion(self.bev_dim, nz, float(mf.get("img_mask_threshold", 0.5)),
-                                                str(mf.get("mask_grad", "straight_through")))
+                                                str(mf.get("mask_grad", "none")),
+                                                mf.get("learned_threshold", False))
         if a.get("doppler_mask") is not None and kind == "lidar":
             raise ModelConfigError("model.args.doppler_mask: needs radar (pillar_modality: radar or both)")
         self.doppler = build_doppler_mask(a.get("doppler_mask"), self.grid_size)

@@ -102,6 +102,12 @@ class DopplerMask(nn.Module):
                 f"{tuple(radar_voxel_features.shape)}"
             )
         mask = point_mask(voxel_num_points, radar_voxel_features.shape[1])
+        if voxel_dynamic is None and self.reduce == "max":
+            # the saliency is a non-decreasing function of |v_r| (>= 0): its max over a voxel's points is the
+            # saliency of their largest |v_r| (M values instead of M x P); a voxel without points scores 0
+            speed = radar_voxel_features[..., self.v_r_index].abs().masked_fill_(~mask, 0.0).amax(dim=1)
+            s = motion_saliency(speed, self.mode, self.tau, self.eps)
+            return s.masked_fill_(voxel_num_points.reshape(-1) <= 0, 0.0)
         if voxel_dynamic is not None:
             s = voxel_dynamic.to(radar_voxel_features.dtype)
         else:

@@ -19,8 +19,20 @@ from opencood_radar.errors import ModelConfigError
 
 
 def nonneg_gain(raw: torch.Tensor) -> torch.Tensor:
-    """``gamma = max(raw, 0)`` in the forward pass, identity gradient ``d gamma / d raw = 1``."""
+    """``gamma = max(raw, 0)`` in the forward pass, identity gradient ``d gamma / d raw = 1``.
+
+    Without autograd (inference, ``torch.no_grad``) this is the one kernel ``clamp``: the same value
+    (``raw - (raw - max(raw, 0))`` is exactly ``max(raw, 0)`` in floating point), no straight-through graph.
+    """
+    if not (raw.requires_grad and torch.is_grad_enabled()):
+        return raw.clamp(min=0.0)
     return raw - (raw - raw.clamp(min=0.0)).detach()
+
+
+def residual_gain(gamma: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """``1 + gamma * w`` (the factor of Eq. (6), Eq. (8) and the channel gate) in two kernels, no temporary
+    ``1 + ...`` copy (``(gamma * w) + 1`` in place, the same values)."""
+    return (gamma * weights).add_(1.0)
 
 
 def _check_mask(features: torch.Tensor, mask: torch.Tensor, who: str) -> None:
@@ -43,7 +55,7 @@ def pre_fusion_gating(S: torch.Tensor, M: torch.Tensor, gamma_pre: torch.Tensor)
     ``S`` (N, C, H, W) BEV features, ``M~`` (N, 1, H, W) dilated Doppler mask in [0, 1] (broadcast
     over channels), ``gamma_pre >= 0`` scalar.
     """
-    return S * (1.0 + gamma_pre * M)
+    return S * residual_gain(gamma_pre, M)
 
 
 def attention_map(pooled_and_mask: torch.Tensor, conv: nn.Module, norm: nn.Module) -> torch.Tensor:
@@ -56,7 +68,7 @@ def attention_map(pooled_and_mask: torch.Tensor, conv: nn.Module, norm: nn.Modul
 
 def residual_spatial_weighting(F_: torch.Tensor, A: torch.Tensor, gamma: torch.Tensor) -> torch.Tensor:
     """Eq. (8): ``F^ = F ⊙ (1 + gamma * A)``, ``gamma >= 0``. ``F`` (N, C, H, W), ``A`` (N, 1, H, W)."""
-    return F_ * (1.0 + gamma * A)
+    return F_ * residual_gain(gamma, A)
 
 
 class PreFusionGate(nn.Module):
@@ -81,7 +93,9 @@ class PreFusionGate(nn.Module):
         scattered map (``S`` is zero outside pillar cells, where ``S * (1 + g M)`` stays zero), at the cost of
         K pillars instead of C x H x W cells. Reads ``pillar_features`` (K, C), ``coords`` (K, 4)
         [b, z, y, x] voxel indices, ``M`` (N, 1, ny, nx) at the scatter's resolution. Writes (K, C)."""
-        m = M[coords[:, 0].long(), 0, coords[:, 2].long(), coords[:, 3].long()]
+        c = coords.long()
+        H, W = M.shape[-2:]
+        m = M.reshape(-1).index_select(0, (c[:, 0] * H + c[:, 2]) * W + c[:, 3])  # M[b, 0, y, x], one gather
         return pre_fusion_gating(pillar_features, m[:, None].to(pillar_features.dtype), self.gamma)
 
 
@@ -109,16 +123,17 @@ class ChannelGate(nn.Module):
         return nonneg_gain(self.gamma_raw)
 
     def channel_weights(self, F_: torch.Tensor) -> torch.Tensor:
-        """CBAM channel attention: (N, C, H, W) -> (N, C, 1, 1) in (0, 1)."""
-        avg = F_.mean(dim=(2, 3))
-        mx = F_.amax(dim=(2, 3))
-        return torch.sigmoid(self.mlp(avg) + self.mlp(mx)).unsqueeze(-1).unsqueeze(-1)
+        """CBAM channel attention: (N, C, H, W) -> (N, C, 1, 1) in (0, 1). The shared MLP runs once on the
+        stacked (2N, C) average and max descriptors (one pass instead of two)."""
+        n = F_.shape[0]
+        both = self.mlp(torch.cat([F_.mean(dim=(2, 3)), F_.amax(dim=(2, 3))], 0))
+        return torch.sigmoid_(both[:n] + both[n:]).unsqueeze(-1).unsqueeze(-1)
 
     def forward(self, F_: torch.Tensor) -> torch.Tensor:
         """Reads (N, C, H, W) BEV features; writes (N, C, H, W) = ``F * (1 + g * w)``."""
         if F_.dim() != 4 or F_.shape[1] != self.channels:
             raise ValueError(f"ChannelGate: expected (N, {self.channels}, H, W), got {tuple(F_.shape)}")
-        return F_ * (1.0 + self.gamma * self.channel_weights(F_))
+        return F_ * residual_gain(self.gamma, self.channel_weights(F_))
 
 
 class MaskSpatialAttention(nn.Module):

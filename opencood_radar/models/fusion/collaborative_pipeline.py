@@ -134,14 +134,19 @@ def scatter_pillars_into(canvas: torch.Tensor, pillar_features: torch.Tensor, co
     return canvas
 
 
-def modality_availability(batch: dict, kind: str, n_agents: int) -> Optional[torch.Tensor]:
+def modality_availability(batch: dict, kind: str, n_agents: int, device=None) -> Optional[torch.Tensor]:
     """(N,) bool: which of the N agents carries sensor ``kind`` (``batch['modality_available'][kind]``, mixed
     fleets: docs/data.md), or None when the batch does not say (every agent has every sensor). A wrong
-    length is a ValueError naming the key."""
+    length is a ValueError naming the key. A tensor stays on its device (``device``: moved there); a list or
+    array becomes a tensor on ``device``, else on the CPU (never on torch's default device)."""
     avail = batch.get("modality_available")
     if not avail or avail.get(kind) is None:
         return None
-    a = torch.as_tensor(avail[kind]).reshape(-1)
+    a = avail[kind]
+    if isinstance(a, torch.Tensor):
+        a = a.reshape(-1) if device is None else a.to(device).reshape(-1)
+    else:
+        a = torch.as_tensor(a, device="cpu" if device is None else device).reshape(-1)
     if a.shape[0] != n_agents:
         raise ValueError(f"batch['modality_available'][{kind!r}]: expected {n_agents} agents (sum(record_len)), "
                          f"got {a.shape[0]}")
@@ -153,6 +158,8 @@ def mask_pillars_by_agent(features: torch.Tensor, coords: torch.Tensor, availabl
     pillar's ``coords[:, 0]`` (its agent). None: unchanged. One gather and a multiply (no host sync)."""
     if available is None or features.shape[0] == 0:
         return features
+    if not isinstance(available, torch.Tensor):
+        available = torch.as_tensor(available, dtype=torch.bool, device=features.device)
     keep = available.to(features.device)[coords[:, 0].long()].to(features.dtype)
     return features * keep[:, None]
 
@@ -162,10 +169,10 @@ def agent_modality_table(batch: dict, names: Sequence[str], n_agents: int, devic
     when given, else from ``batch['modality_available']``; None when the batch says neither."""
     if batch.get("agent_modality") is not None:
         return batch["agent_modality"]
-    cols = [modality_availability(batch, k, n_agents) for k in names]
+    cols = [modality_availability(batch, k, n_agents, device) for k in names]
     if all(c is None for c in cols):
         return None
-    cols = [torch.ones(n_agents, dtype=torch.bool) if c is None else c for c in cols]
+    cols = [torch.ones(n_agents, dtype=torch.bool, device=device) if c is None else c for c in cols]
     return torch.stack([c.to(device) for c in cols], 1)
 
 

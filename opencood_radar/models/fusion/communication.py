@@ -43,11 +43,12 @@ class Communication(nn.Module):
         thre: cells whose (smoothed) confidence exceeds ``thre`` are sent (inference; and training
             when ``train_random_k`` is false).
         gaussian_smooth: ``{k_size, c_sigma}`` or None: fixed Gaussian smoothing of the confidence first.
-        train_random_k: Where2comm's training rule: in ``train()`` mode send the top-K cells of each
-            agent with K = U(0, 1) * H * W drawn per sample (torch RNG), to learn under every bandwidth.
+        train_random_k: OpenCOOD's / V2X-R's training rule (off by default; MediaBrain's released
+            Where2comm thresholds in training too): in ``train()`` mode send the top-K cells of each agent
+            with K = U(0, 1) * H * W drawn per sample (torch RNG), to learn under every bandwidth.
     """
 
-    def __init__(self, thre: float, gaussian_smooth: Optional[dict] = None, train_random_k: bool = True):
+    def __init__(self, thre: float, gaussian_smooth: Optional[dict] = None, train_random_k: bool = False):
         super().__init__()
         self.thre = thre
         self.train_random_k = bool(train_random_k)
@@ -76,7 +77,10 @@ class Communication(nn.Module):
     @classmethod
     def from_config(cls, cfg: dict, where: str = "communication") -> "Communication":
         c = check_args(cfg, where, ["thre", "gaussian_smooth", "train_random_k"], ["thre"])
-        return cls(c["thre"], c.get("gaussian_smooth"), c.get("train_random_k", True))
+        rk = c.get("train_random_k", False)
+        if not isinstance(rk, bool):
+            raise ModelConfigError(f"{where}.train_random_k: expected true or false, got {rk!r}")
+        return cls(c["thre"], c.get("gaussian_smooth"), rk)
 
     def forward(self, psm_single: torch.Tensor, record_len, valid_hw=None) -> Tuple[torch.Tensor, torch.Tensor]:
         """Reads: ``psm_single`` (N, A, H, W) single-agent class logits of all CAVs; ``record_len`` (B,);

@@ -258,7 +258,7 @@ def import_fuser_module(module: str, where: str = "fusion_args.fuser.module") ->
 
     try:
         importlib.import_module(module)
-    except ImportError as e:
+    except (ImportError, TypeError, ValueError) as e:  # TypeError: a relative name ('.x') without a package
         raise ModelConfigError(f"{where}: cannot import {module!r} ({e}); is it installed or on PYTHONPATH?") from None
 
 

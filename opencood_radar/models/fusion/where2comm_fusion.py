@@ -20,7 +20,15 @@ from .fusers import FuserInputs, agent_slots, as_lengths, build_fuser, fuser_spe
 from .warping import is_identity, normalize_pairwise_tfm, warp_affine
 
 FUSION_ARGS_KEYS = ["voxel_size", "downsample_rate", "in_channels", "multi_scale", "agg_operator", "fuser",
-                    "communication", "bytes_per_value"]
+                    "communication", "bytes_per_value", "multi_scale_levels", "fuse_unsent"]
+#: ``official`` (MediaBrain's ``where2comm_attn.py``): with the ResNet backbone every level is computed from the
+#: unmasked input and only level 0 is masked; with the plain backbone levels 1.. are computed from the masked
+#: level 0; levels 1.. are never masked again. ``masked_chain`` (our earlier variant): levels 1.. always from the
+#: masked level 0, each masked again with the resized send mask.
+MULTI_SCALE_LEVELS = ("official", "masked_chain")
+#: ``zeros`` (released code): an unsent cell enters the fuser as a zero feature (it takes part in the attention
+#: softmax / the max); ``skip`` (our option): the fuser leaves unsent cells out
+FUSE_UNSENT_MODES = ("zeros", "skip")
 
 #: the broadcast rate of OPV2V / Where2comm messages, Hz (Mbit/s figures use it)
 MESSAGE_RATE_HZ = 10.0
@@ -78,6 +86,8 @@ class Where2commFusion(nn.Module):
         level_channels: channels of each backbone level (multi-scale: one fuser per level is built);
             None: one fuser of ``in_channels`` serves every level.
         bytes_per_value: bytes of one transmitted value (4: fp32) for the volume count.
+        multi_scale_levels: :data:`MULTI_SCALE_LEVELS` (``official`` by default).
+        fuse_unsent: :data:`FUSE_UNSENT_MODES` (``zeros`` by default).
     """
 
     def __init__(
@@ -93,8 +103,16 @@ class Where2commFusion(nn.Module):
         level_channels: Optional[Sequence[int]] = None,
         bytes_per_value: int = 4,
         where: str = "fusion_args",
+        multi_scale_levels: str = "official",
+        fuse_unsent: str = "zeros",
     ):
         super().__init__()
+        if multi_scale_levels not in MULTI_SCALE_LEVELS:
+            raise ModelConfigError(f"{where}.multi_scale_levels: expected one of {MULTI_SCALE_LEVELS}, "
+                                   f"got {multi_scale_levels!r}")
+        if fuse_unsent not in FUSE_UNSENT_MODES:
+            raise ModelConfigError(f"{where}.fuse_unsent: expected one of {FUSE_UNSENT_MODES}, got {fuse_unsent!r}")
+        self.multi_scale_levels, self.fuse_unsent = multi_scale_levels, fuse_unsent
         self.voxel_size = as_float_list(voxel_size, f"{where}.voxel_size", 3)
         self.downsample_rate = float(downsample_rate)
         self.in_channels = int(in_channels)
@@ -126,7 +144,8 @@ class Where2commFusion(nn.Module):
                     level_channels: Optional[Sequence[int]] = None) -> "Where2commFusion":
         c = check_args(cfg, where, FUSION_ARGS_KEYS, ["voxel_size", "downsample_rate", "in_channels", "multi_scale"])
         return cls(c["voxel_size"], c["downsample_rate"], c["in_channels"], c["multi_scale"], c.get("agg_operator"),
-                   c.get("communication"), bev_origin, c.get("fuser"), level_channels, c.get("bytes_per_value", 4), where)
+                   c.get("communication"), bev_origin, c.get("fuser"), level_channels, c.get("bytes_per_value", 4), where,
+                   str(c.get("multi_scale_levels", "official")), str(c.get("fuse_unsent", "zeros")))
 
     # -- runtime settings ----------------------------------------------------------------------
     @property
@@ -173,7 +192,8 @@ class Where2commFusion(nn.Module):
         dw = None if doppler is None else self._warp(doppler, affine) * mw
         if modality is None:
             modality = torch.ones((x.shape[0], max(1, len(self.modality_names))), dtype=torch.bool, device=x.device)
-        inputs = FuserInputs(xw * mw, lens, mw, pairwise_t_matrix, dw, modality, tuple(self.modality_names), level)
+        seen = torch.ones_like(mw) if self.fuse_unsent == "zeros" else mw  # what the fuser treats as received
+        inputs = FuserInputs(xw * mw, lens, seen, pairwise_t_matrix, dw, modality, tuple(self.modality_names), level)
         out = self._fuser_for(level)(inputs)
         extras = {}
         if isinstance(out, tuple):
@@ -244,15 +264,18 @@ class Where2commFusion(nn.Module):
                 raise ValueError("Where2commFusion(multi_scale=True).forward needs the BEV backbone")
             fused_levels, rate, send0, msg = [], x.new_zeros(()), None, None
             dm = None
+            official = self.multi_scale_levels == "official"
+            # MediaBrain: with the ResNet backbone every level comes from the unmasked input (level 0 masked only)
+            unmasked = backbone.forward_levels(x) if official and hasattr(backbone, "resnet") else None
             for i, block in enumerate(backbone.blocks):
-                x = block(x)
+                x = unmasked[i] if unmasked is not None else block(x)
                 if i == 0:
                     masks, rate = self._send_masks(psm_single, lens, x, valid_hw)
                     send0 = torch.ones_like(x[:, :1]) if masks is None else resize_mask(masks, x.shape[-2:])
                     x = x * send0
                     msg = (x, send0)
                     dm = None if doppler_mask is None else resize_mask(doppler_mask, x.shape[-2:])
-                send = resize_mask(send0, x.shape[-2:])
+                send = send0 if i == 0 else (torch.ones_like(x[:, :1]) if official else resize_mask(send0, x.shape[-2:]))
                 out, ex = self._fuse_level(i, x, send, lens, affine_at(*x.shape[-2:]), pairwise_t_matrix,
                                            dm if i == 0 else None, modality)
                 extras_f.update(ex)

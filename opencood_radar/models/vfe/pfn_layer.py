@@ -26,10 +26,10 @@ def apply_on_points(module: nn.Module, x: torch.Tensor, mask: torch.Tensor) -> t
     Reads ``x`` (M, P, Cin), ``mask`` (M, P) bool; writes (M, P, Cout) with padded rows zero.
     BatchNorm inside ``module`` therefore sees the real points only.
     """
-    flat = module(x[mask])
-    out = flat.new_zeros(x.shape[0], x.shape[1], flat.shape[-1])
-    out[mask] = flat
-    return out
+    idx = mask.reshape(-1).nonzero().squeeze(1)  # the rows x[mask] reads, in its order (one nonzero, not two)
+    flat = module(x.reshape(-1, x.shape[-1]).index_select(0, idx))
+    out = flat.new_zeros(x.shape[0] * x.shape[1], flat.shape[-1])
+    return out.index_copy_(0, idx, flat).view(x.shape[0], x.shape[1], flat.shape[-1])
 
 
 def masked_max(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

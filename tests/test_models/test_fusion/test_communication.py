@@ -57,9 +57,20 @@ def test_gaussian_kernel_formula():
     assert float(k[2, 3]) == pytest.approx(math.exp(-0.5) / (2 * math.pi))
 
 
+def test_training_thresholds_by_default_as_mediabrain():
+    """MediaBrain's released Where2comm thresholds in training as in inference (no random top-K)."""
+    torch.manual_seed(1)
+    psm = torch.randn(3, 2, 8, 8)
+    masks, rate = Communication(thre=0.5).train()(psm, torch.tensor([3]))
+    by_hand = (psm.sigmoid().max(dim=1, keepdim=True)[0] > 0.5).float()
+    assert torch.equal(masks[1:], by_hand[1:]) and torch.equal(masks[0], torch.ones_like(masks[0]))
+    assert float(rate) == pytest.approx(float(by_hand[1:].sum()) / 128)
+    assert Communication.from_config({"thre": 0.5}).train_random_k is False
+
+
 def test_training_sends_the_same_random_top_k_per_agent():
     torch.manual_seed(1)
-    comm = Communication(thre=0.5).train()
+    comm = Communication(thre=0.5, train_random_k=True).train()  # OpenCOOD's / V2X-R's option
     psm = torch.randn(3, 2, 8, 8)
     masks, rate = comm(psm, torch.tensor([3]))
     k = masks[1].sum()
