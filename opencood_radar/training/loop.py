@@ -9,6 +9,7 @@ Per epoch: :func:`~opencood_radar.training.epoch.train_epoch`; then, every ``eva
 from __future__ import annotations
 
 import os
+import time
 from typing import List, Optional
 
 import opencood_radar.training.checkpoint as ckpt
@@ -20,6 +21,8 @@ from opencood_radar.training.select import (plot_learning_curves, select_epoch, 
                                             write_learning_curves, write_selected)
 from opencood_radar.training.setup import TrainRun, ValAp, setup_run
 from opencood_radar.training.validate import validate_epoch
+from opencood_radar.utils.atomic import atomic_write_text
+from opencood_radar.utils.safe_yaml import dump_yaml
 
 
 def _gather_rng(world: int) -> Optional[List[dict]]:
@@ -96,6 +99,23 @@ def _finish(run: TrainRun) -> None:
                     f"{os.path.join(run.run_dir, 'bad_frames.yaml')}")
 
 
+def _mark_failed(run: TrainRun, model_dir: Optional[str], exc: BaseException) -> None:
+    """A new run that fails before its first checkpoint keeps its folder (config.yaml shows what was tried) with
+    ``failed.yaml`` naming the error, so a folder holding only a config is never taken for a run."""
+    if run.rank != 0 or model_dir or not run.run_dir or not os.path.isdir(run.run_dir):
+        return
+    if any(f.startswith("net_epoch") for f in os.listdir(run.run_dir)):
+        return
+    try:
+        atomic_write_text(os.path.join(run.run_dir, "failed.yaml"), dump_yaml(
+            {"failed": True, "error": f"{type(exc).__name__}: {exc}", "when": time.strftime("%Y-%m-%d %H:%M:%S"),
+             "note": "the run stopped before its first checkpoint; fix the error and start a new run"},
+            sort_keys=False))
+        run.say(f"{run.run_dir}: failed before its first checkpoint (failed.yaml written)")
+    except OSError:
+        pass
+
+
 def train(hypes: dict, model_dir: Optional[str] = None, logs_dir: str = DEFAULT_LOGS_DIR,
           epochs: Optional[int] = None, seed: Optional[int] = None, amp: bool = False,
           device: Optional[str] = "cpu", num_workers: Optional[int] = 0, progress: bool = True,
@@ -136,6 +156,9 @@ def train(hypes: dict, model_dir: Optional[str] = None, logs_dir: str = DEFAULT_
                 break
         _finish(run)
         finished = True
+    except BaseException as exc:
+        _mark_failed(run, model_dir, exc)
+        raise
     finally:
         if run.writer is not None:
             run.writer.close()

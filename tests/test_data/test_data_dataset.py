@@ -257,3 +257,16 @@ def test_missing_lidar_file_names_path(tmp_path):
         ds[0]
     # radar-only does not need the LiDAR file
     assert build_ds(tiny_hypes(info["split_dir"], modality=(False, True, False), history=0))[0]["ego"]["cav_num"] == 2
+
+
+def test_radar_format_that_finds_no_file_is_refused(synth_root):
+    """``radar.format: pcd`` on ``.npy`` radar (a converted V2X-R YAML on OPV2V-R data) used to train on zero radar
+    points with one warning; the dataset now refuses it at construction, naming the format and the files there."""
+    from opencood_radar.errors import DataError
+
+    h = tiny_hypes(synth_root["split_dir"])
+    h["radar"]["format"] = "pcd"
+    with pytest.raises(DataError, match=r"radar.format: 'pcd' finds no radar file.*_radar0\.npy"):
+        build_ds(h)
+    h["modality"]["radar"] = False  # a LiDAR-only dataset does not look for radar
+    assert len(build_ds(h)) > 0

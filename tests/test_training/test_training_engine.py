@@ -227,6 +227,18 @@ def test_nonfinite_loss_without_amp_names_the_frames(data, tmp_path, monkeypatch
         training.train(toy.hypes(data, epochs=1), logs_dir=str(tmp_path), **QUIET)
 
 
+def test_a_run_failing_before_its_first_checkpoint_is_marked_failed(data, tmp_path, monkeypatch):
+    """A new run folder whose training stops before the first checkpoint gets failed.yaml with the error, so a
+    folder holding only config.yaml is never mistaken for a run (issue 31)."""
+    monkeypatch.setattr(epoch_step, "forward_loss", lambda *a, **k: torch.tensor(float("nan"), requires_grad=True))
+    with pytest.raises(FloatingPointError):
+        training.train(toy.hypes(data, epochs=1), logs_dir=str(tmp_path), **QUIET)
+    (run_dir,) = [os.path.join(tmp_path, d) for d in os.listdir(tmp_path)]
+    assert not [f for f in os.listdir(run_dir) if f.startswith("net_epoch")]
+    failed = yaml.safe_load(open(os.path.join(run_dir, "failed.yaml")))
+    assert failed["failed"] is True and failed["error"].startswith("FloatingPointError:") and "loss is nan" in failed["error"]
+
+
 def test_device_follows_local_rank_under_torchrun(monkeypatch):
     monkeypatch.setenv("WORLD_SIZE", "2")
     monkeypatch.setenv("LOCAL_RANK", "1")

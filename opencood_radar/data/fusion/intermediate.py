@@ -41,7 +41,7 @@ from opencood_radar.data.sources.adver_city import frame_objects, parse_classes
 from opencood_radar.data.sources.opv2v_r import OPV2VRSource, project_world_objects
 from opencood_radar.data.sources.v2x_r import V2XRSource
 from opencood_radar.data.wild import WildSetting
-from opencood_radar.errors import ConfigError
+from opencood_radar.errors import ConfigError, DataError
 from opencood_radar.registry import DATASETS
 from opencood_radar.utils.transforms import x1_to_x2
 
@@ -150,6 +150,29 @@ class RadarIntermediateFusionDataset(OPV2VRSource, V2XRSource, TemporalFramesMix
         self.scenarios = index_split(self.split_dir)
         self.samples = [(si, ti) for si, s in enumerate(self.scenarios) for ti in range(len(s.timestamps))]
         self._init_source_caches()
+        if self.use_radar:
+            self._probe_radar_files(src)
+
+    def _probe_radar_files(self, src: str, n_scenarios: int = 3) -> None:
+        """Refuse a radar dataset whose reader finds no radar file at all in the first frame of the first
+        scenarios (every CAV): the format does not match the data (e.g. ``radar.format: pcd`` on ``.npy``
+        radar), and training on zero radar points would otherwise pass with one warning."""
+        probed = []
+        for scen in self.scenarios[:n_scenarios]:
+            if not scen.timestamps:
+                continue
+            ts = scen.timestamps[0]
+            for cav in scen.cavs:
+                if scen.has(cav, ts):
+                    if self.radar_reader.exists(scen.cav_dir(cav), ts):
+                        return
+                    probed.append(scen.cav_dir(cav))
+        if probed:
+            first = probed[0]
+            found = sorted(f for f in os.listdir(first) if "radar" in f)[:4] if os.path.isdir(first) else []
+            raise DataError(f"{src}: radar.format: {self.radar_format!r} finds no radar file in the first frame of "
+                            f"{len(probed)} CAV folder(s) (e.g. {first}); radar files there: {found or 'none'}. "
+                            "Set radar.format to the data's format (docs/data.md) or modality.radar: false")
 
     def __len__(self) -> int:
         return len(self.samples)
