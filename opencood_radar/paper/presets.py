@@ -103,7 +103,7 @@ TINY_RANGES = (0.0, 10.0, 20.0, 40.0)
 # the wide preset: the tiny YAMLs on x +-72 m, y +-24 m at the tiny 0.8 m voxels (180 x 60 cells, 3.4x the tiny
 # grid's 80 x 40; the paper's x +-140 m at 0.4 m is 700 x 200), the tiny channels (16-64; the paper's 64-256). At
 # 1.2 m voxels (120 x 40 cells) the tiny Where2comm-L did not learn in this recipe (AP@0.5 3.6 on the clear test
-# split, 3 seeds, against 9.2 at 0.8 m, 1 seed; docs/analysis/radar_only.md). Voxel caps: the tiny 4000 would drop
+# split, 3 seeds, against 15.9 at 0.8 m, 3 seeds; docs/analysis/radar_only.md). Voxel caps: the tiny 4000 would drop
 # pillars of the larger area (up to 21,600 voxels: 180 x 60 x 2 height slices)
 WIDE_GEOMETRY = Geometry((-72.0, -24.0, -4.0, 72.0, 24.0, 4.0), (0.8, 0.8, 4.0),
                          {"preprocess.args.max_voxel_train": 16000, "preprocess.args.max_voxel_test": 16000})
