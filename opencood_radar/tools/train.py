@@ -38,6 +38,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--skip_bad_frames", action="store_true",
                         help="skip frames whose files are corrupt (counted, listed in <run>/bad_frames.yaml) "
                              "instead of stopping the run")
+    parser.add_argument("--pretrained", default=None,
+                        help="start a new run from a checkpoint saved by the official Where2comm / BM2CP / V2X-R code "
+                             "(state-dict keys mapped strictly, docs/models.md)")
     parser.add_argument("--no_progress", action="store_true", help="no tqdm bars")
 
 
@@ -54,7 +57,7 @@ def run(args) -> int:
     run_dir = training.train(hypes, model_dir=args.model_dir, logs_dir=args.logs_dir, epochs=args.epochs,
                              seed=args.seed, amp=args.amp, device=args.device, num_workers=args.num_workers,
                              progress=not args.no_progress, skip_bad_frames=args.skip_bad_frames,
-                             val_ap=validation_ap50)
+                             val_ap=validation_ap50, pretrained=args.pretrained)
     rank, _, _ = training.dist_env()
     if rank == 0:
         print(f"run folder: {run_dir}")

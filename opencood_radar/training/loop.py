@@ -119,7 +119,8 @@ def _mark_failed(run: TrainRun, model_dir: Optional[str], exc: BaseException) ->
 def train(hypes: dict, model_dir: Optional[str] = None, logs_dir: str = DEFAULT_LOGS_DIR,
           epochs: Optional[int] = None, seed: Optional[int] = None, amp: bool = False,
           device: Optional[str] = "cpu", num_workers: Optional[int] = 0, progress: bool = True,
-          log=print, skip_bad_frames: bool = False, val_ap: Optional[ValAp] = None) -> str:
+          log=print, skip_bad_frames: bool = False, val_ap: Optional[ValAp] = None,
+          pretrained: Optional[str] = None) -> str:
     """Train ``hypes`` (already loaded and validated); returns the run folder.
 
     ``model_dir`` given: resume from its newest valid checkpoint pair (continue at epoch N, in that folder),
@@ -129,12 +130,13 @@ def train(hypes: dict, model_dir: Optional[str] = None, logs_dir: str = DEFAULT_
     frame whose reading raises :class:`~opencood_radar.errors.DataError` is dropped and listed in
     ``bad_frames.yaml`` (default: the run stops). ``val_ap(model, hypes, split_dir, device, amp) -> AP@0.5``:
     the validation AP, needed when ``train_params.select_by`` is ``val_ap50`` or ``eval_ap`` is on (e.g.
-    :func:`opencood_radar.eval.runner.validation_ap50`). Validation, selection (``train_params.select_by``),
+    :func:`opencood_radar.eval.runner.validation_ap50`). ``pretrained``: a checkpoint of the official code to start
+    a new run from (:func:`opencood_radar.models.official_checkpoints.load_official`). Validation, selection (``train_params.select_by``),
     early stop (``train_params.early_stop_patience``) and the checkpoint cadence: see the module docstring.
     Under ``torchrun`` every rank trains on its share; rank 0 alone writes files.
     """
     run = setup_run(hypes, model_dir, logs_dir, epochs, seed, amp, device, num_workers, progress, log,
-                    skip_bad_frames, val_ap)
+                    skip_bad_frames, val_ap, pretrained)
     sel, p = run.sel, run.params
     run.say(f"training {run.hypes.get('name')} on {len(run.train_set)} samples ({run.world} process(es), {run.dev}), "
             f"epochs {run.init_epoch}..{p['total_epochs']}, run folder {run.run_dir}")

@@ -12,6 +12,7 @@ from typing import Any, Callable, Dict, List, Optional
 import torch
 
 from opencood_radar.errors import TrainConfigError
+from opencood_radar.models.official_checkpoints import load_official
 from opencood_radar.registry import build_dataset, create_loss, create_model
 import opencood_radar.training.checkpoint as ckpt
 import opencood_radar.training.ddp as ddp
@@ -151,6 +152,16 @@ def _build_model(run: TrainRun) -> None:
     run.scaler = torch.amp.GradScaler("cuda") if run.amp else None
 
 
+def _load_pretrained(run: TrainRun, path: str) -> None:
+    """Start from a checkpoint saved by the official Where2comm / BM2CP / V2X-R code (``train --pretrained``):
+    strict key map of :func:`opencood_radar.models.official_checkpoints.load_official`, layout detected."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"--pretrained {path}: not a file")
+    layout, skipped = load_official(run.model, path)
+    run.say(f"--pretrained {path}: loaded as layout '{layout}'" + (f" ({len(skipped)} fixed official buffers "
+                                                                     "not needed)" if skipped else ""))
+
+
 def _resume(run: TrainRun, model_dir: str) -> None:
     """Continue the run in ``model_dir`` from its newest valid checkpoint pair: weights, optimiser, scheduler,
     scaler, every rank's RNG, the history and the bad frames restored."""
@@ -217,7 +228,7 @@ def _wrap_ddp(run: TrainRun) -> None:
 
 def setup_run(hypes: dict, model_dir: Optional[str], logs_dir: str, epochs: Optional[int], seed: Optional[int],
               amp: bool, device: Optional[str], num_workers: Optional[int], progress: bool, log: Callable,
-              skip_bad_frames: bool, val_ap: Optional[ValAp] = None) -> TrainRun:
+              skip_bad_frames: bool, val_ap: Optional[ValAp] = None, pretrained: Optional[str] = None) -> TrainRun:
     """A ready :class:`TrainRun` (see :func:`opencood_radar.training.loop.train` for the arguments)."""
     hypes = copy.deepcopy(hypes)
     params = train_params(hypes, epochs, seed)
@@ -240,6 +251,8 @@ def setup_run(hypes: dict, model_dir: Optional[str], logs_dir: str, epochs: Opti
     try:
         _build_data(run, num_workers)
         _build_model(run)
+        if pretrained and not model_dir:
+            _load_pretrained(run, pretrained)
         if model_dir:
             _resume(run, model_dir)
         else:

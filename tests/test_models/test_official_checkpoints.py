@@ -147,3 +147,24 @@ def test_v2xr_attfuse_mdd_maps_every_module_but_the_radar_pillar_input_layer():
     off = sum(torch.Size(s).numel() for k, s in doc["keys"] if k not in skipped and not k.endswith(buffers))
     print(f"v2xr_attfuse_mdd: official {off:,} learned parameters (+ fixed schedule), ours "
           f"{sum(p.numel() for p in model.parameters()):,}")
+
+
+def test_train_pretrained_hook_loads_an_official_file(tmp_path):
+    """``train --pretrained FILE``: the training setup loads an official checkpoint file into the new run's model
+    (the same strict map), and a missing file is refused naming the flag."""
+    from types import SimpleNamespace
+
+    from opencood_radar.training.setup import _load_pretrained
+
+    doc = fixture("where2comm_mediabrain")
+    sd = random_state(doc, seed=3)
+    path = tmp_path / "official.pth"
+    torch.save(sd, path)
+    model = create_model(w2c_mediabrain())
+    said = []
+    _load_pretrained(SimpleNamespace(model=model, say=said.append), str(path))
+    mapped = map_official_state_dict(sd, model.state_dict(), "where2comm_mediabrain")
+    assert all(torch.equal(model.state_dict()[k], v.to(model.state_dict()[k].dtype)) for k, v in mapped.items())
+    assert "layout 'where2comm_mediabrain'" in said[0]
+    with pytest.raises(FileNotFoundError, match="--pretrained .*missing.pth: not a file"):
+        _load_pretrained(SimpleNamespace(model=model, say=said.append), str(tmp_path / "missing.pth"))
