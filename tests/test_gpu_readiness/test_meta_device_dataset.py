@@ -5,7 +5,7 @@ frames, cameras; AttFuse w/MDD with its clean reference LiDAR) with a mixed flee
 availability masks are in the batch (the ego without radar, the first collaborator without LiDAR). Forward,
 loss and backward (training) and the forward of evaluation run with torch's default device set to ``meta``:
 a tensor made in ``forward`` without ``device=`` lands on ``meta`` and mixing it with the CPU inputs raises.
-Tiny variants in the fast suite; paper-scale (opv2v_r / truckscenes grids) ones are ``slow``.
+Every tiny variant in the fast suite; one paper-scale (opv2v_r grid) variant per family, marked ``slow``.
 """
 from __future__ import annotations
 
@@ -18,7 +18,11 @@ from opencood_radar.registry import create_loss, create_model
 from opencood_radar.training.epoch import outputs_to_float
 
 TINY = variant_files(["tiny"])
-PAPER = {**variant_files(["opv2v_r"]), **variant_files(["truckscenes"])}
+#: one paper-scale variant per model family (the variants of a family share every part the check exercises; at the
+#: paper grid a CPU forward + backward takes up to minutes, so all 25 would not fit the suite's time)
+PAPER_FAMILIES = ("opv2v_r/where2comm_lra", "opv2v_r/bm2cp_rca", "opv2v_r/attfuse_lr_mdd", "opv2v_r/scope_lr",
+                  "opv2v_r/slimcomm_lr")
+PAPER = {k: v for k, v in variant_files(["opv2v_r"]).items() if k in PAPER_FAMILIES}
 VOXELIZE_ON_DEVICE = ["tiny/where2comm_lra", "tiny/bm2cp_rca", "tiny/pp_lr_a_vel_temp", "tiny/scope_lr"]
 
 
@@ -72,6 +76,10 @@ def test_voxelize_on_device_makes_nothing_without_a_device(variant, inputs):
 
 
 @pytest.mark.slow
+def test_paper_families_are_shipped():
+    assert sorted(PAPER) == sorted(PAPER_FAMILIES), "a paper-scale family named here is not a shipped YAML"
+
+
 @pytest.mark.parametrize("variant", sorted(PAPER))
 def test_paper_scale_variant_on_a_dataset_batch_makes_nothing_without_a_device(variant, inputs):
     _check(PAPER[variant], inputs, max_cav=2)
