@@ -17,6 +17,10 @@ here, fixed before any run):
 - ``rc_fog_<v>``: radar-camera holds in fog: relative change of BM2CP-RC / -RCA > -10 %;
 - ``lra_vs_lr@<w>`` / ``rca_vs_rc@<w>``: LRA >= LR and RCA >= RC in every weather w: AP difference > 0;
 - ``lra_vs_l@<w>``: the LiDAR-radar model LRA >= LiDAR-only Where2comm in every weather (Table 3): difference > 0;
+- ``rca_vs_lc@fog``: the radar-camera model RCA >= LiDAR-camera BM2CP in fog (Table 3; in clear the paper's RC sits
+  below LC, so only fog is claimed): difference > 0;
+- ``fog_drop_<a>_vs_<b>``: LRA loses less in fog than L and LR: (AP_fog / AP_clear - 1) of LRA minus the same of
+  the other model > 0 (relative changes; both models' clear and fog sets resampled together);
 - ``radar_only_<v>``: not the paper's: radar-only Where2comm (R, R+A) against LiDAR-only on clear reaches V2X-R's
   published radar/LiDAR ratio band (0.68-0.86 on CARLA radar): relative change R vs L > -32 %, i.e. ratio > 0.68;
 - ``ladder_<k>``: the Table 5 ladder is monotone: each row minus the row above > 0 (pooled sets);
@@ -105,12 +109,18 @@ LADDER = ClaimSpec("ladder", "Table 5 ladder is monotone (each row above the pre
 ROBUST = ClaimSpec("robust", "degrades gracefully (keeps > 50 % of its AP)", ">", -0.50, "%")
 RADAR_ONLY = ClaimSpec("radar_only", "radar-only reaches V2X-R's radar/LiDAR ratio (> 0.68)", ">", -0.32, "%")
 LATENCY = ClaimSpec("latency", "Doppler modules cost little latency (< 25 %)", "<", 0.25, "%")
-CLAIMS = (LIDAR_FOG, RC_FOG, FUSION_GE, LADDER, ROBUST, LATENCY, RADAR_ONLY)
+RCA_FOG = ClaimSpec("rca_vs_lc", "radar-camera RCA >= LiDAR-camera in fog", ">", 0.0, "pts")
+FOG_DROP = ClaimSpec("fog_drop", "LRA's fog drop smaller than the other model's", ">", 0.0, "%")
+CLAIMS = (LIDAR_FOG, RC_FOG, FUSION_GE, LADDER, ROBUST, LATENCY, RADAR_ONLY, RCA_FOG, FOG_DROP)
 
 # (attention variant, plain variant) pairs of the per-weather claims
 FUSION_PAIRS = (("where2comm_lra", "where2comm_lr"), ("bm2cp_rca", "bm2cp_rc"))
 # (radar variant, LiDAR-only variant): the paper's LiDAR-radar model above LiDAR-only in every weather (Table 3)
 RADAR_PAIRS = (("where2comm_lra", "where2comm_l"),)
+# (radar-camera variant, LiDAR-camera variant): RCA above LC in fog (Table 3)
+RADAR_FOG_PAIRS = (("bm2cp_rca", "bm2cp_lc"),)
+# (model, other): the first loses less in fog (relative) than the second
+FOG_DROP_PAIRS = (("where2comm_lra", "where2comm_l"), ("where2comm_lra", "where2comm_lr"))
 # (radar-only variant, LiDAR-only variant): the radar-only diagnostic, clear weather (opt-in variants)
 RADAR_ONLY_PAIRS = (("where2comm_r", "where2comm_l"), ("where2comm_r_a", "where2comm_l"))
 LADDER_ORDER = ("bm2cp_lc", "bm2cp_rc", "bm2cp_rc_a", "bm2cp_rc_vel_a", "bm2cp_rca")
@@ -161,6 +171,18 @@ def compute_claims(stats: StatsFn, weathers: Sequence[str], label: Callable[[str
             spec = ClaimSpec(f"{rad}_vs_{lid}@{w}", f"{label(rad)} >= {label(lid)}", ">", 0.0, "pts")
             out.append(result_from_interval(spec, f"{w}: {label(rad)} - {label(lid)}, AP@0.5 C",
                                             effect(stats(lid, w), stats(rad, w), "diff")))
+    if fog in weathers:
+        for rad, lid in RADAR_FOG_PAIRS:
+            spec = ClaimSpec(f"{RCA_FOG.key}@{fog}", f"{label(rad)} >= {label(lid)} in fog", ">", 0.0, "pts")
+            out.append(result_from_interval(spec, f"{fog}: {label(rad)} - {label(lid)}, AP@0.5 C",
+                                            effect(stats(lid, fog), stats(rad, fog), "diff")))
+    if "clear" in weathers and fog in weathers:
+        for a, b in FOG_DROP_PAIRS:
+            spec = ClaimSpec(f"{FOG_DROP.key}_{a}_vs_{b}", f"{label(a)} loses less in fog than {label(b)}", ">",
+                             0.0, "%")
+            out.append(result_from_interval(spec, f"{label(a)} minus {label(b)}: {fog} / clear - 1, AP@0.5 C",
+                                            fog_drop_difference(stats(a, "clear"), stats(a, fog), stats(b, "clear"),
+                                                                stats(b, fog), **kw)))
     if "clear" in weathers:  # radar-only / LiDAR-only - 1 (opt-in variants: a row only when R ran)
         for rad, lid in RADAR_ONLY_PAIRS:
             a, b = stats(lid, "clear"), stats(rad, "clear")
@@ -191,6 +213,21 @@ def compute_claims(stats: StatsFn, weathers: Sequence[str], label: Callable[[str
             r = B.bootstrap_mean_ratio(a, b, n=n, seed=seed, level=level) if a and b else None
             out.append(result_from_interval(spec, f"forward time {label(att)} / {label(plain)} - 1", r))
     return out
+
+
+def fog_drop_difference(a_clear, a_fog, b_clear, b_fog, **kw) -> Optional[Dict[str, float]]:
+    """(AP_fog / AP_clear - 1) of model a minus the same of model b, with its bootstrap interval (the four
+    arms resampled together: the fog sets are weather copies of the clear scenarios, so the draw is paired);
+    None when an arm is missing or a clear AP is 0."""
+    arms = {"ac": a_clear, "af": a_fog, "bc": b_clear, "bf": b_fog}
+    if any(v is None for v in arms.values()):
+        return None
+
+    def stat(x):
+        if x["ac"] <= 0 or x["bc"] <= 0:
+            return float("nan")
+        return (x["af"] / x["ac"] - 1.0) - (x["bf"] / x["bc"] - 1.0)
+    return B.bootstrap_statistic(arms, stat, **kw)
 
 
 HEADER = ["Claim", "Measured", "Effect", "95 % interval", "Claimed", "Verdict"]

@@ -111,3 +111,24 @@ def test_radar_only_ratio_claim_only_when_the_radar_only_row_ran():
         table = {("where2comm_l", "clear"): lidar, ("where2comm_r", "clear"): radar}
         (r,) = [x for x in C.compute_claims(_stats(table), ["clear"], n=200) if x.key == "radar_only_where2comm_r"]
         assert r.margin == -0.32 and r.verdict == want, (r.value, r.lo, r.hi)
+
+
+def test_rca_over_lc_in_fog_and_the_fog_drop_comparison():
+    """RCA >= LC is claimed in fog only; LRA's relative fog drop against L's and LR's (four arms, one draw)."""
+    good, mid, bad = (scen_set(16, seed=5, quality=q) for q in (0.9, 0.6, 0.2))
+    table = {("bm2cp_rca", "fog"): good, ("bm2cp_lc", "fog"): bad,
+             ("bm2cp_rca", "clear"): bad, ("bm2cp_lc", "clear"): good,
+             # LRA keeps its AP in fog, L collapses: LRA's drop is smaller; LR falls less than LRA: fails
+             ("where2comm_lra", "clear"): mid, ("where2comm_lra", "fog"): mid,
+             ("where2comm_l", "clear"): good, ("where2comm_l", "fog"): bad,
+             ("where2comm_lr", "clear"): bad, ("where2comm_lr", "fog"): good}
+    res = {r.key: r for r in C.compute_claims(_stats(table), ["clear", "fog"], n=200)}
+    assert res["rca_vs_lc@fog"].verdict == "holds"
+    assert not [k for k in res if k.startswith("rca_vs_lc@clear")]  # not claimed in clear
+    lra_l = res["fog_drop_where2comm_lra_vs_where2comm_l"]
+    assert lra_l.verdict == "holds" and lra_l.value > 0.5  # LRA ~0 minus L ~-0.8
+    assert res["fog_drop_where2comm_lra_vs_where2comm_lr"].verdict == "fails"
+    # a missing arm is "not run", never a verdict
+    del table[("where2comm_lr", "fog")]
+    res = {r.key: r for r in C.compute_claims(_stats(table), ["clear", "fog"], n=50)}
+    assert res["fog_drop_where2comm_lra_vs_where2comm_lr"].verdict == "not run"
