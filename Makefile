@@ -16,11 +16,14 @@ install: $(BIN)/python
 demo: install
 	$(BIN)/opencood-radar demo --out demo_out
 
+# one pytest-xdist worker per core (at most 4); work stealing keeps both cores busy until the long tests end
+XDIST := -n auto --maxprocesses 4 --dist worksteal
+
 test: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(XDIST)
 
 test-fast: install
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q $(XDIST) -m "not slow"
 
 install-host:
 	bash scripts/install_opencood_host.sh $(HOST_VENV)

@@ -32,7 +32,8 @@ setup(
         # the real host; see scripts/install_opencood_host.sh for the fixes it needs on a fresh machine
         "opencood": ["opencoodx==0.1.19", "matplotlib<3.9", "numpy<2", "cython", "spconv==2.3.8"],
         "truckscenes": ["truckscenes-devkit>=1.2"],
-        "test": ["pytest"],
+        # pytest-xdist: `make test` runs the suite on every core (docs/dependencies.md)
+        "test": ["pytest", "pytest-xdist>=3.2"],
     },
     entry_points={"console_scripts": ["opencood-radar=opencood_radar.tools.cli:main"]},
     include_package_data=True,

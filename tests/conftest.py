@@ -7,7 +7,18 @@ must modify files).
 """
 from __future__ import annotations
 
+import os
+
 import pytest
+
+
+def pytest_configure(config):
+    """Under pytest-xdist (``make test`` runs one worker per core, at most 4) each worker uses one torch thread:
+    several workers with a thread per core each would oversubscribe the CPU and make every test slower."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        import torch
+
+        torch.set_num_threads(1)
 
 TINY_SPLITS = ("train", "test")
 TINY_FRAMES = 4

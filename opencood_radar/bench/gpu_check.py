@@ -99,12 +99,12 @@ class _Inputs:
         return variant_hypes(self.files[variant], self.sim, max_cav=self.cfg["cavs"], fleet=fleet,
                              voxelize_on=voxelize_on)
 
-    def batch(self, variant: str, voxelize_on: Optional[str] = None) -> dict:
+    def batch(self, variant: str, voxelize_on: Optional[str] = None, fleet: bool = False) -> dict:
         from opencood_radar.bench.gpu_inputs import dataset_batch
 
-        key = (variant, voxelize_on)
+        key = (variant, voxelize_on, fleet)
         if key not in self._cache:
-            self._cache[key] = dataset_batch(self.hypes(variant, voxelize_on), train=False)[0]["ego"]
+            self._cache[key] = dataset_batch(self.hypes(variant, voxelize_on, fleet), train=False)[0]["ego"]
         return self._cache[key]
 
 
@@ -244,7 +244,9 @@ def _scores_boxes(out: dict, hypes: dict):
 
 
 def equality_rows(inp: _Inputs, device) -> List[Dict]:
-    """Per family, the same weights and batch on the CPU and on ``device`` (fp32, TF32 off)."""
+    """Per family, the same weights and batch on the CPU and on ``device`` (fp32, TF32 off). The batch comes from
+    a mixed fleet (the ego without radar, a collaborator without LiDAR), so the availability masks are in it: a
+    tensor made in ``forward`` without a device would land on the CPU and the device forward would raise."""
     import torch
 
     from opencood_radar.training.ddp import to_device
@@ -257,9 +259,9 @@ def equality_rows(inp: _Inputs, device) -> List[Dict]:
         for family, variant in FAMILIES.items():
             row = {"family": family, "variant": variant, "compared": f"cpu vs {device.type}"}
             try:
-                h = inp.hypes(variant)
+                h = inp.hypes(variant, fleet=True)
                 model = _model(h, cpu)
-                ego = inp.batch(variant)
+                ego = inp.batch(variant, fleet=True)
                 with torch.no_grad(), _random_on_host():
                     torch.manual_seed(1)
                     s0, b0 = _scores_boxes(model(ego), h)

@@ -5,7 +5,11 @@ frames, cameras; AttFuse w/MDD with its clean reference LiDAR) with a mixed flee
 availability masks are in the batch (the ego without radar, the first collaborator without LiDAR). Forward,
 loss and backward (training) and the forward of evaluation run with torch's default device set to ``meta``:
 a tensor made in ``forward`` without ``device=`` lands on ``meta`` and mixing it with the CPU inputs raises.
-Every tiny variant in the fast suite; one paper-scale (opv2v_r grid) variant per family, marked ``slow``.
+Every tiny variant in the fast suite; the paper's two models at paper scale (opv2v_r grid), marked ``slow``. The
+parameters and inputs are real CPU tensors, so a paper-grid forward + backward is computed on the CPU (up to
+minutes for Scope); the other families at paper scale are checked on an accelerator by ``bench --gpu-check`` (its
+CPU-vs-GPU equality part runs each family's paper-scale model with every input on the GPU, where a tensor made
+without a device lands on the CPU and the forward raises), not here.
 """
 from __future__ import annotations
 
@@ -18,10 +22,10 @@ from opencood_radar.registry import create_loss, create_model
 from opencood_radar.training.epoch import outputs_to_float
 
 TINY = variant_files(["tiny"])
-#: one paper-scale variant per model family (the variants of a family share every part the check exercises; at the
-#: paper grid a CPU forward + backward takes up to minutes, so all 25 would not fit the suite's time)
-PAPER_FAMILIES = ("opv2v_r/where2comm_lra", "opv2v_r/bm2cp_rca", "opv2v_r/attfuse_lr_mdd", "opv2v_r/scope_lr",
-                  "opv2v_r/slimcomm_lr")
+#: the paper's two models at paper scale (their variants share every part the check exercises; a CPU forward +
+#: backward at the paper grid costs 25-50 s for these two and 60-110 s for AttFuse w/MDD and Scope, which the GPU
+#: check covers instead)
+PAPER_FAMILIES = ("opv2v_r/where2comm_lra", "opv2v_r/bm2cp_rca")
 PAPER = {k: v for k, v in variant_files(["opv2v_r"]).items() if k in PAPER_FAMILIES}
 VOXELIZE_ON_DEVICE = ["tiny/where2comm_lra", "tiny/bm2cp_rca", "tiny/pp_lr_a_vel_temp", "tiny/scope_lr"]
 
@@ -75,11 +79,11 @@ def test_voxelize_on_device_makes_nothing_without_a_device(variant, inputs):
     _check(TINY[variant], inputs, voxelize_on="device")
 
 
-@pytest.mark.slow
 def test_paper_families_are_shipped():
     assert sorted(PAPER) == sorted(PAPER_FAMILIES), "a paper-scale family named here is not a shipped YAML"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", sorted(PAPER))
 def test_paper_scale_variant_on_a_dataset_batch_makes_nothing_without_a_device(variant, inputs):
     _check(PAPER[variant], inputs, max_cav=2)
