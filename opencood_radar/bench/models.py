@@ -4,6 +4,7 @@ from __future__ import annotations
 import statistics
 import tempfile
 from typing import Dict, List
+from .breakdown import overhead_breakdown
 from .common import BASELINE_PAIRS, OVERHEAD_PAIRS, _load_variant, _simulate, _stand_in_dataset_hypes, _to_device, interleaved_times, overhead_ratios, paired_ratios, variant_files
 
 
@@ -76,6 +77,9 @@ def section_models(quick: bool, device: str, repeats: int, groups=None, paper_re
             times.update(interleaved_times(gf, repeats=reps_of[group], warmup=1, device=device,
                                            progress=f"models {group}", cpu_out=cpu if device == "cpu" else None))
             cpu_times.update(cpu)
+        # after the hook-free timing: where the extra CPU time of each Doppler variant goes (CPU only)
+        breakdown = (overhead_breakdown(models, inputs, OVERHEAD_PAIRS, group="tiny", repeats=4 * repeats)
+                     if device == "cpu" else [])
     lat, lat_min = {}, {}
     for key in same_input:
         if times.get(key):
@@ -103,5 +107,5 @@ def section_models(quick: bool, device: str, repeats: int, groups=None, paper_re
             "ratios_of_min": overhead_ratios(lat_min), "ratios_same_input": paired_ratios(times, same),
             "ratios_same_input_of_min": overhead_ratios(lat_min, same),
             "ratios_cpu": paired_ratios(cpu_times), "ratios_same_input_cpu": paired_ratios(cpu_times, same),
-            "batch": "1 sample, <= 2 CAVs"}
+            "breakdown": breakdown, "batch": "1 sample, <= 2 CAVs"}
 

@@ -138,6 +138,9 @@ def report_section(name: str, res: Dict) -> None:
                 ("same input wall: paired", "ratios_same_input"), ("same input cpu: paired", "ratios_same_input_cpu"))
         print_table(f"{name}: Doppler overhead ratios (same run, interleaved repeats)",
                     [{"ratio": k, **{c: (res.get(src) or {}).get(k, "") for c, src in cols}} for k in res["ratios"]])
+    if res.get("breakdown"):
+        print_table(f"{name}: where the Doppler variants' extra CPU time goes (hooks, after the timed pass; "
+                    "added_share = added ms / the baseline's forward)", res["breakdown"])
     if isinstance(res.get("baseline_ratios"), dict) and res["baseline_ratios"]:
         print_table(f"{name}: full radar models vs their baselines (same run, interleaved, paired medians)",
                     [{"ratio": k, "wall": v, "cpu": (res.get("baseline_ratios_cpu") or {}).get(k, "")}

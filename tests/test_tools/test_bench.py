@@ -55,6 +55,12 @@ def test_quick_models_data_simulator_json(tmp_path):
     assert "tiny/pp_lr" in timed and "tiny/pp_lr_a_vel_temp" in timed
     assert all(_positive(r["latency_ms"]) for r in timed.values())
     assert _positive(m["ratios"]["tiny: PP-LR+A+Vel+Temp/PP-LR"])
+    # the per-part breakdown finds the radar VFE, the mask and the gates (LR has no gates, LRA has them)
+    for pair in ("tiny: LRA/LR", "tiny: RCA/RC", "tiny: PP-LR+A+Vel+Temp/PP-LR"):
+        parts = {r["part"]: r for r in m["breakdown"] if r["pair"] == pair}
+        assert set(parts) == {"radar VFE", "Doppler mask", "gates", "rest", "total"}, pair
+        assert parts["gates"]["baseline_ms"] == 0 and parts["gates"]["variant_ms"] > 0, parts["gates"]
+        assert parts["radar VFE"]["baseline_ms"] > 0 and parts["Doppler mask"]["variant_ms"] > 0, pair
     d = res["data"]
     for k in ("getitem_samples_per_s", "wait_share", "loader_median_step_ms", "peak_rss_mb"):
         assert _positive(d[k]) or (k == "wait_share" and 0 <= d[k] < 1), k
