@@ -18,6 +18,14 @@ from opencood_radar.paper.variants import (ALL_VARIANTS, MDD_TRAIN_WEATHER, PAPE
 class TableNotes:
     """Notes and the per-seed table of :class:`~opencood_radar.paper.reproduction.Reproduction` (a mixin)."""
 
+    def preset_note(self) -> str:
+        """The preset's note, with the ``--epochs`` override when one replaced the preset's epochs."""
+        note = self.preset.note
+        if self.plan.epochs and self.plan.epochs != self.preset.epochs:
+            was = f"the preset's {self.preset.epochs}" if self.preset.epochs else "the YAMLs' own"
+            note += f"; trained {self.plan.epochs} epochs (--epochs, instead of {was})"
+        return note
+
     def interval_note(self) -> str:
         n = self.plan.bootstrap
         seeds = f"{len(self.seeds)} training seeds ({', '.join(map(str, self.seeds))})"
@@ -72,7 +80,7 @@ def sweep_table(rep, sweep: dict) -> T.Table:
                 rows.append([T.label(v), kind, f"{val:g} {unit}", T.fmt_cell(curve[val])])
     return T.Table(f"Fig. 6 data: AP@0.5 (%) on the {SWEEP_SET} set (combined split)",
                    ["Model", "sweep", "setting", "AP@0.5"], rows,
-                   rep.preset.note + "; " + rep.interval_note())
+                   rep.preset_note() + "; " + rep.interval_note())
 
 
 def paper_tables(rep, wsets: Dict[str, str], weathers: List[str], cells: dict) -> Tuple[Dict[str, T.Table], dict]:
@@ -82,7 +90,7 @@ def paper_tables(rep, wsets: Dict[str, str], weathers: List[str], cells: dict) -
     # the paper's rows, then the opt-in radar-only Where2comm rows (the radar-only diagnostic) when they ran
     paper_vars = [v for v in PAPER_VARIANTS + RADAR_ONLY_VARIANTS if v in p.variants]
     t4_vars = paper_vars + [v for v in p.variants if v not in ALL_VARIANTS and v not in paper_vars]  # + baselines
-    note1 = rep.preset.note + (" (synthetic stand-in data)" if not p.data_dir else "")
+    note1 = rep.preset_note() + (" (synthetic stand-in data)" if not p.data_dir else "")
     note1 += "; " + rep.interval_note()
     note = note1 + ("; " + rep.weather_note() if rep.weather_note() else "") + \
         ("; " + rep.route_note() if rep.route_note() else "")

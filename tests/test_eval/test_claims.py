@@ -132,3 +132,20 @@ def test_rca_over_lc_in_fog_and_the_fog_drop_comparison():
     del table[("where2comm_lr", "fog")]
     res = {r.key: r for r in C.compute_claims(_stats(table), ["clear", "fog"], n=50)}
     assert res["fog_drop_where2comm_lra_vs_where2comm_lr"].verdict == "not run"
+
+
+def test_table_notes_name_an_epochs_override():
+    """A table note must not say "8 epochs" of a run that trained 16 (``--epochs`` overrides the preset)."""
+    from types import SimpleNamespace
+
+    from opencood_radar.paper.presets import PRESETS
+    from opencood_radar.paper.tables import TableNotes
+
+    def note(epochs):
+        rep = TableNotes()
+        rep.preset, rep.plan = PRESETS["small"], SimpleNamespace(epochs=epochs)
+        return rep.preset_note()
+
+    assert note(None) == PRESETS["small"].note
+    assert note(PRESETS["small"].epochs) == PRESETS["small"].note
+    assert note(16).endswith(f"trained 16 epochs (--epochs, instead of the preset's {PRESETS['small'].epochs})")
