@@ -98,6 +98,14 @@ def section_data(quick: bool, device: str, repeats: int, threads: int = 1, **_) 
         res["getitem_cold_realistic_cpu_ms_per_sample"] = statistics.median(r["cpu_ms_per_sample"] for r in cold_real)
         res["getitem_cold_realistic_mean_radar_points"] = cold_real[-1]["mean_radar_points"]
         res["getitem_mb_per_sample"] = cold[-1]["mb_per_sample"]
+        # the same cold access through DataLoader workers, one per core of this machine (at most 2: the target's
+        # machine), with the OpenCOOD voxels made in the workers and with the points handed to the step
+        workers = max(1, min(2, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 2))
+        for route in ("dataset", "device"):
+            lc = [data_bench.bench_loader_cold(split, workers=workers, n=2 * n, voxelize_on=route)
+                  for _ in range(1 if quick else 3)]
+            res[f"loader_cold_{route}_samples_per_s"] = statistics.median(r["samples_per_s"] for r in lc)
+        res["loader_cold_workers"] = workers
         # preprocess.args.voxelize_on: device -- __getitem__ without the voxeliser, and the voxelisation in the step
         cold_dev = [data_bench.bench_getitem(split, n=n, history_frames=3, max_cav=5, threads=threads, cold=True,
                                              voxelize_on="device") for _ in range(1 if quick else 3)]

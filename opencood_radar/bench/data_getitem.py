@@ -91,6 +91,52 @@ def bench_getitem(root: str, n: int = 20, split: str = "train", history_frames: 
             "history_frames": history_frames, "threads": threads, "n": n, "cold": cold, "proj_first": proj_first}
 
 
+class _Cold(torch.utils.data.Dataset):
+    """A dataset whose frame caches are emptied before every item (cold access, in each loader worker)."""
+
+    def __init__(self, ds):
+        self.ds = ds
+
+    def __len__(self):
+        return len(self.ds)
+
+    def __getitem__(self, i):
+        self.ds.clear_caches()
+        return self.ds[i]
+
+
+def bench_loader_cold(root: str, workers: int = 2, n: int = 24, split: str = "train", history_frames: int = 3,
+                      max_cav: int = 5, voxelize_on: str = "dataset") -> Dict[str, float]:
+    """Samples/s that ``workers`` DataLoader worker processes deliver, cold (every file read and parsed again
+    for every sample), paper geometry, batch 1 through the dataset's own ``collate_batch_train`` (what a
+    training loop receives). The machine's throughput with one worker per core; the first ``workers`` samples
+    (worker start-up, warm-up) are not timed. CPU time is that of the workers (``RUSAGE_CHILDREN``, which
+    counts the finished workers)."""
+    import resource
+
+    from opencood_radar.data.fusion.intermediate import RadarIntermediateFusionDataset
+
+    ds = RadarIntermediateFusionDataset(paper_hypes(_split_dir(root, split), history_frames, max_cav,
+                                                    voxelize_on=voxelize_on), train=True)
+    idx = [((i % (len(ds) - 1)) + 1) if len(ds) > 1 else 0 for i in range(n + workers)]
+    loader = torch.utils.data.DataLoader(_Cold(ds), batch_size=1, sampler=idx, num_workers=workers,
+                                         collate_fn=ds.collate_batch_train, prefetch_factor=2,
+                                         persistent_workers=False)
+    c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    it = iter(loader)
+    for _ in range(workers):
+        next(it)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        next(it)
+    dt = time.perf_counter() - t0
+    del it
+    c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (c1.ru_utime + c1.ru_stime) - (c0.ru_utime + c0.ru_stime)
+    return {"samples_per_s": n / dt, "ms_per_sample": 1000 * dt / n, "workers": workers, "n": n,
+            "workers_cpu_s": cpu, "voxelize_on": voxelize_on}
+
+
 def bench_step_voxelize(root: str, n_batches: int = 4, batch_size: int = 2, device: str = "cpu",
                         repeats: int = 3, history_frames: int = 3, max_cav: int = 5) -> Dict[str, float]:
     """``voxelize_on: device``: ms per batch of the voxelisation at the top of the model's forward
@@ -220,6 +266,7 @@ def main(argv: Optional[list] = None) -> None:
                  cameras=False, progress=True)
     print("bench_getitem:", bench_getitem(root, n=args.n, history_frames=args.history))
     print("bench_getitem (cold):", bench_getitem(root, n=args.n, history_frames=args.history, cold=True))
+    print("bench_loader_cold (2 workers):", bench_loader_cold(root, workers=2, n=args.n, history_frames=args.history))
     print("bench_voxeliser:", bench_voxeliser())
     if tmp is not None:
         tmp.cleanup()

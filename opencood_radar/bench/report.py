@@ -101,12 +101,18 @@ def evaluate_targets(results: Dict) -> List[Dict]:
     if "getitem_cold_samples_per_s" in data:
         v = data["getitem_cold_samples_per_s"]
         prof = data.get("radar_profile", "simulator default")
-        out.append({"target": f"data: __getitem__ cold >= {TARGET_GETITEM_COLD} samples/s (paper geometry, 5 CAVs, "
-                              f"{prof} radar)", "measured": v, "met": v >= TARGET_GETITEM_COLD})
+        out.append({"target": f"data: __getitem__ cold >= {TARGET_GETITEM_COLD} samples/s on one core (paper geometry, "
+                              f"5 CAVs, {prof} radar)", "measured": v, "met": v >= TARGET_GETITEM_COLD})
         if "getitem_cold_realistic_samples_per_s" in data:
             v = data["getitem_cold_realistic_samples_per_s"]
             out.append({"target": f"data: __getitem__ cold >= {TARGET_GETITEM_COLD} samples/s (the same, realistic radar)",
                         "measured": v, "met": v >= TARGET_GETITEM_COLD})
+    for route, what in (("dataset", "voxels made in the workers"), ("device", "voxelize_on: device")):
+        k = f"loader_cold_{route}_samples_per_s"
+        if k in data:
+            w = data.get("loader_cold_workers", 2)
+            out.append({"target": f"data: cold loader >= {TARGET_GETITEM_COLD} samples/s with {w} workers on {w} "
+                                  f"cores ({what})", "measured": data[k], "met": data[k] >= TARGET_GETITEM_COLD})
     if "wait_share" in data:
         out.append({"target": f"data: loader wait share of a step <= {TARGET_LOADER_WAIT}",
                     "measured": data["wait_share"], "met": data["wait_share"] <= TARGET_LOADER_WAIT})

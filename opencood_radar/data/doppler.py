@@ -54,7 +54,8 @@ def line_of_sight(xyz, origin=(0.0, 0.0, 0.0)):
     if _is_torch(d):
         n = torch.linalg.norm(d, dim=-1, keepdim=True)
         return torch.where(n > 1e-9, d / n.clamp_min(1e-9), torch.zeros_like(d))
-    n = np.linalg.norm(d, axis=-1, keepdims=True)
+    dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
+    n = np.sqrt(dx * dx + dy * dy + dz * dz)[..., None]  # np.linalg.norm's sum, in its order, without its copies
     out = d / np.maximum(n, 1e-9)  # the values np.where(n > 1e-9, d / max(n, 1e-9), 0) gives, without its copies
     out[~(n[..., 0] > 1e-9)] = 0.0  # NaN norms too, like the np.where form
     return out.astype(d.dtype, copy=False)

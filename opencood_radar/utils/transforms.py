@@ -29,6 +29,26 @@ def x_to_world(pose) -> np.ndarray:
     return m
 
 
+def x_to_world_many(poses) -> np.ndarray:
+    """(N, 4, 4) transforms of :func:`x_to_world` for (N, 6) poses, the same formulas on arrays."""
+    p = np.asarray(poses, dtype=np.float64).reshape(-1, 6)
+    yaw, roll, pitch = np.radians(p[:, 4]), np.radians(p[:, 3]), np.radians(p[:, 5])
+    c_y, s_y, c_r, s_r, c_p, s_p = np.cos(yaw), np.sin(yaw), np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    m = np.zeros((p.shape[0], 4, 4))
+    m[:, 3, 3] = 1.0
+    m[:, 0, 3], m[:, 1, 3], m[:, 2, 3] = p[:, 0], p[:, 1], p[:, 2]
+    m[:, 0, 0] = c_p * c_y
+    m[:, 0, 1] = c_y * s_p * s_r - s_y * c_r
+    m[:, 0, 2] = -c_y * s_p * c_r - s_y * s_r
+    m[:, 1, 0] = s_y * c_p
+    m[:, 1, 1] = s_y * s_p * s_r + c_y * c_r
+    m[:, 1, 2] = -s_y * s_p * c_r + c_y * s_r
+    m[:, 2, 0] = s_p
+    m[:, 2, 1] = -c_p * s_r
+    m[:, 2, 2] = c_p * c_r
+    return m
+
+
 def x1_to_x2(pose1, pose2) -> np.ndarray:
     """4x4 transform taking points in frame ``pose1`` into frame ``pose2``: ``inv(T2) @ T1``."""
     return np.linalg.inv(x_to_world(pose2)) @ x_to_world(pose1)

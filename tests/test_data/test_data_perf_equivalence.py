@@ -113,6 +113,70 @@ def test_drop_nonfinite_matches_row_test():
     assert drop_nonfinite(clean, "x.npy", None, "k") is clean
 
 
+def _project_one_by_one(vehicles, target_pose, gt_range, min_corners=8):
+    """The plain statement of project_world_objects: one object at a time."""
+    from opencood_radar.ops.boxes import boxes_to_corners_3d, corners_to_boxes
+    from opencood_radar.utils.transforms import x_to_world
+    out = {}
+    r = np.asarray(gt_range, np.float64)
+    T_target = np.linalg.inv(x_to_world(target_pose))
+    for oid, o in vehicles.items():
+        pose = [o["location"][i] + o["center"][i] for i in range(3)] + list(o["angle"])
+        e = o["extent"]
+        local = boxes_to_corners_3d(np.array([[0, 0, 0, 2 * e[2], 2 * e[1], 2 * e[0], 0.0]]), "hwl")[0]
+        T = T_target @ x_to_world(pose)
+        corners = local @ T[:3, :3].T + T[:3, 3]
+        if np.all((corners >= r[:3]) & (corners <= r[3:6]), axis=1).sum() >= min_corners:
+            out[int(oid)] = corners_to_boxes(corners[None], "hwl")[0]
+    return out
+
+
+def test_project_world_objects_equals_object_by_object():
+    rng = np.random.default_rng(5)
+    veh = {int(i): {"location": rng.uniform([-80, -50, -1], [80, 50, 1]).tolist(), "center": [0.1, 0.0, 0.8],
+                    "angle": rng.uniform([-3, -180, -3], [3, 180, 3]).tolist(),
+                    "extent": rng.uniform([1.5, 0.7, 0.6], [3, 1.2, 1.0]).tolist()} for i in rng.permutation(200)}
+    pose, rng_ = [3.0, -2.0, 1.9, 0.5, 37.0, -1.0], [-60, -30, -4, 60, 30, 4]
+    got, want = project_world_objects(veh, pose, rng_), _project_one_by_one(veh, pose, rng_)
+    assert list(got) == list(want) and 20 < len(got) < 200  # some boxes fall outside the range, some inside
+    assert all(np.allclose(got[k], want[k], rtol=0, atol=1e-9) for k in got)
+    assert project_world_objects({}, pose, rng_) == {} and project_world_objects(veh, pose, rng_, skip=set(veh)) == {}
+
+
+@pytest.mark.parametrize("bad, msg", [({"location": [0, 0]}, "location: expected 3 numbers"),
+                                      ({"extent": [1.0, 0.0, 1.0]}, "every half size must be > 0"),
+                                      ({"angle": [0, float("nan"), 0]}, "non-finite"),
+                                      ({"center": "abc"}, "center: expected 3 numbers"),
+                                      ({"center": None}, "center: expected 3 numbers")])
+def test_check_objects_names_the_bad_object(bad, msg):
+    from opencood_radar.data.fusion.base import check_objects
+    from opencood_radar.errors import DataError
+    good = {"location": [1.0, 2.0, 0.0], "center": [0, 0, 0.8], "angle": [0, 10.0, 0], "extent": [2.0, 1.0, 0.8]}
+    objs = {i: dict(good) for i in range(5)}
+    assert check_objects(objs, "f.yaml") is objs
+    objs[3] = dict(good, **bad)
+    with pytest.raises(DataError, match=r"f\.yaml: vehicles\.3\." + list(bad)[0]) as e:
+        check_objects(objs, "f.yaml")
+    assert msg in str(e.value)
+    with pytest.raises(DataError, match=r"vehicles\.4: expected a mapping"):
+        check_objects({**objs, 3: good, 4: [1, 2]}, "f.yaml")
+
+
+def test_keyed_frame_read_takes_the_sliced_path(tiny_opv2v, monkeypatch):
+    """read_frame_yaml_keys parses only the kept blocks of a simulator frame (no fallback to the full read)."""
+    files = [f for f in sorted(glob.glob(os.path.join(str(tiny_opv2v), "*", "*", "*", "*.yaml")))
+             if os.path.basename(f)[:1].isdigit()][:10]
+    want = {f: {k: v for k, v in layout.read_frame_yaml(f).items() if k in ("lidar_pose",) or k.startswith("radar")}
+            for f in files}
+
+    def no_full(path):
+        raise AssertionError(f"fell back to the full read of {path}")
+
+    monkeypatch.setattr(layout, "read_frame_yaml", no_full)
+    for f in files:
+        assert layout.read_frame_yaml_keys(f, ("lidar_pose",)) == want[f]
+
+
 def test_project_world_objects_skip_only_drops_skipped_ids():
     veh = {i: {"location": [3.0 * i, 1.0, 0.0], "center": [0, 0, 0.8], "angle": [0, 10.0 * i, 0],
                "extent": [2.0, 1.0, 0.8]} for i in range(6)}
@@ -157,7 +221,10 @@ EDGE = ["a: 1\n- b\n", "a:\n- 1\nb: 2\n", "a:\n  - 1\n  - 2\nb:\n", "a:\n b: 1\n
         "a:  1\n", "a : 1\n", "x\n", "1\n", "a: 1\na: 2\n", "a:\nb:\n", "a: [1, [2]]\n", "a: [1, ]\n", "a: []\n",
         "-\n", "a: x y\n", "a: x  y\n", "a: &x [1, 2]\nb: *x\n", "b: &b {x: 1}\nd:\n  <<: *b\n", "a: 2001-12-14\n",
         "a: [1e-05, 1.0e-05, .inf, -.Inf, .nan, 0x1f, 0o17, 1_000, 0b11, 190:20:30, yes, No, ~, 012, +1.5]\n",
-        "? [1, 2]\n: 3\n", "a: 'q'\n", "a: 1 # c\n", "", "---\na: 1\n", "a: \u00e9\n", "a: [-, 1]\n", "a: [--1]\n"]
+        "? [1, 2]\n: 3\n", "a: 'q'\n",
+        "a: [1.5, -0.0, 0.0, 1., -1., 00.5, 007, 0, -0, 10, 1.0e-05, 1.0E+05, 1.0e5, 1e+5, 1.5e-3, 9" + "9" * 30 + "]\n",
+        "a:\n- 1.25\n- -3\n- 0123\n- 1_0.5\n- 1.2.3\n- -1.0e-07\n", "a: 1\n  \nb: 2\n", "a: 1\n...\n", "a: 1\n---\nb: 2\n",
+        "a:\n-  1\n", "a:\n -\n", "a: 1\nb: 2 \n", "a:\n  - 1\n  -   2\n", "a: 1 # c\n", "", "---\na: 1\n", "a: \u00e9\n", "a: [-, 1]\n", "a: [--1]\n"]
 
 
 @pytest.mark.parametrize("text", EDGE)

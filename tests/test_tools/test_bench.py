@@ -128,6 +128,10 @@ def test_overhead_ratios_and_targets():
                                    "getitem_cold_realistic_samples_per_s": 14.0}})
     assert [(("carla" in x["target"]) or ("realistic" in x["target"]), x["met"]) for x in t] == \
         [(True, False), (True, True), (False, True)], t
+    # the loader through its workers: one row per route, the worker count named
+    t = evaluate_targets({"data": {"loader_cold_dataset_samples_per_s": 9.0, "loader_cold_device_samples_per_s": 12.5,
+                                   "loader_cold_workers": 2}})
+    assert [(("2 workers on 2 cores" in x["target"]), x["met"]) for x in t] == [(True, False), (True, True)], t
     # unequal voxel sets fail the voxeliser target whatever the time
     t = evaluate_targets({"voxeliser": {"max_ratio": 0.5, "all_voxel_sets_equal": False}})
     assert t[0]["met"] is False

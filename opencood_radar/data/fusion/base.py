@@ -37,7 +37,20 @@ _BOX_FIELDS = ("location", "center", "angle", "extent")
 def check_objects(objects: dict, path: str) -> dict:
     """The ground-truth objects of one frame yaml, checked before any box is built: every object a mapping with
     ``location``, ``center``, ``angle`` and ``extent`` of 3 finite numbers, ``extent`` (half sizes) > 0. A fault
-    is a :class:`DataError` naming the frame file and the object (so ``--skip_bad_frames`` skips the frame)."""
+    is a :class:`DataError` naming the frame file and the object (so ``--skip_bad_frames`` skips the frame).
+
+    Well-formed frames are checked in one array pass; any fault sends the frame through the object-by-object
+    check, which names the first bad object."""
+    if objects:
+        try:
+            arr = np.array([[obj[k] for k in _BOX_FIELDS] for obj in objects.values()], np.float64)
+            if (arr.shape == (len(objects), len(_BOX_FIELDS), 3)
+                    and all(type(obj) is dict and all(type(obj[k]) in (list, tuple) for k in _BOX_FIELDS)
+                            for obj in objects.values())
+                    and np.isfinite(arr).all() and (arr[:, 3] > 0).all()):
+                return objects
+        except (TypeError, ValueError, KeyError, IndexError):
+            pass
     for oid, obj in (objects or {}).items():
         if not isinstance(obj, dict):
             raise DataError(f"{path}: vehicles.{oid}: expected a mapping with {', '.join(_BOX_FIELDS)}, got "

@@ -88,20 +88,42 @@ _RESOLVER = yaml.resolver.Resolver()
 _CONSTRUCTOR = yaml.constructor.SafeConstructor()
 _SCALAR_MEMO: Dict[str, object] = {}
 _INDICATORS = frozenset("-?:,[]{}#&*!|>'\"%@`")
-_REJECT = re.compile(r"[\t\r\f\v\x00-\x08\x0e-\x1f\x7f#\"'&*!|>{}%@`?\\]|^---|^\.\.\.|^ *$| $|^ *- *$|^ *-  ", re.M)
+# outside the fast subset: a character PyYAML's dumper escapes or quotes, or a structural indicator
+_REJECT_CHARS = re.compile(r"[\t\r\f\v\x00-\x08\x0e-\x1f\x7f#\"'&*!|>{}%@`?\\]")
+# ... or a line that starts a document / ends one, a blank line, a bare or double-spaced dash item (applied to
+# "\n" + body + "\n", so every line is preceded and followed by a newline), or a trailing space
+_REJECT_LINES = re.compile(r"\n(?:---|\.\.\.| *\n| *- *\n| *-  )| \n")
+
+
+def _rejected(body: str) -> bool:
+    """True when ``body`` (the document without its final newline) is outside the fast subset."""
+    return _REJECT_CHARS.search(body) is not None or _REJECT_LINES.search("\n" + body + "\n") is not None
+
+
+# decimal forms whose YAML 1.1 type is certain (PyYAML's resolver: float / int) and whose value Python's own
+# float() / int() give exactly as PyYAML's constructors do (no '_', no base prefix, no leading zero of an int,
+# no sexagesimal ':')
+_DECIMAL_FLOAT = re.compile(r"-?[0-9]+\.[0-9]*(?:[eE][-+][0-9]+)?")
+_DECIMAL_INT = re.compile(r"-?(?:0|[1-9][0-9]*)")
 
 
 def _scalar(value: str):
-    """One plain scalar, resolved and constructed exactly as the safe loader does (memoised)."""
+    """One plain scalar, resolved and constructed exactly as the safe loader does (memoised; plain decimal
+    floats and ints, most of a frame yaml, skip the resolver's regular-expression list)."""
     try:
         return _SCALAR_MEMO[value]
     except KeyError:
         pass
-    tag = _RESOLVER.resolve(yaml.ScalarNode, value, (True, False))
-    fn = _SCALAR_CONSTRUCTORS.get(tag)
-    if fn is None:  # timestamps etc.
-        raise _Fallback(tag)
-    obj = fn(_CONSTRUCTOR, yaml.ScalarNode(tag, value))
+    if _DECIMAL_FLOAT.fullmatch(value):
+        obj = float(value)
+    elif _DECIMAL_INT.fullmatch(value):
+        obj = int(value)
+    else:
+        tag = _RESOLVER.resolve(yaml.ScalarNode, value, (True, False))
+        fn = _SCALAR_CONSTRUCTORS.get(tag)
+        if fn is None:  # timestamps etc.
+            raise _Fallback(tag)
+        obj = fn(_CONSTRUCTOR, yaml.ScalarNode(tag, value))
     if len(_SCALAR_MEMO) > 50000:  # bounded (~10 MB)
         _SCALAR_MEMO.clear()
     _SCALAR_MEMO[value] = obj
@@ -135,7 +157,7 @@ def _fast_parse(text: str):
     """Parser of the block-style subset PyYAML's ``safe_dump`` writes for frame yamls (block mappings, block
     sequences, one-line flow sequences of plain scalars). Raises :class:`_Fallback` on anything else."""
     body = text[:-1] if text.endswith("\n") else text
-    if not body or not body.isascii() or _REJECT.search(body):
+    if not body or not body.isascii() or _rejected(body):
         raise _Fallback("outside the subset")
     lines = text.split("\n")
     if lines[-1] == "":
@@ -242,11 +264,16 @@ def _check_pose(path: str, key: str, pose) -> None:
                         f"entry {bad[0]} is {pose[bad[0]]!r}")
 
 
+_NUMBER_TYPES = frozenset((int, float))
+
+
 def _check_matrix(path: str, key: str, mat, shape) -> None:
     rows, cols = shape
     if (not isinstance(mat, (list, tuple)) or len(mat) != rows
             or any(not isinstance(r, (list, tuple)) or len(r) != cols for r in mat)):
         raise DataError(f"{path}: {key}: expected a {rows}x{cols} matrix (list of {rows} rows of {cols} numbers)")
+    if all(type(v) in _NUMBER_TYPES and math.isfinite(v) for r in mat for v in r):
+        return  # the common case in one pass; otherwise the entry-by-entry check names the first bad entry
     for i, r in enumerate(mat):
         for j, v in enumerate(r):
             if not _finite_number(v):
@@ -288,7 +315,9 @@ def read_frame_yaml(path: str) -> dict:
     return validate_frame(path, data)
 
 
-_TOP_KEY = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*):", re.M)
+# a top-level key (column 0), searched in "\n" + text: every match starts at a newline, which the regular-expression
+# engine rejects at once elsewhere (a multi-line "^" is tried at every position)
+_TOP_KEY = re.compile(r"\n([A-Za-z_][A-Za-z0-9_]*):")
 
 
 def read_frame_yaml_keys(path: str, keep, keep_prefixes=("radar",)) -> dict:
@@ -308,7 +337,7 @@ def read_frame_yaml_keys(path: str, keep, keep_prefixes=("radar",)) -> dict:
         return {k: v for k, v in read_frame_yaml(path).items() if kept(k)}
 
     text = safe_yaml.read_regular_text(path, DataError, "frame yaml")  # regular file, size limit
-    starts = [(m.start(), m.group(1)) for m in _TOP_KEY.finditer(text)]
+    starts = [(m.start(), m.group(1)) for m in _TOP_KEY.finditer("\n" + text)]
     if not starts or text[: starts[0][0]].strip(" \n-") or "*" in text and "&" in text:
         return full()  # a document header, flow style or aliases: take the exact path
     parts = []

@@ -32,7 +32,7 @@ from opencood_radar.data.layout import LIDAR_NAMES
 from opencood_radar.config.radar_schema import radar_columns, radar_feature_dim, scan_columns
 from opencood_radar.errors import ConfigError, DataError, MissingRadar
 from opencood_radar.ops.boxes import boxes_to_corners_3d, corners_to_boxes
-from opencood_radar.utils.transforms import x1_to_x2, x_to_world
+from opencood_radar.utils.transforms import x1_to_x2, x_to_world, x_to_world_many
 
 #: ``radar.ego_velocity`` values: causal ``backward`` (default), offline ``central``, ``ego_speed``, ``estimate``
 EGO_VELOCITY_SOURCES = ("backward", "central", "ego_speed", "estimate")
@@ -64,25 +64,30 @@ def project_world_objects(vehicles: dict, target_pose, gt_range, order: str = "h
     by ``x1_to_x2(object_pose, target_pose)`` and turned back into a centre box; a box is kept if at least
     ``min_corners`` corners lie inside ``gt_range`` (OpenCOOD ``mask_boxes_outside_range_numpy``).
     Ids in ``skip`` (a container of ints, e.g. boxes already accepted from another CAV) are not computed.
+    All objects of the frame go through one array pass (objects checked by
+    :func:`~opencood_radar.data.fusion.base.check_objects` first).
     """
     out = OrderedDict()
     if not vehicles:
         return out
+    ids = [oid for oid in vehicles if skip is None or int(oid) not in skip]
+    if not ids:
+        return out
+    arr = np.array([[vehicles[oid][k] for k in ("location", "center", "angle", "extent")] for oid in ids],
+                   np.float64).reshape(len(ids), 4, 3)
+    loc, cen, ang, ext = arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3]
+    sizes = np.zeros((len(ids), 7))
+    sizes[:, 3], sizes[:, 4], sizes[:, 5] = 2 * ext[:, 2], 2 * ext[:, 1], 2 * ext[:, 0]
+    local = boxes_to_corners_3d(sizes, "hwl")  # (N, 8, 3) in each object's own frame
+    T = np.linalg.inv(x_to_world(target_pose))[None] @ x_to_world_many(np.concatenate([loc + cen, ang], 1))
+    corners = np.einsum("nkj,nij->nki", local, T[:, :3, :3]) + T[:, None, :3, 3]
     r = np.asarray(gt_range, np.float64)
-    T_target = np.linalg.inv(x_to_world(target_pose))
-    for oid, obj in vehicles.items():
-        if skip is not None and int(oid) in skip:
-            continue
-        loc, cen = np.asarray(obj["location"], np.float64), np.asarray(obj["center"], np.float64)
-        ang, ext = np.asarray(obj["angle"], np.float64), np.asarray(obj["extent"], np.float64)
-        pose = [loc[0] + cen[0], loc[1] + cen[1], loc[2] + cen[2], ang[0], ang[1], ang[2]]
-        local = boxes_to_corners_3d(np.array([[0, 0, 0, 2 * ext[2], 2 * ext[1], 2 * ext[0], 0.0]]), "hwl")[0]
-        T = T_target @ x_to_world(pose)
-        corners = local @ T[:3, :3].T + T[:3, 3]
-        inside = np.all((corners >= r[:3]) & (corners <= r[3:6]), axis=1).sum()
-        if inside < min_corners:
-            continue
-        out[int(oid)] = corners_to_boxes(corners[None], order)[0]
+    keep = np.all((corners >= r[:3]) & (corners <= r[3:6]), axis=2).sum(axis=1) >= min_corners
+    if not keep.any():
+        return out
+    boxes = corners_to_boxes(corners[keep], order)
+    for oid, box in zip((oid for oid, k in zip(ids, keep) if k), boxes):
+        out[int(oid)] = box
     return out
 
 
@@ -95,6 +100,7 @@ class OPV2VRSource:
     def _init_source_caches(self) -> None:
         self._yaml_cache = _LRU(64)
         self._slim_cache = {}
+        self._pose_cache = {}
         self._eq1_cache = _LRU(512)
 
     @staticmethod
@@ -198,6 +204,7 @@ class OPV2VRSource:
         self._yaml_cache.d.clear()
         self._eq1_cache.d.clear()
         self._slim_cache.clear()
+        self._pose_cache.clear()
         frame_yaml.clear_yaml_memo()
 
     def _yaml(self, scen, cav: str, ts: str) -> dict:
@@ -224,6 +231,21 @@ class OPV2VRSource:
                 hit = read_frame_yaml_keys(path, _SLIM_KEYS, ("radar",))
             self._slim_cache[path] = hit
         return hit
+
+    def _pose(self, scen, cav: str, ts: str) -> list:
+        """``lidar_pose`` of a frame: from the frame's cached yaml when there is one, else its ``lidar_pose``
+        entry alone (the frames only the ego-motion rule reads, up to three before the oldest history frame:
+        :mod:`~opencood_radar.data.frame_time`'s repeat checks)."""
+        path = os.path.join(scen.cav_dir(cav), f"{ts}.yaml")
+        hit = self._slim_cache.get(path)
+        if hit is not None:
+            return hit["lidar_pose"]
+        pose = self._pose_cache.get(path)
+        if pose is None:
+            full = self._yaml_cache.d.get(path)
+            pose = (full if full is not None else read_frame_yaml_keys(path, ("lidar_pose",), ()))["lidar_pose"]
+            self._pose_cache[path] = pose
+        return pose
 
     def _radar_scan(self, scen, cav: str, ts: str) -> Optional[RadarScan]:
         cav_dir = scen.cav_dir(cav)
@@ -288,7 +310,7 @@ class OPV2VRSource:
         zero = np.zeros(3)
         if self.is_rsu(scen, cav, ts[ti]):
             return zero, zero
-        pose_of = lambda t: self._slim(scen, cav, t)["lidar_pose"]  # noqa: E731
+        pose_of = lambda t: self._pose(scen, cav, t)  # noqa: E731
         if frame_time.is_repeat(scen, cav, ti, pose_of):
             self.issues.add("repeated_frame", 1, f"{frame_time.frame_path(scen, cav, ts[ti])}: same lidar_pose as "
                             f"frame {ts[ti - 1]} while moving (a repeated frame): its ego motion is that frame's")
