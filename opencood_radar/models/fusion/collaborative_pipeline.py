@@ -127,10 +127,10 @@ def scatter_pillars_into(canvas: torch.Tensor, pillar_features: torch.Tensor, co
     if debug_checks() and c.numel() and bool(((c < 0) | (c >= upper)).any()):
         raise ValueError(f"scatter_pillars_into: coords out of the canvas (N={n}, nz={nz}, H={h}, W={w}); "
                          f"max coords {c.max(dim=0).values.tolist()}")
-    view = canvas.view(n, ch // nz, nz, h, w)
-    idx = (c[:, 0:1], torch.arange(channel_offset, channel_offset + C, device=c.device)[None, :],
-           c[:, 1:2], c[:, 2:3], c[:, 3:4])
-    view.index_put_(idx, pillar_features.to(canvas.dtype))
+    # (N, nz, H, W, channels) view of the modality's channel range: one row of C values per pillar, so the
+    # indices are the M cells, not M x C
+    view = canvas.view(n, ch // nz, nz, h, w).permute(0, 2, 3, 4, 1)[..., channel_offset: channel_offset + C]
+    view.index_put_((c[:, 0], c[:, 1], c[:, 2], c[:, 3]), pillar_features.to(canvas.dtype))
     return canvas
 
 

@@ -5,6 +5,12 @@ Padding: a voxel tensor ``(M, P, C)`` holds ``voxel_num_points[m]`` real points 
 and padding after them. Here padded points never influence the result: BatchNorm statistics are
 taken over the real points only and the max-pool ignores padded rows. (OpenCOOD zeroes padded
 points, which still pass through Linear+BN and can win the max; we deliberately do not.)
+
+Two forms of the same computation: the padded one (:func:`pillar_offsets`, :func:`apply_on_points`,
+:func:`masked_max`, :func:`run_pfn`) and the point-list one the VFEs run (:class:`RealPoints`,
+:func:`run_pfn_points`): the K real points gathered once, every per-point stage on (K, C) and the pillar max a
+scatter-max over the pillar index, so no (M, P, C) tensor is built past the input (a radar pillar holds one to
+three of its P = 16 / 32 slots). Both give the same values (tested).
 """
 from __future__ import annotations
 
@@ -101,6 +107,57 @@ class PFNLayer(nn.Module):
             return pooled
         out = torch.cat([h, pooled.unsqueeze(1).expand_as(h)], dim=-1)
         return out * mask.unsqueeze(-1).to(out.dtype)
+
+
+class RealPoints:
+    """The real points of a padded voxel tensor: ``idx`` (K,) their rows in the flattened (M * P) layout (pillar
+    order, then slot order), ``pillar`` (K,) the pillar of each, ``mask`` (M, P) and ``num_pillars`` M."""
+
+    def __init__(self, voxel_num_points: torch.Tensor, max_points: int):
+        self.mask = point_mask(voxel_num_points, max_points)
+        self.idx = self.mask.reshape(-1).nonzero().squeeze(1)
+        self.pillar = torch.div(self.idx, int(max_points), rounding_mode="floor")
+        self.num_pillars = int(voxel_num_points.shape[0])
+
+    def gather(self, x: torch.Tensor) -> torch.Tensor:
+        """(M, P, C) -> (K, C): the real points' rows."""
+        return x.reshape(-1, x.shape[-1]).index_select(0, self.idx)
+
+    def per_pillar(self, x: torch.Tensor) -> torch.Tensor:
+        """(M, C) -> (K, C): each point's pillar row."""
+        return x.index_select(0, self.pillar)
+
+    def pillar_max(self, h: torch.Tensor) -> torch.Tensor:
+        """(K, C) -> (M, C): max over each pillar's points (:func:`masked_max`; a pillar with no point: 0)."""
+        out = h.new_zeros(self.num_pillars, h.shape[-1])
+        return out.scatter_reduce(0, self.pillar.unsqueeze(1).expand_as(h), h, "amax", include_self=False)
+
+
+def point_offsets(xyz: torch.Tensor, pts: RealPoints, voxel_coords: torch.Tensor, voxel_size: Sequence[float],
+                  point_cloud_range: Sequence[float]) -> tuple:
+    """:func:`pillar_offsets` for the real points: reads ``xyz`` (M, P, 3) (the pillar means are summed over the
+    padded slots as there, so the values are the same), writes ``(f_cluster, f_center)``, each (K, 3)."""
+    m = pts.mask.unsqueeze(-1).to(xyz.dtype)
+    n = m.sum(dim=1).clamp(min=1.0)
+    mean = (xyz * m).sum(dim=1) / n  # (M, 3)
+    vs = xyz.new_tensor([float(v) for v in voxel_size])
+    origin = xyz.new_tensor([float(v) for v in point_cloud_range[:3]])
+    centre = origin + (voxel_coords[:, [3, 2, 1]].to(xyz.dtype) + 0.5) * vs  # (M, 3)
+    xyz_k = pts.gather(xyz)
+    return xyz_k - pts.per_pillar(mean), xyz_k - pts.per_pillar(centre)
+
+
+def run_pfn_points(layers: nn.ModuleList, features: torch.Tensor, pts: RealPoints) -> torch.Tensor:
+    """:func:`run_pfn` on the real points: (K, Cin) -> (M, Cout). A non-last layer's per-point output is
+    ``[h, pillar max of h]`` (OpenCOOD / OpenPCDet), as in :meth:`PFNLayer.forward`."""
+    x = features
+    for layer in layers:
+        h = layer.point_net(x)
+        pooled = pts.pillar_max(h)
+        if layer.last_layer:
+            return pooled
+        x = torch.cat([h, pts.per_pillar(pooled)], dim=-1)
+    return x
 
 
 def build_pfn(in_channels: int, num_filters: Sequence[int], use_norm: bool) -> nn.ModuleList:

@@ -8,7 +8,7 @@ from torch import nn
 
 from opencood_radar.errors import ModelConfigError
 from opencood_radar.config.model_args import as_float_list, as_int_list, check_args
-from .pfn_layer import build_pfn, pillar_offsets, point_mask, run_pfn
+from .pfn_layer import RealPoints, build_pfn, point_offsets, run_pfn_points
 
 PILLAR_VFE_KEYS = ("use_norm", "with_distance", "use_absolute_xyz", "num_filters")
 
@@ -67,12 +67,11 @@ class PillarVFE(nn.Module):
             raise ValueError(
                 f"PillarVFE: voxel_features expected (M, P, {self.num_point_features}), got {tuple(voxel_features.shape)}"
             )
-        mask = point_mask(voxel_num_points, voxel_features.shape[1])
-        xyz = voxel_features[..., :3]
-        f_cluster, f_center = pillar_offsets(xyz, mask, voxel_coords, self.voxel_size, self.point_cloud_range)
-        base = voxel_features if self.use_absolute_xyz else voxel_features[..., 3:]
-        feats = [base, f_cluster, f_center]
+        pts = RealPoints(voxel_num_points, voxel_features.shape[1])
+        f_cluster, f_center = point_offsets(voxel_features[..., :3], pts, voxel_coords, self.voxel_size,
+                                            self.point_cloud_range)
+        p = pts.gather(voxel_features)  # (K, C): every per-point stage runs on the real points only
+        feats = [p if self.use_absolute_xyz else p[:, 3:], f_cluster, f_center]
         if self.with_distance:
-            feats.append(torch.linalg.norm(xyz, dim=-1, keepdim=True))
-        x = torch.cat(feats, dim=-1) * mask.unsqueeze(-1).to(voxel_features.dtype)
-        return run_pfn(self.pfn_layers, x, mask)
+            feats.append(torch.linalg.norm(p[:, :3], dim=-1, keepdim=True))
+        return run_pfn_points(self.pfn_layers, torch.cat(feats, dim=-1), pts)

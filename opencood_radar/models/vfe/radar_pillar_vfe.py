@@ -10,7 +10,7 @@ from torch import nn
 from opencood_radar.config.radar_schema import VELOCITY_FEATURES, RadarColumns, radar_columns
 from opencood_radar.errors import ModelConfigError
 from opencood_radar.config.model_args import as_float_list, as_int_list, check_args
-from .pfn_layer import apply_on_points, build_pfn, pillar_offsets, point_mask, run_pfn
+from .pfn_layer import RealPoints, apply_on_points, build_pfn, point_offsets, run_pfn_points
 
 RADAR_PILLAR_VFE_KEYS = (
     "use_norm",
@@ -48,11 +48,11 @@ def assemble_radar_features(
     ``opencood_radar.data.doppler.radar_point_features`` with raw m/s, and returns its parts with the
     velocity vector ``v = (v_rel, v_r, v_rx, v_ry)`` (Eq. 3) normalised as §3.2 prescribes.
 
-    Reads ``voxel_features`` (M, P, C) with columns ``RADAR_FEATURES`` (``columns``, default the current
-    schema): x, y, z metres (voxelised
+    Reads ``voxel_features`` (M, P, C), or the real points alone (K, C), with columns ``RADAR_FEATURES``
+    (``columns``, default the current schema): x, y, z metres (voxelised
     frame), v_rel m/s (raw Doppler, receding > 0), v_r m/s (ego-compensated, Eq. 1), (v_rx, v_ry)
     m/s = v_r (u_x, u_y), dt s.
-    Writes ``(xyz (M, P, 3), v (M, P, 4) normalised, dt (M, P, 1))``; ``f`` is ``cat(xyz, v)``.
+    Writes ``(xyz (..., 3), v (..., 4) normalised, dt (..., 1))``; ``f`` is ``cat(xyz, v)``.
     """
     xyz = voxel_features[..., [_col(n, columns) for n in ("x", "y", "z")]]
     v = voxel_features[..., [_col(n, columns) for n in VELOCITY_FEATURES]]
@@ -160,12 +160,15 @@ class RadarPillarVFE(nn.Module):
                 f"RadarPillarVFE: voxel_features expected (M, P, {self.num_point_features}) with columns "
                 f"{self.columns.names}, got {tuple(voxel_features.shape)}"
             )
-        mask = point_mask(voxel_num_points, voxel_features.shape[1])
-        xyz, v, dt = assemble_radar_features(voxel_features, self.velocity_scale, self.columns)
-        v_hat = self.velocity_mlp(v, mask) if self.velocity_mlp is not None else v
-        f_cluster, f_center = pillar_offsets(xyz, mask, voxel_coords, self.voxel_size, self.point_cloud_range)
+        pts = RealPoints(voxel_num_points, voxel_features.shape[1])
+        ixyz = [_col(n, self.columns) for n in ("x", "y", "z")]
+        xyz_padded = voxel_features[..., ixyz[0]: ixyz[0] + 3] if ixyz == list(range(ixyz[0], ixyz[0] + 3)) \
+            else voxel_features[..., ixyz]  # a view when the columns are adjacent (the shipped schema)
+        f_cluster, f_center = point_offsets(xyz_padded, pts, voxel_coords, self.voxel_size, self.point_cloud_range)
+        # every per-point stage on the K real points only (Eq. (3)-(5) read one point at a time)
+        xyz, v, dt = assemble_radar_features(pts.gather(voxel_features), self.velocity_scale, self.columns)
+        v_hat = self.velocity_mlp.net(v) if self.velocity_mlp is not None else v  # Eq. (5) per point
         feats = [xyz, v_hat, f_cluster, f_center] if self.use_velocity else [xyz, f_cluster, f_center]
         if self.use_time_lag:
             feats.append(dt)
-        x = torch.cat(feats, dim=-1) * mask.unsqueeze(-1).to(voxel_features.dtype)
-        return run_pfn(self.pfn_layers, x, mask)
+        return run_pfn_points(self.pfn_layers, torch.cat(feats, dim=-1), pts)

@@ -134,3 +134,56 @@ def test_radar_vfe_gradients_reach_velocity_mlp():
     vfe = RadarPillarVFE(8, VOXEL, RANGE, num_filters=[8])
     vfe(feats, num, coords).square().sum().backward()
     assert vfe.velocity_mlp.net[0].weight.grad.abs().sum() > 0
+
+
+def _padded_vfe_forward(vfe, feats, num, coords):
+    """The padded statement of both VFEs (every stage on the (M, P, C) tensor, the form the point-list forward
+    replaced): reference for the point-list path."""
+    from opencood_radar.models.vfe.pfn_layer import apply_on_points, pillar_offsets, point_mask, run_pfn
+    mask = point_mask(num, feats.shape[1])
+    if isinstance(vfe, RadarPillarVFE):
+        xyz, v, dt = assemble_radar_features(feats, vfe.velocity_scale, vfe.columns)
+        v_hat = apply_on_points(vfe.velocity_mlp.net, v, mask) if vfe.velocity_mlp is not None else v
+        fc, fz = pillar_offsets(xyz, mask, coords, vfe.voxel_size, vfe.point_cloud_range)
+        parts = [xyz, v_hat, fc, fz] if vfe.use_velocity else [xyz, fc, fz]
+        if vfe.use_time_lag:
+            parts.append(dt)
+    else:
+        xyz = feats[..., :3]
+        fc, fz = pillar_offsets(xyz, mask, coords, vfe.voxel_size, vfe.point_cloud_range)
+        parts = [feats if vfe.use_absolute_xyz else feats[..., 3:], fc, fz]
+        if vfe.with_distance:
+            parts.append(torch.linalg.norm(xyz, dim=-1, keepdim=True))
+    x = torch.cat(parts, dim=-1) * mask.unsqueeze(-1).to(feats.dtype)
+    return run_pfn(vfe.pfn_layers, x, mask)
+
+
+@pytest.mark.parametrize("kind", ["lidar", "lidar_distance", "radar_mlp_lag", "radar_no_mlp", "radar_no_vel"])
+@pytest.mark.parametrize("train", [False, True])
+def test_point_list_vfe_equals_padded_statement(kind, train):
+    """The VFEs run every per-point stage on the K real points (scatter-max per pillar); the values and the
+    gradients are those of the padded statement, with empty pillars and a two-layer PFN in the batch."""
+    import copy
+    torch.manual_seed(3)
+    C = 4 if kind.startswith("lidar") else len(RADAR_FEATURES)
+    feats, num, coords = make_voxels(C=C)
+    num = num.clone()
+    num[1] = 0  # an empty pillar: 0 in both forms
+    if kind.startswith("lidar"):
+        vfe = PillarVFE(4, VOXEL, RANGE, num_filters=[8, 6], with_distance=kind == "lidar_distance")
+    else:
+        vfe = RadarPillarVFE(C, VOXEL, RANGE, num_filters=[8, 6], use_velocity_mlp=kind == "radar_mlp_lag",
+                             use_time_lag=kind == "radar_mlp_lag", use_velocity=kind != "radar_no_vel")
+    ref = copy.deepcopy(vfe)
+    vfe.train(train), ref.train(train)
+    x1 = feats.clone().requires_grad_(True)
+    x2 = feats.clone().requires_grad_(True)
+    got, want = vfe(x1, num, coords), _padded_vfe_forward(ref, x2, num, coords)
+    assert got.shape == want.shape and torch.allclose(got, want, atol=1e-6, rtol=1e-5)
+    assert bool((got[1] == 0).all())
+    w = torch.randn_like(got)
+    (got * w).sum().backward()
+    (want * w).sum().backward()
+    assert torch.allclose(x1.grad, x2.grad, atol=1e-5, rtol=1e-4)
+    for (n, p), (_, q) in zip(vfe.named_parameters(), ref.named_parameters()):
+        assert torch.allclose(p.grad, q.grad, atol=1e-5, rtol=1e-4), n
