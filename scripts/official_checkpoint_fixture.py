@@ -32,65 +32,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.abc
-import importlib.machinery
 import json
 import os
 import sys
-import types
 
-STUBBED = ("MultiScaleDeformableAttention", "torchvision", "einops", "mmcv", "spconv", "cumm", "icecream", "shapely",
-           "open3d", "torch_scatter", "timm", "kornia", "matplotlib", "cv2", "numba", "mmdet", "mmdet3d")
-
-
-class _Inert:
-    """Stand-in for an import the model constructor does not need: every attribute and call gives another."""
-
-    def __init__(self, *a, **k):
-        pass
-
-    def __call__(self, *a, **k):
-        return _Inert()
-
-    def __getattr__(self, name):
-        if name.startswith("__"):
-            raise AttributeError(name)
-        return _Inert()
-
-
-class _InertModule(types.ModuleType):
-    def __getattr__(self, name):
-        if name.startswith("__"):
-            raise AttributeError(name)
-        return _Inert()
-
-
-class _InertFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
-    def find_spec(self, name, path, target=None):
-        if name.split(".")[0] in STUBBED:
-            return importlib.machinery.ModuleSpec(name, self, is_package=True)
-        return None
-
-    def create_module(self, spec):
-        return _InertModule(spec.name)
-
-    def exec_module(self, module):
-        module.__path__ = []
-
-
-def fill_grid_size(d, voxel_size=None, lidar_range=None) -> None:
-    """OpenCOOD's YAML loader adds ``point_pillar_scatter.grid_size`` = (range max - min) / voxel size."""
-    import numpy as np
-    if not isinstance(d, dict):
-        return
-    voxel_size = d.get("voxel_size", voxel_size)
-    lidar_range = d.get("lidar_range", lidar_range)
-    pps = d.get("point_pillar_scatter")
-    if isinstance(pps, dict) and "grid_size" not in pps:
-        pps["grid_size"] = np.round((np.array(lidar_range[3:]) - np.array(lidar_range[:3])) /
-                                    np.array(voxel_size)).astype(np.int64)
-    for v in d.values():
-        fill_grid_size(v, voxel_size, lidar_range)
+from opencood_radar.bench.official import STUBBED, InertFinder, fill_grid_size  # the stand-ins, shared with the bench
 
 
 def main(argv=None) -> int:
@@ -102,7 +48,7 @@ def main(argv=None) -> int:
     sys.path.insert(0, a.repo)
     if a.site:
         sys.path.insert(1, a.site)
-    sys.meta_path.insert(0, _InertFinder())
+    sys.meta_path.insert(0, InertFinder(STUBBED))
     try:
         import efficientnet_pytorch
         efficientnet_pytorch.EfficientNet.from_pretrained = classmethod(lambda c, name, **k: c.from_name(name))

@@ -10,7 +10,7 @@ import time
 from typing import Callable, Dict, List, Optional, Sequence
 
 
-SECTIONS = ("voxeliser", "models", "data", "weather", "simulator", "host")
+SECTIONS = ("voxeliser", "models", "data", "weather", "simulator", "host", "official")
 
 
 # the speed targets (ratios measured in one run)
@@ -22,6 +22,9 @@ TARGET_GETITEM_COLD = 12.0     # dataset __getitem__ samples/s with every file r
 
 
 TARGET_LOADER_WAIT = 0.1       # share of a training step blocked waiting for data, at most
+
+
+TARGET_OFFICIAL_STEP = 0.9     # our Where2comm-L train step / the official code's, same weights and batch, at most
 
 
 PAPER_RANGE = (-140.0, -40.0, -4.0, 140.0, 40.0, 4.0)

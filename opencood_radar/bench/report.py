@@ -5,7 +5,8 @@ import os
 import platform
 import sys
 from typing import Dict, List
-from .common import TARGET_DOPPLER_OVERHEAD, TARGET_GETITEM_COLD, TARGET_LOADER_WAIT, TARGET_VOXELISER_RATIO
+from .common import (TARGET_DOPPLER_OVERHEAD, TARGET_GETITEM_COLD, TARGET_LOADER_WAIT, TARGET_OFFICIAL_STEP,
+                     TARGET_VOXELISER_RATIO)
 
 
 # --------------------------------------------------------------------------------------------
@@ -116,6 +117,15 @@ def evaluate_targets(results: Dict) -> List[Dict]:
     if "wait_share" in data:
         out.append({"target": f"data: loader wait share of a step <= {TARGET_LOADER_WAIT}",
                     "measured": data["wait_share"], "met": data["wait_share"] <= TARGET_LOADER_WAIT})
+    off = results.get("official") or {}
+    if "step_ratio_cpu" in off:
+        out.append({"target": f"official: Where2comm-L train step <= {TARGET_OFFICIAL_STEP}x the official code's "
+                              f"(same weights and batch, {off.get('cavs', '?')} CAVs, paper grid)",
+                    "measured": off["step_ratio_wall"], "met": off["step_ratio_wall"] <= TARGET_OFFICIAL_STEP,
+                    "cpu time ratio": off["step_ratio_cpu"]})
+    elif "official" in results and off.get("skipped"):
+        out.append({"target": f"official: Where2comm-L train step <= {TARGET_OFFICIAL_STEP}x the official code's",
+                    "measured": "no checkout", "met": "not measured"})
     return out
 
 

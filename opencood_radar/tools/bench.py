@@ -12,7 +12,10 @@ Sections (each runs in its own child process so that its peak RSS is its own):
   and the share of a training step spent blocked in ``next(iter(loader))`` with 2 DataLoader workers and a
   real forward + backward + optimiser step of a tiny variant;
 * ``weather``    points/s per condition on a 100k-point cloud (numpy, CPU only);
-* ``simulator``  frames/s (and CAV-frames/s) of :func:`opencood_radar.sim.generate`.
+* ``simulator``  frames/s (and CAV-frames/s) of :func:`opencood_radar.sim.generate`;
+* ``host``       our dataset and training step next to the real OpenCOOD's (needs ``opencood``);
+* ``official``   our Where2comm-L next to the official code's own model (``--official_repo``: a checkout of
+  V2X-R), the same weights on the same batch: train step and forward.
 
 Every timed figure is the median of repeated runs. Each section reports its peak RSS (the child process's own;
 DataLoader workers are reported separately) and, with ``--device cuda``, ``torch.cuda.max_memory_allocated``.
@@ -24,6 +27,7 @@ The benchmark code lives in :mod:`opencood_radar.bench` (one module per section)
 from __future__ import annotations
 
 import json
+import sys
 import time
 
 from opencood_radar.bench.common import SECTIONS, variant_files
@@ -48,6 +52,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--gpu-check", dest="gpu_check", metavar="OUT_DIR", default=None,
                         help="run only the prepared GPU check (docs/gpu.md) and write OUT_DIR/gpu_check.json and "
                              ".md; without CUDA its CPU fallback (tiny grid, few steps)")
+    parser.add_argument("--official_repo", default=None, metavar="CHECKOUT",
+                        help="official: a checkout of github.com/ylwhxht/V2X-R (its PointPillarWhere2comm is timed "
+                             "next to ours; without it the section is skipped)")
     parser.add_argument("--section_timeout", type=float, default=1800.0,
                         help="seconds after which a section's child process is killed (default: 1800)")
 
@@ -85,7 +92,8 @@ def run(args) -> int:
         return error_line("bench", f"--paper_repeats: expected >= 1, got {paper_repeats}")
     results["paper_repeats"] = paper_repeats
     opts = {"quick": bool(args.quick), "device": args.device, "threads": args.threads, "repeats": repeats,
-            "paper_repeats": paper_repeats, "groups": args.groups, "register_host": register_opencood}
+            "paper_repeats": paper_repeats, "groups": args.groups, "register_host": register_opencood,
+            "official_repo": getattr(args, "official_repo", None)}
     res = run_sections(args.sections, opts, timeout=args.section_timeout)
     failed = res.pop("failed")
     results.update(res)

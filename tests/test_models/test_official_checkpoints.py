@@ -67,13 +67,10 @@ def w2c_mediabrain():
 
 
 def w2c_opencood():
-    # V2X-R LiDAR/V2XR_where2comm.yaml: plain backbone [3, 5, 8], shrink stride 2
-    h = set_geometry(hypes("where2comm_l"), [0.4, 0.4, 4.0], [-140.8, -38.4, -3.0, 140.8, 38.4, 1.0])
-    a = h["model"]["args"]
-    a["base_bev_backbone"]["resnet"] = False
-    a["base_bev_backbone"]["layer_nums"] = [3, 5, 8]
-    a["shrink_header"]["stride"] = [2]
-    return h
+    # V2X-R LiDAR/V2XR_where2comm.yaml: plain backbone [3, 5, 8], shrink stride 2 (the configuration the bench's
+    # official section times next to the official model)
+    from opencood_radar.bench.official import where2comm_v2xr_hypes
+    return where2comm_v2xr_hypes()
 
 
 def bm2cp():

@@ -141,3 +141,27 @@ def test_bad_arguments_fail_clearly(capsys):
     assert cli.main(["bench", "--quick", "--groups", "no_such_group"]) == 2
     assert "no_such_group" in capsys.readouterr().err
     assert cli.main(["bench", "--quick", "--repeats", "0"]) == 2
+
+
+def test_official_section_needs_a_checkout(tmp_path):
+    """Without --official_repo the section is skipped with the reason; a folder that is no V2X-R checkout is a
+    ValueError naming the missing file; the target row reads the step ratio."""
+    from opencood_radar.bench.official import build_official, section_official
+    r = section_official(quick=True, repeats=1)
+    assert "--official_repo" in r["skipped"] and r["rows"] == []
+    with pytest.raises(ValueError, match=r"point_pillar_where2comm\.py not found.*ylwhxht/V2X-R"):
+        build_official(str(tmp_path))
+    t = evaluate_targets({"official": {"step_ratio_wall": 0.85, "step_ratio_cpu": 0.86, "cavs": 3}})
+    assert t[0]["met"] is True and "0.9x" in t[0]["target"]
+    assert evaluate_targets({"official": {"step_ratio_wall": 0.95, "step_ratio_cpu": 0.9}})[0]["met"] is False
+    assert evaluate_targets({"official": r})[0]["met"] == "not measured"
+
+
+def test_official_configuration_is_the_official_geometry():
+    """The configuration timed next to the official model: V2X-R's range, voxel, backbone and feature stride."""
+    from opencood_radar.bench.official import where2comm_v2xr_hypes
+    h = where2comm_v2xr_hypes()
+    a = h["model"]["args"]
+    assert h["preprocess"]["cav_lidar_range"] == [-140.8, -38.4, -3.0, 140.8, 38.4, 1.0]
+    assert a["base_bev_backbone"]["layer_nums"] == [3, 5, 8] and a["base_bev_backbone"]["resnet"] is False
+    assert h["postprocess"]["anchor_args"]["W"] == 704 // 4 and h["postprocess"]["anchor_args"]["H"] == 192 // 4

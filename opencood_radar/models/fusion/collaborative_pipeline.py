@@ -127,11 +127,40 @@ def scatter_pillars_into(canvas: torch.Tensor, pillar_features: torch.Tensor, co
     if debug_checks() and c.numel() and bool(((c < 0) | (c >= upper)).any()):
         raise ValueError(f"scatter_pillars_into: coords out of the canvas (N={n}, nz={nz}, H={h}, W={w}); "
                          f"max coords {c.max(dim=0).values.tolist()}")
-    # (N, nz, H, W, channels) view of the modality's channel range: one row of C values per pillar, so the
-    # indices are the M cells, not M x C
-    view = canvas.view(n, ch // nz, nz, h, w).permute(0, 2, 3, 4, 1)[..., channel_offset: channel_offset + C]
-    view.index_put_((c[:, 0], c[:, 1], c[:, 2], c[:, 3]), pillar_features.to(canvas.dtype))
-    return canvas
+    return _PillarWrite.apply(canvas, pillar_features.to(canvas.dtype), c[:, 0], c[:, 1], c[:, 2], c[:, 3],
+                              int(channel_offset), int(nz))
+
+
+def _modality_view(canvas: torch.Tensor, channel_offset: int, C: int, nz: int) -> torch.Tensor:
+    """(N, nz, H, W, C) view of channels ``[channel_offset, channel_offset + C)`` of a modality (layout
+    ``c * nz + z``): one row of C values per cell, so a write or a read indexes the M cells, not M x C."""
+    n, ch, h, w = canvas.shape
+    return canvas.view(n, ch // nz, nz, h, w).permute(0, 2, 3, 4, 1)[..., channel_offset: channel_offset + C]
+
+
+class _PillarWrite(torch.autograd.Function):
+    """:func:`scatter_pillars_into`'s write, in place, with its own backward: the gradient of the pillars is the
+    canvas gradient read back at their cells, and the canvas gradient passes through unchanged. (Autograd's
+    generic in-place rule would copy the whole canvas in the backward pass.) Passing the canvas gradient through
+    unchanged is exact here because the cells written held constant zeros (each cell and channel is written
+    once: unique cells, disjoint channel ranges per modality), so nothing upstream depends on the values
+    replaced."""
+
+    @staticmethod
+    def forward(ctx, canvas, pillar_features, b, z, y, x, channel_offset, nz):
+        _modality_view(canvas, channel_offset, pillar_features.shape[1], nz).index_put_((b, z, y, x), pillar_features)
+        ctx.mark_dirty(canvas)
+        ctx.save_for_backward(b, z, y, x)
+        ctx.layout = (channel_offset, pillar_features.shape[1], nz)
+        return canvas
+
+    @staticmethod
+    def backward(ctx, grad):
+        b, z, y, x = ctx.saved_tensors
+        g = None
+        if ctx.needs_input_grad[1]:
+            g = _modality_view(grad, *ctx.layout)[b, z, y, x]
+        return grad, g, None, None, None, None, None, None
 
 
 def modality_availability(batch: dict, kind: str, n_agents: int, device=None) -> Optional[torch.Tensor]:

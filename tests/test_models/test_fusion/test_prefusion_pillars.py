@@ -114,3 +114,30 @@ def test_scatter_into_one_canvas_equals_scatter_and_cat(monkeypatch):
         scatter_pillars_into(canvas, parts[1], bad, 5, nz)
     with pytest.raises(ValueError, match="do not fit"):
         scatter_pillars_into(canvas, parts[1], coords_all[1], 6, nz)
+
+
+def test_pillar_write_values_and_gradients_equal_an_out_of_place_scatter():
+    """scatter_pillars_into writes in place with its own backward (no whole-canvas copy): two modalities into one
+    canvas give the values and pillar gradients of an out-of-place scatter (nz = 2, channel layout c * nz + z)."""
+    from opencood_radar.models.fusion.collaborative_pipeline import scatter_pillars_into
+    torch.manual_seed(0)
+    n, nz, h, w, M = 2, 2, 6, 7, 15
+    cells = torch.randperm(n * nz * h * w)[:M]
+    coords = torch.stack([cells // (nz * h * w), (cells // (h * w)) % nz, (cells // w) % h, cells % w], 1)
+    weights = torch.randn(n, 5 * nz, h, w)
+
+    def run(in_place):
+        pf1, pf2 = (torch.randn(M, k, generator=torch.Generator().manual_seed(k)).requires_grad_() for k in (3, 2))
+        if in_place:
+            out = scatter_pillars_into(scatter_pillars_into(torch.zeros(n, 5 * nz, h, w), pf1, coords, 0, nz),
+                                       pf2, coords, 3, nz)
+        else:
+            ix = (coords[:, 0:1], None, coords[:, 1:2], coords[:, 2:3], coords[:, 3:4])
+            ref = torch.zeros(n, 5, nz, h, w)
+            ref = ref.index_put(ix[:1] + (torch.arange(3)[None],) + ix[2:], pf1)
+            out = ref.index_put(ix[:1] + (torch.arange(3, 5)[None],) + ix[2:], pf2).view(n, 5 * nz, h, w)
+        return out, torch.autograd.grad((out * weights).sum(), (pf1, pf2))
+
+    (a, ga), (b, gb) = run(True), run(False)
+    assert torch.equal(a, b) and all(torch.equal(x, y) for x, y in zip(ga, gb))
+    assert int((a != 0).sum()) == M * 5  # every pillar's 5 channels written, nothing else
