@@ -135,10 +135,13 @@ def _hypes_root() -> str:
     return hypes_root()
 
 
-def variant_files(groups: Optional[Sequence[str]] = None) -> Dict[str, str]:
-    """``{'group/variant': path}`` of the hypes_yaml files (groups: tiny, opv2v_r, truckscenes)."""
+def variant_files(groups: Optional[Sequence[str]] = None, variants: Optional[Sequence[str]] = None) -> Dict[str, str]:
+    """``{'group/variant': path}`` of the hypes_yaml files (groups: tiny, opv2v_r, truckscenes); ``variants``
+    (``group/name``, e.g. ``opv2v_r/where2comm_lra``): only those (an unknown one is a ValueError naming it)."""
     root = _hypes_root()
     known = sorted(d for d in os.listdir(root) if os.path.isdir(os.path.join(root, d))) if os.path.isdir(root) else []
+    if not groups and variants:
+        groups = sorted({str(v).split("/")[0] for v in variants})
     groups = list(groups) if groups else ["tiny", "opv2v_r", "truckscenes"]
     bad = [g for g in groups if g not in known]
     if bad:
@@ -149,6 +152,11 @@ def variant_files(groups: Optional[Sequence[str]] = None) -> Dict[str, str]:
         for f in sorted(os.listdir(folder)):
             if f.endswith(".yaml"):
                 out[f"{group}/{f[:-5]}"] = os.path.join(folder, f)
+    if variants:
+        unknown = [v for v in variants if v not in out]
+        if unknown:
+            raise ValueError(f"--variants: unknown variant(s) {unknown} in groups {groups}; e.g. {sorted(out)[:3]}")
+        out = {k: v for k, v in out.items() if k in set(variants)}
     return out
 
 

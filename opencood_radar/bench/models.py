@@ -8,14 +8,15 @@ from .breakdown import overhead_breakdown
 from .common import BASELINE_PAIRS, OVERHEAD_PAIRS, _load_variant, _simulate, _stand_in_dataset_hypes, _to_device, interleaved_times, overhead_ratios, paired_ratios, variant_files
 
 
-def section_models(quick: bool, device: str, repeats: int, groups=None, paper_repeats: int = 3, **_) -> Dict:
+def section_models(quick: bool, device: str, repeats: int, groups=None, paper_repeats: int = 3, variants=None,
+                   **_) -> Dict:
     """Forward latency of every variant on one batch (batch size 1, up to 2 CAVs), repeats interleaved."""
     import numpy as np
     import torch
 
     from opencood_radar.registry import build_dataset, create_model
 
-    files = variant_files(groups or (["tiny"] if quick else None))
+    files = variant_files(groups or (["tiny"] if quick and not variants else None), variants)
     rows, fns, models, inputs = [], {}, {}, {}
     with tempfile.TemporaryDirectory(prefix="bench_models_") as tmp:
         need_cam = any("bm2cp" in k for k in files)

@@ -49,6 +49,8 @@ def add_arguments(parser) -> None:
                         help="models: timed repeats on the paper / TruckScenes grids (default: 1 with --quick, else 3)")
     parser.add_argument("--groups", nargs="+", default=None,
                         help="models: hypes_yaml groups to time (default: tiny with --quick, else all)")
+    parser.add_argument("--variants", nargs="+", default=None, metavar="GROUP/NAME",
+                        help="models: only these variants of the groups (e.g. opv2v_r/where2comm_lr opv2v_r/where2comm_lra)")
     parser.add_argument("--gpu-check", dest="gpu_check", metavar="OUT_DIR", default=None,
                         help="run only the prepared GPU check (docs/gpu.md) and write OUT_DIR/gpu_check.json and "
                              ".md; without CUDA its CPU fallback (tiny grid, few steps)")
@@ -78,9 +80,9 @@ def run(args) -> int:
     repeats = args.repeats if args.repeats is not None else (3 if args.quick else 7)
     if repeats < 1:
         return error_line("bench", f"--repeats: expected >= 1, got {repeats}")
-    if args.groups:
+    if args.groups or args.variants:
         try:
-            variant_files(args.groups)
+            variant_files(args.groups, args.variants)
         except ValueError as exc:
             return error_line("bench", exc)
     results = {"machine": describe_machine(args.device, args.threads), "quick": bool(args.quick),
@@ -92,7 +94,8 @@ def run(args) -> int:
         return error_line("bench", f"--paper_repeats: expected >= 1, got {paper_repeats}")
     results["paper_repeats"] = paper_repeats
     opts = {"quick": bool(args.quick), "device": args.device, "threads": args.threads, "repeats": repeats,
-            "paper_repeats": paper_repeats, "groups": args.groups, "register_host": register_opencood,
+            "paper_repeats": paper_repeats, "groups": args.groups, "variants": args.variants,
+            "register_host": register_opencood,
             "official_repo": getattr(args, "official_repo", None)}
     res = run_sections(args.sections, opts, timeout=args.section_timeout)
     failed = res.pop("failed")

@@ -141,6 +141,11 @@ def test_bad_arguments_fail_clearly(capsys):
     assert cli.main(["bench", "--quick", "--groups", "no_such_group"]) == 2
     assert "no_such_group" in capsys.readouterr().err
     assert cli.main(["bench", "--quick", "--repeats", "0"]) == 2
+    assert cli.main(["bench", "--quick", "--variants", "opv2v_r/no_such_variant"]) == 2
+    assert "no_such_variant" in capsys.readouterr().err
+    from opencood_radar.bench.common import variant_files
+    assert sorted(variant_files(variants=["opv2v_r/where2comm_lra", "tiny/pp_lr"])) == ["opv2v_r/where2comm_lra",
+                                                                                         "tiny/pp_lr"]
 
 
 def test_official_section_needs_a_checkout(tmp_path):
