@@ -31,12 +31,11 @@ The shipped fixtures (layout: repository, ``--module`` / ``--cls``, ``--hypes``)
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import os
 import sys
 
-from opencood_radar.bench.official import STUBBED, InertFinder, fill_grid_size  # the stand-ins, shared with the bench
+from opencood_radar.bench.official import build_official  # the official constructor with stand-ins, shared with the bench
 
 
 def main(argv=None) -> int:
@@ -45,26 +44,14 @@ def main(argv=None) -> int:
         ap.add_argument(f"--{k}", required=True)
     ap.add_argument("--site", default=None)
     a = ap.parse_args(argv)
-    sys.path.insert(0, a.repo)
     if a.site:
-        sys.path.insert(1, a.site)
-    sys.meta_path.insert(0, InertFinder(STUBBED))
+        sys.path.insert(0, a.site)
     try:
         import efficientnet_pytorch
         efficientnet_pytorch.EfficientNet.from_pretrained = classmethod(lambda c, name, **k: c.from_name(name))
     except ImportError:
         pass
-    import torch
-    import yaml
-    with open(os.path.join(a.repo, a.hypes)) as f:
-        h = yaml.load(f, Loader=yaml.FullLoader)
-    args = h["model"]["args"]
-    pre = h.get("preprocess", {})
-    fill_grid_size(args, pre.get("args", {}).get("voxel_size"), pre.get("cav_lidar_range"))
-    if "device" in args:
-        args["device"] = "cpu"
-    torch.manual_seed(0)
-    model = getattr(importlib.import_module(a.module), a.cls)(args)
+    model, _ = build_official(a.repo, {"module": a.module, "cls": a.cls, "hypes": a.hypes, "source": a.source})
     sd = model.state_dict()
     doc = {"layout": a.layout, "source": a.source, "model": f"{a.module}.{a.cls}", "hypes": a.hypes,
            "parameters": int(sum(p.numel() for p in model.parameters())),

@@ -13,7 +13,7 @@ import os
 import pytest
 import torch
 
-from opencood_radar.config import load_hypes
+from opencood_radar.bench.official import set_geometry
 from opencood_radar.config.hypes_files import resolve_hypes_path
 from opencood_radar.errors import CheckpointError
 from opencood_radar.models.official_checkpoints import load_official, map_official_state_dict
@@ -37,33 +37,21 @@ def random_state(doc, seed=0):
 
 
 def hypes(name):
-    return copy.deepcopy(load_hypes(resolve_hypes_path(f"opv2v_r/{name}.yaml")))
+    """A shipped YAML before its parser (the geometry is set first, then :func:`parsed` fills the grids)."""
+    from opencood_radar.config.load import read_yaml
+    return copy.deepcopy(read_yaml(resolve_hypes_path(f"opv2v_r/{name}.yaml")))
 
 
-def set_geometry(h, voxel, rng):
-    h["preprocess"]["args"]["voxel_size"] = voxel
-    h["preprocess"]["cav_lidar_range"] = rng
-    a = h["model"]["args"]
-    a["voxel_size"], a["lidar_range"] = voxel, rng
-    for sec in ("fusion_args", "collaborative_fusion"):
-        if sec in a:
-            a[sec]["voxel_size"] = voxel
-
-    def clear(d):  # the scatter grids follow from the new range
-        if isinstance(d, dict):
-            if isinstance(d.get("point_pillar_scatter"), dict):
-                d["point_pillar_scatter"]["grid_size"] = None
-            for v in d.values():
-                clear(v)
-    clear(a)
-    return h
+def parsed(h):
+    from opencood_radar.config.load import parse_hypes
+    return parse_hypes(h)
 
 
 def w2c_mediabrain():
     # dair_where2comm_attn_multiscale_resnet.yaml: ResNet [3, 4, 5], shrink stride 1, multi-scale, no communication
     h = set_geometry(hypes("where2comm_l"), [0.4, 0.4, 4.0], [-100.8, -40.0, -3.0, 100.8, 40.0, 1.0])
     h["model"]["args"]["fusion_args"]["communication"] = None
-    return h
+    return parsed(h)
 
 
 def w2c_opencood():
@@ -79,7 +67,7 @@ def bm2cp():
     h = set_geometry(hypes("bm2cp_lc"), [0.4, 0.4, 4.0], rng)
     gc = h["model"]["args"]["img_params"]["grid_conf"]
     gc["xbound"], gc["ybound"], gc["zbound"] = [rng[0], rng[3], 0.4], [rng[1], rng[4], 0.4], [rng[2], rng[5], 4.0]
-    return h
+    return parsed(h)
 
 
 def attfuse_mdd():
@@ -90,12 +78,12 @@ def attfuse_mdd():
     a["radar_pillar"]["pillar_vfe"]["use_velocity"] = False
     a["mdd_block"]["model"]["in_channels"] = 64
     a["mdd_block"]["model"]["out_ch"] = 64
-    return h
+    return parsed(h)
 
 
 def scope():
     # V2X-R LiDAR/V2XR_scope.yaml: one 4 m slice (64 channels), plain backbone [3, 4, 5], shrink stride 2
-    return set_geometry(hypes("scope_l"), [0.4, 0.4, 4.0], [-140.8, -40.0, -3.0, 140.8, 40.0, 1.0])
+    return parsed(set_geometry(hypes("scope_l"), [0.4, 0.4, 4.0], [-140.8, -40.0, -3.0, 140.8, 40.0, 1.0]))
 
 
 CASES = {"bm2cp": bm2cp, "v2xr_scope": scope, "where2comm_mediabrain": w2c_mediabrain, "where2comm_opencood": w2c_opencood}
