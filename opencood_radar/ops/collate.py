@@ -7,6 +7,21 @@ import numpy as np
 import torch
 
 
+def cat_for_loader(tensors: List[torch.Tensor]) -> torch.Tensor:
+    """``torch.cat(tensors, 0)``; inside a DataLoader worker the result is made in shared memory at once (as torch's
+    own ``default_collate`` does), so handing the batch to the training process copies nothing more (a sample's
+    voxel tensors are tens of MB at the paper geometry)."""
+    if torch.utils.data.get_worker_info() is None or not tensors:
+        return torch.cat(tensors, 0)
+    first = tensors[0]
+    shape = (sum(t.shape[0] for t in tensors),) + tuple(first.shape[1:])
+    numel = 1
+    for d in shape:
+        numel *= d
+    out = first.new(first.untyped_storage()._new_shared(numel * first.element_size())).view(first.dtype)[:numel]
+    return torch.cat(tensors, 0, out=out.view(shape))
+
+
 def collate_voxels(voxel_list: List[Dict]) -> Dict[str, torch.Tensor]:
     """Concatenate per-CAV voxels; ``voxel_coords`` gets the CAV index (over the batch) prepended: (M, 4)
     ``[cav_idx, z, y, x]``. Accepts numpy or torch values. An optional per-point key ``voxel_dynamic``
@@ -24,8 +39,8 @@ def collate_voxels(voxel_list: List[Dict]) -> Dict[str, torch.Tensor]:
             dyn.append(torch.as_tensor(np.asarray(d) if not torch.is_tensor(d) else d).to(torch.bool))
     if not feats:
         raise ValueError("collate_voxels: empty list of CAV voxel dicts")
-    out = {"voxel_features": torch.cat(feats, 0), "voxel_coords": torch.cat(coords, 0),
-           "voxel_num_points": torch.cat(nums, 0)}
+    out = {"voxel_features": cat_for_loader(feats), "voxel_coords": cat_for_loader(coords),
+           "voxel_num_points": cat_for_loader(nums)}
     if dyn:
         if len(dyn) != len(feats):
             raise ValueError("collate_voxels: 'voxel_dynamic' given for some CAVs only; give it for all or none")

@@ -127,3 +127,31 @@ def test_no_radar_layout_literals_outside_the_schema():
             text = open(path, encoding="utf-8").read()
             bad += [f"{os.path.relpath(path, pkg)}: {p.pattern}" for p in pats if p.search(text)]
     assert not bad, bad
+
+
+class _VoxelSamples(torch.utils.data.Dataset):
+    def __init__(self):
+        g = np.random.default_rng(1)
+        self.items = [[{"voxel_features": g.normal(size=(m, 4, 3)).astype(np.float32),
+                        "voxel_coords": g.integers(0, 9, (m, 3)).astype(np.int32),
+                        "voxel_num_points": g.integers(1, 5, m).astype(np.int32)} for m in (3, 5)] for _ in range(2)]
+
+    def __len__(self):
+        return len(self.items)
+
+    def __getitem__(self, i):
+        return self.items[i]
+
+
+def test_collate_in_a_loader_worker_equals_collate_here():
+    """In a DataLoader worker the voxels are concatenated straight into shared memory (nothing copied again on
+    the way to the training process); the batch equals the one collated in this process."""
+    from opencood_radar.ops.collate import collate_voxels
+    ds = _VoxelSamples()
+    loader = torch.utils.data.DataLoader(ds, batch_size=None, num_workers=1, collate_fn=collate_voxels)
+    for i, got in enumerate(loader):
+        want = collate_voxels(ds[i])
+        assert set(got) == set(want)
+        for k in want:
+            assert got[k].dtype == want[k].dtype and torch.equal(got[k], want[k]), k
+    assert not collate_voxels(ds[0])["voxel_features"].is_shared()  # in this process: a plain tensor
