@@ -79,9 +79,12 @@ class VelocityMLP(nn.Module):
         )
         self.out_channels = int(embed_dim)
 
-    def forward(self, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Eq. (5). Reads ``v`` (M, P, 4) normalised velocity vector, ``mask`` (M, P) real points.
-        Writes ``v_hat`` (M, P, embed_dim), padded rows zero."""
+    def forward(self, v: torch.Tensor, mask: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """Eq. (5). Reads ``v`` (M, P, 4) normalised velocity vectors with ``mask`` (M, P) real points, writes
+        ``v_hat`` (M, P, embed_dim) with padded rows zero; or, without ``mask``, the real points alone: (K, 4) ->
+        (K, embed_dim) (what :class:`RadarPillarVFE` passes)."""
+        if mask is None:
+            return self.net(v)
         return apply_on_points(self.net, v, mask)
 
 
@@ -167,7 +170,7 @@ class RadarPillarVFE(nn.Module):
         f_cluster, f_center = point_offsets(xyz_padded, pts, voxel_coords, self.voxel_size, self.point_cloud_range)
         # every per-point stage on the K real points only (Eq. (3)-(5) read one point at a time)
         xyz, v, dt = assemble_radar_features(pts.gather(voxel_features), self.velocity_scale, self.columns)
-        v_hat = self.velocity_mlp.net(v) if self.velocity_mlp is not None else v  # Eq. (5) per point
+        v_hat = self.velocity_mlp(v) if self.velocity_mlp is not None else v  # Eq. (5) per point
         feats = [xyz, v_hat, f_cluster, f_center] if self.use_velocity else [xyz, f_cluster, f_center]
         if self.use_time_lag:
             feats.append(dt)
