@@ -128,9 +128,36 @@ class RealPoints:
         return x.index_select(0, self.pillar)
 
     def pillar_max(self, h: torch.Tensor) -> torch.Tensor:
-        """(K, C) -> (M, C): max over each pillar's points (:func:`masked_max`; a pillar with no point: 0)."""
-        out = h.new_zeros(self.num_pillars, h.shape[-1])
-        return out.scatter_reduce(0, self.pillar.unsqueeze(1).expand_as(h), h, "amax", include_self=False)
+        """(K, C) -> (M, C): max over each pillar's points (:func:`masked_max`; a pillar with no point: 0), with
+        :func:`masked_max`'s gradient too (:class:`_PillarMax`)."""
+        return _PillarMax.apply(h, self.pillar, self.num_pillars)
+
+
+class _PillarMax(torch.autograd.Function):
+    """Scatter-max of points over their pillars whose gradient goes to the *first* point (in slot order) holding
+    each maximum, as ``torch.max(dim=1)`` on the padded tensor gives it. (``scatter_reduce``'s own backward splits
+    the gradient evenly among tied points; float32 ties do occur among a million points, and the split would
+    change a training run's numerics against the padded form.)"""
+
+    @staticmethod
+    def forward(ctx, h, pillar, num_pillars):
+        index = pillar.unsqueeze(1).expand_as(h)
+        out = h.new_zeros(num_pillars, h.shape[1]).scatter_reduce(0, index, h, "amax", include_self=False)
+        ctx.k = h.shape[0]
+        if ctx.needs_input_grad[0]:
+            k = h.shape[0]
+            pos = torch.arange(k, device=h.device).unsqueeze(1).expand_as(h)
+            holds = torch.where(h == out.index_select(0, pillar), pos, torch.full_like(pos, k))
+            first = torch.full((num_pillars, h.shape[1]), k, dtype=torch.long, device=h.device)
+            ctx.save_for_backward(first.scatter_reduce(0, index, holds, "amin", include_self=True))
+        return out
+
+    @staticmethod
+    def backward(ctx, grad):
+        first, = ctx.saved_tensors
+        g = grad.new_zeros(ctx.k + 1, grad.shape[1])  # row k takes the pillars without points (dropped)
+        g.scatter_(0, first, grad)
+        return g[: ctx.k], None, None
 
 
 def point_offsets(xyz: torch.Tensor, pts: RealPoints, voxel_coords: torch.Tensor, voxel_size: Sequence[float],

@@ -187,3 +187,23 @@ def test_point_list_vfe_equals_padded_statement(kind, train):
     assert torch.allclose(x1.grad, x2.grad, atol=1e-5, rtol=1e-4)
     for (n, p), (_, q) in zip(vfe.named_parameters(), ref.named_parameters()):
         assert torch.allclose(p.grad, q.grad, atol=1e-5, rtol=1e-4), n
+
+
+def test_point_list_pillar_max_gives_ties_gradient_like_the_padded_max():
+    """Tied points (a duplicate in a pillar): the gradient goes to the first one, exactly as the padded masked max
+    gives it (an even split would change training numerics); values and gradients bit-equal."""
+    from opencood_radar.models.vfe.pfn_layer import RealPoints, masked_max, point_mask
+    torch.manual_seed(0)
+    num = torch.tensor([3, 0, 2, 4])
+    h_pad = torch.rand(4, 5, 6)
+    h_pad[0, 2] = h_pad[0, 0]  # a tie in pillar 0 (slots 0 and 2)
+    h_pad[3, 1, 2] = h_pad[3, 3, 2] = 5.0  # a tie in one channel of pillar 3
+    pts = RealPoints(num, 5)
+    h1 = pts.gather(h_pad).detach().requires_grad_(True)
+    h2 = h_pad.clone().requires_grad_(True)
+    got, want = pts.pillar_max(h1), masked_max(h2, point_mask(num, 5))
+    assert torch.equal(got, want) and bool((got[1] == 0).all())
+    w = torch.rand_like(got)
+    (got * w).sum().backward()
+    (want * w).sum().backward()
+    assert torch.equal(h1.grad, pts.gather(h2.grad))
