@@ -57,7 +57,10 @@ class BaseBEVBackbone(nn.Module):
         c_in = [self.input_channels] + lv.num_filters[:-1]
         for i in range(lv.n):
             f = lv.num_filters[i]
-            layers = [nn.ZeroPad2d(1), nn.Conv2d(c_in[i], f, 3, stride=lv.layer_strides[i], padding=0, bias=False),
+            # OpenCOOD's ZeroPad2d(1) + Conv2d(padding=0) is the convolution's own padding=1 (the same values and
+            # gradients, tested) without a padded copy of the map; the Identity keeps the layer indices, and so the
+            # parameter names, of the official checkpoints
+            layers = [nn.Identity(), nn.Conv2d(c_in[i], f, 3, stride=lv.layer_strides[i], padding=1, bias=False),
                       bev_bn(f), nn.ReLU()]
             for _ in range(lv.layer_nums[i]):
                 layers += [nn.Conv2d(f, f, 3, padding=1, bias=False), bev_bn(f), nn.ReLU()]

@@ -84,3 +84,18 @@ def test_downsample_conv():
         DownsampleConv.from_config({"kernal_size": [3], "stride": [1], "padding": [1], "dim": [4], "input_dim": 7}, 8)
     with pytest.raises(ModelConfigError, match="kernel_size"):
         DownsampleConv.from_config({"kernel_size": [3], "stride": [1], "padding": [1], "dim": [4]}, 8)
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+def test_first_conv_padding_equals_zeropad_then_conv(stride):
+    """Each level's first convolution pads itself (padding=1) instead of OpenCOOD's ZeroPad2d(1) + padding=0:
+    the same values and gradients, and an Identity keeps the layer indices (official checkpoint names)."""
+    import torch.nn.functional as F
+    torch.manual_seed(0)
+    x = torch.randn(2, 8, 13, 18, requires_grad=True)
+    conv = torch.nn.Conv2d(8, 6, 3, stride=stride, padding=0, bias=False)
+    a = conv(F.pad(x, (1, 1, 1, 1)))
+    b = F.conv2d(x, conv.weight, stride=stride, padding=1)
+    g = torch.randn_like(a)
+    ga, gb = torch.autograd.grad(a, (x, conv.weight), g), torch.autograd.grad(b, (x, conv.weight), g)
+    assert torch.equal(a, b) and all(torch.equal(u, v) for u, v in zip(ga, gb))
