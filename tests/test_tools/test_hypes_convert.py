@@ -453,3 +453,45 @@ def test_radar_only_variants(variant):
     assert ("attention" in h["model"]["args"]) == (variant == "R_A")
     assert not conv.by_status("unknown"), conv.table()
     create_model(copy.deepcopy(h))
+
+
+def _v2xr_single_modality(use_modality="processed_lidar"):
+    """V2X-R's LiDAR/ and 4DRadar/V2XR_where2comm.yaml layout: point_pillar_where2comm with a where2comm_fusion
+    section (the one its code reads) and a MediaBrain-style fusion_args beside it (read by none of its code), here
+    with values that differ, so the test sees which section was converted."""
+    src = read_yaml(V2XR_W2C)
+    src["model"]["core_method"] = "point_pillar_where2comm"
+    src["model"]["args"]["use_modality"] = use_modality
+    fa = copy.deepcopy(src["model"]["args"]["where2comm_fusion"])
+    fa["communication"] = {"thre": 0.3, "round": 1, "threshold": 0.3}
+    fa["agg_operator"] = {"mode": "MAX", "feature_dim": 32}
+    src["model"]["args"]["fusion_args"] = fa
+    return src
+
+
+def test_v2xr_single_modality_where2comm_reads_where2comm_fusion():
+    src = _v2xr_single_modality()
+    conv = convert_hypes(src, "L", "tiny", source="V2XR_where2comm.yaml")
+    fa = conv.hypes["model"]["args"]["fusion_args"]
+    # the threshold the official model runs with (where2comm_fusion.communication.threshold), not fusion_args' 0.3
+    assert fa["communication"]["thre"] == pytest.approx(0.02)
+    # V2X-R's code rules, not MediaBrain's: random top-K cells in training, the plain backbone
+    assert fa["communication"]["train_random_k"] is True
+    assert conv.hypes["model"]["args"]["base_bev_backbone"]["resnet"] is False
+    rows = {ch.source: ch for ch in conv.changes if ch.source}
+    assert rows["model.args.fusion_args.communication.thre"].status == "dropped"
+    assert "where2comm_fusion" in rows["model.args.fusion_args.agg_operator.mode"].reason
+    assert rows["model.args.use_modality"].status == "dropped"
+    assert not [ch for ch in conv.changes if ch.status == "unknown"]
+    assert any("fusion_args.communication.threshold = 0.3 differs" in w for w in conv.warnings), conv.warnings
+    assert np.isfinite(one_step(parse_hypes(conv.hypes)))  # builds, steps, and the step moved the weights
+
+
+def test_v2xr_radar_only_source_warns_on_a_lidar_variant():
+    src = _v2xr_single_modality("processed_radar")
+    assert not any("radar-only" in w for w in convert_hypes(copy.deepcopy(src), "R", "tiny").warnings)
+    w = convert_hypes(copy.deepcopy(src), "LR", "tiny").warnings
+    assert any("4D-radar-only Where2comm; --variant LR adds LiDAR" in x for x in w), w
+    src["model"]["args"]["use_modality"] = "processed_camera"
+    rows = {ch.source: ch for ch in convert_hypes(src, "L", "tiny").changes if ch.source}
+    assert rows["model.args.use_modality"].status == "unknown"

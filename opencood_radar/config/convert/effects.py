@@ -14,7 +14,8 @@ Facts read in the official code (nothing copied):
   ``fusion_args``: every cell is sent; with one: the confidence threshold ``thre`` (no random top-K), Gaussian
   smoothing only when ``gaussian_smooth`` is given; its DAIR-V2X datasets apply no communication range (the check is
   commented out).
-* V2X-R's Where2comm (``point_pillar_where2comm_lrf.py`` + ``where2comm_fuse.py``, OpenCOOD's): always the plain
+* V2X-R's Where2comm (``point_pillar_where2comm_lrf.py``, and its single-modality ``point_pillar_where2comm.py``
+  whose files have a ``where2comm_fusion`` section, + ``where2comm_fuse.py``, OpenCOOD's): always the plain
   backbone (``BaseBEVBackbone``, whatever the YAML says); random top-K cells in training, the ``threshold`` at
   inference; smoothing only when given; its OPV2V datasets keep collaborators within ``COM_RANGE = 70`` m and read 7
   CAVs when ``train_params.max_cav`` is absent.
@@ -131,7 +132,8 @@ def _where2comm_backbone(c: Converting, code: str) -> None:
         return
     src_bb = get_dotted(c.src, sb, None) or {}
     if code == "v2xr":
-        why = ("V2X-R's point_pillar_where2comm_lrf always builds the plain BaseBEVBackbone"
+        why = (f"V2X-R's {get_dotted(c.src, 'model.core_method', 'point_pillar_where2comm_lrf')} always builds the "
+               "plain BaseBEVBackbone"
                + (" (it never reads the file's resnet key)" if "resnet" in src_bb else ""))
         _derive(c, f"{B}.resnet", False, f"{sb}.resnet" if "resnet" in src_bb else "", why)
     else:

@@ -13,8 +13,11 @@ _SOURCE_ROLES = {
     "where2comm": {
         "vfe": "model.args.pillar_vfe", "scatter": "model.args.point_pillar_scatter",
         "backbone": "model.args.base_bev_backbone", "shrink": "model.args.shrink_header",
-        # Where2comm's own files: fusion_args; the OPV2V-style Where2comm files of V2X-R / HEAL: where2comm_fusion
-        "collab": ("model.args.fusion_args", "model.args.where2comm_fusion"),
+        # Where2comm's own files: fusion_args; the OPV2V-style Where2comm files of V2X-R / HEAL: where2comm_fusion,
+        # the section their point_pillar_where2comm(_lrf) reads, also where the file has a fusion_args beside it
+        # (V2X-R's LiDAR/ and 4DRadar/V2XR_where2comm.yaml: that one is read by none of its code; see
+        # sections.UNREAD_BESIDE)
+        "collab": ("model.args.where2comm_fusion", "model.args.fusion_args"),
     },
     # V2X-R's AttFuse w/MDD (point_pillar_intermediate_lrf_MDD: one pillar_vfe section for LiDAR and radar), or ours
     "mdd": {

@@ -13,7 +13,7 @@ from opencood_radar.config.convert.reasons import (
     _CAM_DROPS, _COLLAB_DROPS, _DROPS, _EXTRA_TARGETS, _NO_TARGET, _SCOPE_COLLAB, MDD_CODE_BETAS, _match)
 from opencood_radar.config.convert.report import Change
 from opencood_radar.config.model_args import LEGACY_AGG_MODES
-from opencood_radar.config.validate import delete_dotted, dotted_leaves, get_dotted, set_dotted
+from opencood_radar.config.validate import delete_dotted, dotted_leaves, get_dotted, has_dotted, set_dotted
 
 #: the detector part each role names, in the message of a variant without it
 _PART_NAMES = {"img": "camera branch", "mdd": "MDD denoiser", "shrink": "shrink header",
@@ -175,10 +175,61 @@ def convert_collab(c: Converting, key: str, value: Any, rel: str, tgt: str) -> b
 
 
 # ------------------------------------------------------------------------------------------------ the rest
+#: {the collaboration section a where2comm source's code reads: a section beside it that its code never reads}
+UNREAD_BESIDE = {"model.args.where2comm_fusion": "model.args.fusion_args"}
+
+
+def unread_section(c: Converting, key: str) -> Optional[str]:
+    """The section of ``key`` when it is one the source's code does not read (:data:`UNREAD_BESIDE`: V2X-R's
+    ``point_pillar_where2comm`` builds its fusion from ``where2comm_fusion``; a ``fusion_args`` beside it is dead
+    text), else None."""
+    sec = UNREAD_BESIDE.get(c.roles_in.get("collab", ""))
+    return sec if sec and (key == sec or key.startswith(sec + ".")) else None
+
+
+def note_unread(c: Converting, key: str, value: Any, sec: str) -> None:
+    """A key of an unread section: dropped with why; a value that differs from the read section's is warned of."""
+    collab = c.roles_in["collab"]
+    rel = key[len(sec) + 1:]
+    c.note("dropped", key, value, f"{c.src.get('model', {}).get('core_method', 'the source model')} builds its "
+           f"fusion from {collab}, not from {sec} (converted from {collab})")
+    if rel and has_dotted(c.src, f"{collab}.{rel}") and get_dotted(c.src, f"{collab}.{rel}", None) != value:
+        c.warnings.append(f"{key} = {value!r} differs from {collab}.{rel} = "
+                          f"{get_dotted(c.src, f'{collab}.{rel}', None)!r}: the source's code reads {collab}, "
+                          f"so the converted file has the latter")
+
+
+#: V2X-R's ``use_modality`` (which point cloud its single-modality Where2comm reads) -> the sensor, and our variants
+#: whose input is that sensor alone
+_MODALITIES = {"processed_lidar": ("LiDAR", ("L",)), "processed_radar": ("4D radar", ("R", "R_A"))}
+
+
+def convert_use_modality(c: Converting, key: str, value: Any) -> None:
+    """V2X-R's ``model.args.use_modality``: ours takes the sensors from ``--variant``; a source model on the other
+    sensor than the variant's gets a warning (the conversion itself is the user's choice: a LiDAR file converted to
+    LR adds radar on purpose)."""
+    if value not in _MODALITIES:
+        c.note("unknown", key, value, f"expected one of {sorted(_MODALITIES)} (V2X-R's point_pillar_where2comm); "
+               "not carried over")
+        return
+    sensor, alone = _MODALITIES[value]
+    c.note("dropped", key, value, f"the source model reads the {sensor} alone; ours takes its sensors from "
+           f"--variant ({c.variant})")
+    if value == "processed_radar" and c.variant not in alone:
+        c.warnings.append(f"{key}: {value}: the source is a 4D-radar-only Where2comm; --variant {c.variant} "
+                          f"{'adds LiDAR' if c.variant.startswith('L') else 'is another model'} (our radar-only "
+                          "Where2comm: --variant R, R_A)")
+
+
 def convert_other(c: Converting, key: str, value: Any) -> None:
     """A source key outside the detector parts: name, parser, classes, noise, schedule, optimizer, splits ..."""
     put, carry = c.put, c.carry
-    if key == "name":
+    sec = unread_section(c, key)
+    if sec:
+        note_unread(c, key, value, sec)
+    elif key == "model.args.use_modality":
+        convert_use_modality(c, key, value)
+    elif key == "name":
         put("name", key, f"{value}_{c.variant.lower()}", "changed", "variant appended (run folder name)")
     elif key == "yaml_parser":
         put(key, key, c.tmpl.get(key), "changed", "ours also fills the radar branch's grid")

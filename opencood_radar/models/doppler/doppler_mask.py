@@ -43,6 +43,26 @@ def motion_saliency(v_r: torch.Tensor, mode: str, tau: float, eps: float) -> tor
     raise ModelConfigError(f"doppler_mask.mode: expected 'soft' or 'hard', got {mode!r}")
 
 
+def max_filter2d(x: torch.Tensor, k: int) -> torch.Tensor:
+    """``F.max_pool2d(x, k, stride=1, padding=k // 2)`` (odd ``k``), bit for bit, as ``2 (k - 1)`` elementwise
+    maxima of shifted views: a running max along x, then along y. Why not the library call: on the CPU,
+    ``max_pool2d`` at stride 1 costs 15-18x this on a one-channel BEV mask (4.7 ms against 0.30 ms at the paper's
+    704 x 200 grid, 2 agents; 106 us against 42 us at the tiny grid; ``docs/benchmarks.md``). Reads / writes
+    (N, C, H, W); the border is padded with -inf as ``max_pool2d`` pads it."""
+    r = int(k) // 2
+    if r == 0:
+        return x
+    H, W = x.shape[-2:]
+    p = F.pad(x, (r, r, r, r), value=float("-inf"))
+    row = p[..., :, 0:W]
+    for j in range(1, 2 * r + 1):
+        row = torch.maximum(row, p[..., :, j: j + W])
+    out = row[..., 0:H, :]
+    for i in range(1, 2 * r + 1):
+        out = torch.maximum(out, row[..., i: i + H, :])
+    return out
+
+
 class DopplerMask(nn.Module):
     """Dense BEV Doppler mask ``M~`` (§3.3), no learnable parameters; ``out_channels = 1``.
 
@@ -150,7 +170,7 @@ class DopplerMask(nn.Module):
         """Morphological dilation by max-pooling with kernel ``dilation`` (stride 1, same size)."""
         if self.dilation <= 1:
             return mask
-        return F.max_pool2d(mask, self.dilation, stride=1, padding=self.dilation // 2)
+        return max_filter2d(mask, self.dilation)
 
     @staticmethod
     def resample(mask: torch.Tensor, size: Tuple[int, int]) -> torch.Tensor:

@@ -54,10 +54,19 @@ def assemble_radar_features(
     m/s = v_r (u_x, u_y), dt s.
     Writes ``(xyz (..., 3), v (..., 4) normalised, dt (..., 1))``; ``f`` is ``cat(xyz, v)``.
     """
-    xyz = voxel_features[..., [_col(n, columns) for n in ("x", "y", "z")]]
-    v = voxel_features[..., [_col(n, columns) for n in VELOCITY_FEATURES]]
-    dt = voxel_features[..., [_col("dt", columns)]]
+    xyz = take_columns(voxel_features, [_col(n, columns) for n in ("x", "y", "z")])
+    v = take_columns(voxel_features, [_col(n, columns) for n in VELOCITY_FEATURES])
+    dt = take_columns(voxel_features, [_col("dt", columns)])
     return xyz, normalise_velocity(v, velocity_scale), dt
+
+
+def take_columns(x: torch.Tensor, cols: Sequence[int]) -> torch.Tensor:
+    """``x[..., cols]``: a view (no copy, no index kernel) when ``cols`` are consecutive, as in the shipped schema;
+    a gathered copy otherwise. Either way the same values."""
+    c0 = int(cols[0])
+    if list(cols) == list(range(c0, c0 + len(cols))):
+        return x[..., c0: c0 + len(cols)]
+    return x[..., list(cols)]
 
 
 class VelocityMLP(nn.Module):
@@ -164,9 +173,7 @@ class RadarPillarVFE(nn.Module):
                 f"{self.columns.names}, got {tuple(voxel_features.shape)}"
             )
         pts = RealPoints(voxel_num_points, voxel_features.shape[1])
-        ixyz = [_col(n, self.columns) for n in ("x", "y", "z")]
-        xyz_padded = voxel_features[..., ixyz[0]: ixyz[0] + 3] if ixyz == list(range(ixyz[0], ixyz[0] + 3)) \
-            else voxel_features[..., ixyz]  # a view when the columns are adjacent (the shipped schema)
+        xyz_padded = take_columns(voxel_features, [_col(n, self.columns) for n in ("x", "y", "z")])
         f_cluster, f_center = point_offsets(xyz_padded, pts, voxel_coords, self.voxel_size, self.point_cloud_range)
         # every per-point stage on the K real points only (Eq. (3)-(5) read one point at a time)
         xyz, v, dt = assemble_radar_features(pts.gather(voxel_features), self.velocity_scale, self.columns)
