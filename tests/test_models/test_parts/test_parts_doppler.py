@@ -226,3 +226,14 @@ def test_doppler_mask_eps_follows_radar_dynamic_eps(tmp_path):
     """One key: without doppler_mask.eps the mask reads radar.dynamic_eps; a YAML's own doppler_mask.eps wins."""
     assert _doppler_eps_of(tmp_path, 0.8, "") == {0.8}
     assert _doppler_eps_of(tmp_path, 0.8, "      eps: 0.3\n") == {0.3}
+
+
+@pytest.mark.parametrize("k", [1, 3, 5, 7])
+@pytest.mark.parametrize("shape", [(2, 1, 40, 80), (1, 3, 7, 5), (1, 1, 2, 2)])
+def test_max_filter_equals_max_pool_bit_for_bit(k, shape):
+    """The dilation's shifted-maxima filter is max_pool2d at stride 1, value for value (negative values and the
+    -inf border included), on maps smaller than the kernel too."""
+    import torch.nn.functional as F
+    from opencood_radar.models.doppler.doppler_mask import max_filter2d
+    x = torch.randn(shape, generator=torch.Generator().manual_seed(k))
+    assert torch.equal(max_filter2d(x, k), F.max_pool2d(x, k, stride=1, padding=k // 2))

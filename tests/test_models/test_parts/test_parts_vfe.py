@@ -207,3 +207,12 @@ def test_point_list_pillar_max_gives_ties_gradient_like_the_padded_max():
     (got * w).sum().backward()
     (want * w).sum().backward()
     assert torch.equal(h1.grad, pts.gather(h2.grad))
+
+
+def test_take_columns_is_a_view_for_adjacent_columns_and_the_same_values_otherwise():
+    from opencood_radar.models.vfe.radar_pillar_vfe import take_columns
+    x = torch.arange(24.0).reshape(3, 8)
+    v = take_columns(x, [3, 4, 5, 6])
+    assert v.data_ptr() == x[:, 3].data_ptr() and torch.equal(v, x[:, [3, 4, 5, 6]])  # a view: no copy
+    g = take_columns(x, [2, 0, 1])
+    assert torch.equal(g, x[:, [2, 0, 1]]) and g.data_ptr() != x.data_ptr()
