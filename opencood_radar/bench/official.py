@@ -1,4 +1,5 @@
-"""Official section: our Where2comm-L next to the official code's own model, the same weights on the same batch.
+"""Official section: our Where2comm-L (and BM2CP-LC, :mod:`.official_bm2cp`) next to the official code's own
+model, the same weights on the same batch.
 
 The official model is built from a checkout the user points to (``opencood-radar bench --sections official
 --official_repo CHECKOUT``; nothing of it is shipped here): V2X-R's release (github.com/ylwhxht/V2X-R, the
@@ -153,29 +154,96 @@ def where2comm_v2xr_hypes(parse: bool = True) -> dict:
     return parse_hypes(h, source=f"{path} at V2X-R's V2XR_where2comm.yaml geometry") if parse else h
 
 
+def _drop_stand_ins() -> None:
+    """Remove the stand-in finders and modules an earlier build installed (a later checkout may have the real
+    package, e.g. ``einops`` for BM2CP, which a V2X-R build stood in for)."""
+    sys.meta_path[:] = [f for f in sys.meta_path if not isinstance(f, InertFinder)]
+    for name in [n for n, m in sys.modules.items() if isinstance(m, _InertModule)]:
+        del sys.modules[name]
+
+
+_CHECKOUTS_ON_PATH: list = []
+
+
+def import_from_checkout(repo: str, module: str):
+    """Module ``module`` of checkout ``repo`` (its ``opencood`` package, not one cached from another checkout:
+    V2X-R and BM2CP both ship an ``opencood``), with inert stand-ins for the imports in :data:`STUBBED` that do
+    not import here."""
+    _drop_stand_ins()
+    for name in [n for n in sys.modules if n.split(".")[0] == module.split(".")[0]]:
+        del sys.modules[name]
+    for old in _CHECKOUTS_ON_PATH:
+        while old in sys.path:
+            sys.path.remove(old)
+    _CHECKOUTS_ON_PATH[:] = [os.path.abspath(repo)]
+    sys.path.insert(0, _CHECKOUTS_ON_PATH[0])
+    sys.meta_path.insert(0, InertFinder(missing_imports()))
+    return importlib.import_module(module)
+
+
+def check_checkout(repo: str, spec: dict, option: str = "--official_repo") -> None:
+    """ValueError naming the first of the spec's module / YAML files the checkout ``repo`` lacks."""
+    path = os.path.join(repo, spec["hypes"])
+    src = os.path.join(repo, *spec["module"].split(".")) + ".py"
+    for p in (src, path):
+        if not os.path.isfile(p):
+            raise ValueError(f"{option} {repo}: {p} not found; expected a checkout of {spec['source']} "
+                             f"(git clone https://github.com/{spec['source']})")
+
+
 def build_official(repo: str, spec: dict = OFFICIAL_WHERE2COMM):
     """``(model, hypes)`` of the official class in checkout ``repo`` at its YAML (device ``cpu``). A checkout
     without the files is a ValueError naming what is missing."""
     import torch
     import yaml
 
-    path = os.path.join(repo, spec["hypes"])
-    src = os.path.join(repo, *spec["module"].split(".")) + ".py"
-    for p in (src, path):
-        if not os.path.isfile(p):
-            raise ValueError(f"--official_repo {repo}: {p} not found; expected a checkout of {spec['source']} "
-                             f"(git clone https://github.com/{spec['source']})")
-    sys.path.insert(0, os.path.abspath(repo))
-    sys.meta_path.insert(0, InertFinder(missing_imports()))
-    with open(path) as f:
+    check_checkout(repo, spec)
+    with open(os.path.join(repo, spec["hypes"])) as f:
         h = yaml.safe_load(f)
     args = h["model"]["args"]
     pre = h.get("preprocess", {})
     fill_grid_size(args, pre.get("args", {}).get("voxel_size"), pre.get("cav_lidar_range"))
     if "device" in args:
         args["device"] = "cpu"
+    cls = getattr(import_from_checkout(repo, spec["module"]), spec["cls"])
     torch.manual_seed(0)
-    return getattr(importlib.import_module(spec["module"]), spec["cls"])(args), h
+    return cls(args), h
+
+
+def time_official_pair(models: Dict, forwards: Dict, crit, labels, optimizers: Dict, repeats: int) -> Dict:
+    """Train step (forward, ``crit(out, labels)``, backward, optimiser step) and eval forward (no autograd) of
+    ``models`` = ``{"ours": m, "official": m}``, ``forwards[name]()`` running one forward of ``models[name]``;
+    the repeats interleaved (:func:`interleaved_times`), one warm-up round. Returns the medians (ms, wall and
+    CPU) and the ratios ours / official."""
+    import torch
+
+    def step(name):
+        m = models[name].train()
+        optimizers[name].zero_grad(set_to_none=True)
+        loss = crit(forwards[name](), labels)
+        loss.backward()
+        optimizers[name].step()
+
+    def forward(name):
+        models[name].eval()
+        with torch.no_grad():
+            forwards[name]()
+
+    cpu_step: Dict = {}
+    t_step = interleaved_times({k: (lambda k=k: step(k)) for k in models}, repeats=max(1, repeats), warmup=1,
+                               cpu_out=cpu_step)
+    cpu_fwd: Dict = {}
+    t_fwd = interleaved_times({k: (lambda k=k: forward(k)) for k in models}, repeats=max(1, repeats), warmup=1,
+                              cpu_out=cpu_fwd)
+    med = {f"{what}_{k}_ms": 1000 * statistics.median(t[k]) for what, t in (("step", t_step), ("forward", t_fwd))
+           for k in models}
+    cpu = {f"{what}_{k}_cpu_ms": 1000 * statistics.median(c[k]) for what, c in (("step", cpu_step), ("forward", cpu_fwd))
+           for k in models}
+    return {**med, **cpu,
+            "step_ratio_wall": med["step_ours_ms"] / med["step_official_ms"],
+            "step_ratio_cpu": cpu["step_ours_cpu_ms"] / cpu["step_official_cpu_ms"],
+            "forward_ratio_wall": med["forward_ours_ms"] / med["forward_official_ms"],
+            "forward_ratio_cpu": cpu["forward_ours_cpu_ms"] / cpu["forward_official_cpu_ms"]}
 
 
 def bench_official_train_step(repo: str, repeats: int, cavs: int = 3, frames: int = 3) -> Dict:
@@ -203,51 +271,30 @@ def bench_official_train_step(repo: str, repeats: int, cavs: int = 3, frames: in
     with torch.no_grad():
         o_ours, o_theirs = ours(batch), theirs(batch)
     diff = {k: float((o_ours[k] - o_theirs[k]).abs().max()) for k in ("psm", "rm") if k in o_ours and k in o_theirs}
-
-    def step(name):
-        m = models[name].train()
-        opt[name].zero_grad(set_to_none=True)
-        out = m(batch)
-        loss = crit(out, batch["label_dict"])
-        loss.backward()
-        opt[name].step()
-
-    def forward(name):
-        m = models[name].eval()
-        with torch.no_grad():
-            m(batch)
-
-    cpu_step: Dict = {}
-    t_step = interleaved_times({k: (lambda k=k: step(k)) for k in models}, repeats=max(1, repeats), warmup=1,
-                               cpu_out=cpu_step)
-    cpu_fwd: Dict = {}
-    t_fwd = interleaved_times({k: (lambda k=k: forward(k)) for k in models}, repeats=max(1, repeats), warmup=1,
-                              cpu_out=cpu_fwd)
-    med = {f"{what}_{k}_ms": 1000 * statistics.median(t[k]) for what, t in (("step", t_step), ("forward", t_fwd))
-           for k in models}
-    cpu = {f"{what}_{k}_cpu_ms": 1000 * statistics.median(c[k]) for what, c in (("step", cpu_step), ("forward", cpu_fwd))
-           for k in models}
+    times = time_official_pair(models, {"ours": lambda: ours(batch), "official": lambda: theirs(batch)}, crit,
+                               batch["label_dict"], opt, repeats)
     n_ours = sum(p.numel() for p in ours.parameters())
     n_theirs = sum(p.numel() for p in theirs.parameters())
     return {"official": f"{OFFICIAL_WHERE2COMM['source']} {OFFICIAL_WHERE2COMM['module']}.{OFFICIAL_WHERE2COMM['cls']}",
             "hypes": OFFICIAL_WHERE2COMM["hypes"], "layout": layout, "cavs": int(batch["record_len"].sum()),
             "lidar_pillars": int(batch["processed_lidar"]["voxel_num_points"].shape[0]),
             "parameters_ours": n_ours, "parameters_official": n_theirs, "repeats": max(1, repeats),
-            **med, **cpu, "max_abs_diff_first_forward": diff,
-            "step_ratio_wall": med["step_ours_ms"] / med["step_official_ms"],
-            "step_ratio_cpu": cpu["step_ours_cpu_ms"] / cpu["step_official_cpu_ms"],
-            "forward_ratio_wall": med["forward_ours_ms"] / med["forward_official_ms"],
-            "forward_ratio_cpu": cpu["forward_ours_cpu_ms"] / cpu["forward_official_cpu_ms"]}
+            **times, "max_abs_diff_first_forward": diff}
+
+
+def where2comm_rows(r: Dict) -> list:
+    """The section rows of a Where2comm result."""
+    return [{"figure": f"{what} (Where2comm-L, paper grid, {r['cavs']} CAVs)", "ours_ms": r[f"{key}_ours_ms"],
+             "official_ms": r[f"{key}_official_ms"], "ours/official (wall)": r[f"{key}_ratio_wall"],
+             "ours/official (cpu)": r[f"{key}_ratio_cpu"]}
+            for what, key in (("train step", "step"), ("forward", "forward"))]
 
 
 def section_official(quick: bool, repeats: int, official_repo: Optional[str] = None, **_) -> Dict:
-    """The section (module docstring); skipped with the reason when no checkout is given."""
+    """The Where2comm comparison (module docstring); skipped with the reason when no checkout is given. The
+    bench's ``official`` section is :func:`.official_bm2cp.section_official_with_bm2cp` (this and BM2CP)."""
     if not official_repo:
         return {"skipped": "no official checkout given (--official_repo CHECKOUT of "
                            f"{OFFICIAL_WHERE2COMM['source']})", "rows": []}
     r = bench_official_train_step(official_repo, repeats=1 if quick else repeats)
-    rows = [{"figure": f"{what} (Where2comm-L, paper grid, {r['cavs']} CAVs)", "ours_ms": r[f"{key}_ours_ms"],
-             "official_ms": r[f"{key}_official_ms"], "ours/official (wall)": r[f"{key}_ratio_wall"],
-             "ours/official (cpu)": r[f"{key}_ratio_cpu"]}
-            for what, key in (("train step", "step"), ("forward", "forward"))]
-    return {"rows": rows, **r}
+    return {"rows": where2comm_rows(r), **r}

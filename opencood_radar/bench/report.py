@@ -123,9 +123,18 @@ def evaluate_targets(results: Dict) -> List[Dict]:
                               f"(same weights and batch, {off.get('cavs', '?')} CAVs, paper grid)",
                     "measured": off["step_ratio_wall"], "met": off["step_ratio_wall"] <= TARGET_OFFICIAL_STEP,
                     "cpu time ratio": off["step_ratio_cpu"]})
-    elif "official" in results and off.get("skipped"):
+    elif "official" in results and (off.get("skipped") or off.get("where2comm")):
         out.append({"target": f"official: Where2comm-L train step <= {TARGET_OFFICIAL_STEP}x the official code's",
                     "measured": "no checkout", "met": "not measured"})
+    if "bm2cp_step_ratio_wall" in off:
+        out.append({"target": f"official: BM2CP-LC train step <= {TARGET_OFFICIAL_STEP}x the official code's "
+                              f"(same weights and batch, {off.get('bm2cp_cavs', '?')} CAVs, bench grid "
+                              f"{off.get('bm2cp_grid', '?')})",
+                    "measured": off["bm2cp_step_ratio_wall"], "met": off["bm2cp_step_ratio_wall"] <= TARGET_OFFICIAL_STEP,
+                    "cpu time ratio": off["bm2cp_step_ratio_cpu"]})
+    elif off.get("bm2cp_skipped"):
+        out.append({"target": f"official: BM2CP-LC train step <= {TARGET_OFFICIAL_STEP}x the official code's",
+                    "measured": "skipped (see the section)", "met": "not measured"})
     return out
 
 

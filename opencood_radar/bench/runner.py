@@ -13,7 +13,7 @@ from .data import section_data
 from .weather import section_weather
 from .simulator import section_simulator
 from .host import section_host
-from .official import section_official
+from .official_bm2cp import section_official_with_bm2cp
 
 
 RUNNERS = {
@@ -23,7 +23,7 @@ RUNNERS = {
     "weather": section_weather,
     "simulator": section_simulator,
     "host": section_host,
-    "official": section_official,
+    "official": section_official_with_bm2cp,
 }
 
 

@@ -15,7 +15,8 @@ Sections (each runs in its own child process so that its peak RSS is its own):
 * ``simulator``  frames/s (and CAV-frames/s) of :func:`opencood_radar.sim.generate`;
 * ``host``       our dataset and training step next to the real OpenCOOD's (needs ``opencood``);
 * ``official``   our Where2comm-L next to the official code's own model (``--official_repo``: a checkout of
-  V2X-R), the same weights on the same batch: train step and forward.
+  V2X-R), and our BM2CP-LC next to BM2CP's (``--official_bm2cp_repo``: a checkout of byzhaoAI/BM2CP), the same
+  weights on the same batch: train step and forward.
 
 Every timed figure is the median of repeated runs. Each section reports its peak RSS (the child process's own;
 DataLoader workers are reported separately) and, with ``--device cuda``, ``torch.cuda.max_memory_allocated``.
@@ -57,6 +58,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--official_repo", default=None, metavar="CHECKOUT",
                         help="official: a checkout of github.com/ylwhxht/V2X-R (its PointPillarWhere2comm is timed "
                              "next to ours; without it the section is skipped)")
+    parser.add_argument("--official_bm2cp_repo", default=None, metavar="CHECKOUT",
+                        help="official: a checkout of github.com/byzhaoAI/BM2CP (its PointPillarBM2CP is timed next to "
+                             "our BM2CP-LC; needs einops and efficientnet_pytorch importable, else that part is skipped)")
     parser.add_argument("--section_timeout", type=float, default=1800.0,
                         help="seconds after which a section's child process is killed (default: 1800)")
 
@@ -96,7 +100,8 @@ def run(args) -> int:
     opts = {"quick": bool(args.quick), "device": args.device, "threads": args.threads, "repeats": repeats,
             "paper_repeats": paper_repeats, "groups": args.groups, "variants": args.variants,
             "register_host": register_opencood,
-            "official_repo": getattr(args, "official_repo", None)}
+            "official_repo": getattr(args, "official_repo", None),
+            "official_bm2cp_repo": getattr(args, "official_bm2cp_repo", None)}
     res = run_sections(args.sections, opts, timeout=args.section_timeout)
     failed = res.pop("failed")
     results.update(res)
