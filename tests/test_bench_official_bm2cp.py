@@ -140,7 +140,8 @@ def test_a_folder_without_bm2cp_is_a_clear_error(tmp_path):
 
 
 def test_bench_configuration_builds_and_takes_the_official_keys():
-    """Ours at the bench geometry: grid 256 x 128 x 1, the camera grid equal to it, 96 x 160 images; the key list
+    """Ours at the bench geometry: grid 256 x 128 x 1, the camera grid equal to it in x / y and the official YAML's
+    one [-10, 10] m slab in z (as many slices: one; before, ours needed the point-cloud z), 96 x 160 images; the key list
     BM2CP's constructor gives (tests/test_models/fixtures/official_keys/bm2cp.json: shapes independent of the
     grid) loads strictly through the ``bm2cp`` layout."""
     from opencood_radar.models.official_checkpoints import load_official
@@ -149,7 +150,8 @@ def test_bench_configuration_builds_and_takes_the_official_keys():
     h = ob.bm2cp_official_hypes()
     a = h["model"]["args"]
     assert list(a["pc_params"]["point_pillar_scatter"]["grid_size"]) == [256, 128, 1]
-    assert a["img_params"]["grid_conf"]["zbound"] == [-3.0, 1.0, 4.0] and h["camera"]["final_dim"] == [96, 160]
+    assert a["img_params"]["grid_conf"]["zbound"] == [-10.0, 10.0, 20.0] and h["camera"]["final_dim"] == [96, 160]
+    assert "lift_splat" not in a["img_params"]  # the released rules are the defaults
     with open(os.path.join(os.path.dirname(__file__), "test_models", "fixtures", "official_keys", "bm2cp.json")) as f:
         doc = json.load(f)
     g = torch.Generator().manual_seed(0)

@@ -14,29 +14,31 @@ Geometry (small, so that a train step takes seconds on one CPU thread): the offi
 :data:`BENCH_RANGE` (102.4 x 51.2 m, the official z range [-3, 1]: one 4 m slice; grid 256 x 128 instead of
 704 x 192) and images :data:`BENCH_IMAGE` (96 x 160, our simulator's camera size, instead of 300 x 400); 4
 cameras, 48 LID depth bins over [2, 50] m, image stride 8, ResNet BEV backbone [3, 4, 5], shrink stride 2, multi-
-scale attention fusion, as in the YAML. Ours is BM2CP-LC (``opv2v_r/bm2cp_lc.yaml``) at the same geometry
-(:func:`bm2cp_official_hypes`), its weights the official model's initial weights through the checkpoint layout
-``bm2cp`` (strict; EfficientNet's classifier head, which neither forward runs, is the only official tensor left
-out). The official model reads its inputs in its own layout: :func:`official_bm2cp_inputs` builds them from our
-batch.
+scale attention fusion, as in the YAML; the camera grid's x / y are the point-cloud grid's and its z the YAML's
+``zbound [-10, 10, 20]`` (:data:`BENCH_CAMERA_ZBOUND`: one 20 m slab, as many slices as the point-cloud grid). Ours
+is BM2CP-LC (``opv2v_r/bm2cp_lc.yaml``) at the same geometry (:func:`bm2cp_official_hypes`) with the default
+``img_params.lift_splat`` (the released rules), its weights the official model's initial weights through the
+checkpoint layout ``bm2cp`` (strict; EfficientNet's classifier head, which neither forward runs, is the only
+official tensor left out). The official model reads its inputs in its own layout: :func:`official_bm2cp_inputs`
+builds them from our batch.
 
 First forward (eval): ``max_abs_diff_first_forward`` (``psm`` / ``rm``) and, per stage, ``max_abs_diff_stages``:
 the point-cloud voxels (PillarVFE + scatter) and the lifted camera voxels. ``max_abs_diff_same_camera`` repeats the
 comparison with our camera voxels replaced by the official ones and the official send rule mirrored (below):
 what is left is everything after the camera lift (modality fusion, backbone, communication, attention fusion,
-heads). The two lift-splat implementations differ by design, so the camera voxels and hence psm / rm differ:
+heads). Our lift-splat follows the released one by default (:mod:`opencood_radar.models.camera.lift_splat`:
+frustum depths at the bin starts and pixels at ``linspace(0, W - 1, fW)``, ``create_frustum``; voxel index
+truncated, ``voxel_pooling``; depth guidance from the dataset's depth levels, level 0 unguided,
+``ImgCamEncode.forward``), so the camera voxels agree to float noise: the ~1.5e-5 left (camera voxels up to ~0.45)
+is the official ``QuickCumsum``'s own fp32 error (running its pooling on fp64 features moves it by that much, and
+ours agrees with that fp64 result to ~1e-7). What still differs by design (docs/models.md, BM2CP, "Left out"):
 
-* the official frustum puts its depth samples at the bin *starts* (``depth_discretization``) and its pixel samples
-  at ``linspace(0, W - 1, fW)``; ours at the bin centres and the feature-cell centres;
-* the official camera grid is the YAML's ``zbound [-10, 10, 20]`` (one 20 m slab); ours must equal the point-cloud
-  grid (z in [-3, 1]);
-* the official voxel index is ``long()`` (truncation towards zero: points up to one cell below the lower bounds
-  land in cell 0); ours ``floor``;
-* depth guidance: a feature cell whose nearest projected point is nearer than ``d_min`` gets no guidance in ours;
-  the official (whose dataset drops such points per pixel) uses the nearest point beyond ``d_min``; a cell whose
-  nearest point is in bin 0 gets none in the official (``depth_map > 0``);
 * communication: the official keeps every second CAV's map whole (``communication_mask_nodiag[::2] = 1``, over
-  the whole batch), ours every sample's ego: with 3 CAVs the third one differs.
+  the whole batch), ours every sample's ego: with the section's 3 CAVs the third one differs, so psm / rm differ
+  by ~0.08 there; with 2 CAVs (or the send rule mirrored, as in ``same_camera``) psm / rm agree to ~1e-5;
+* the depth map itself: the official dataset drops points nearer than ``d_min`` before taking each pixel's
+  nearest, ours keeps each pixel's nearest point (> 0.1 m); the section feeds both models the same map (our
+  dataset's, as levels: :func:`official_depth_bins`), so this does not show here.
 
 Timing as the Where2comm comparison (:func:`.official.time_official_pair`): train step (forward, our
 ``point_pillar_loss``, backward, Adam at the YAML's settings) and eval forward, interleaved, medians of wall and CPU
@@ -66,6 +68,8 @@ OFFICIAL_BM2CP_NEEDS = ("einops", "efficientnet_pytorch")
 BENCH_RANGE = (-51.2, -25.6, -3.0, 51.2, 25.6, 1.0)
 BENCH_VOXEL = (0.4, 0.4, 4.0)
 BENCH_IMAGE = (96, 160)
+#: the camera grid's height: the official YAML's ``zbound`` (one 20 m slab; as many slices as the point-cloud grid)
+BENCH_CAMERA_ZBOUND = (-10.0, 10.0, 20.0)
 
 
 def is_bm2cp_checkout(repo: Optional[str]) -> bool:
@@ -94,11 +98,13 @@ def skip_reason(missing: Sequence[str]) -> str:
 
 
 def bm2cp_official_hypes(parse: bool = True, lidar_range: Sequence[float] = BENCH_RANGE,
-                         voxel_size: Sequence[float] = BENCH_VOXEL, image_hw: Sequence[int] = BENCH_IMAGE) -> dict:
+                         voxel_size: Sequence[float] = BENCH_VOXEL, image_hw: Sequence[int] = BENCH_IMAGE,
+                         camera_zbound: Sequence[float] = BENCH_CAMERA_ZBOUND) -> dict:
     """Our BM2CP-LC at BM2CP's ``opv2v_bm2cp.yaml`` (the shipped file already holds its recipe: 64-channel
     PillarVFE, EfficientNet-B0 with stride-8 neck, 48 LID bins over [2, 50] m, ResNet BEV [3, 4, 5], shrink
     stride 2, multi-scale attention fusion, Adam 0.002) at range ``lidar_range``, voxel ``voxel_size`` and
-    images ``image_hw`` (H, W); the camera grid is the point-cloud grid. ``parse=False``: before the parser."""
+    images ``image_hw`` (H, W); the camera grid's x / y are the point-cloud grid's, its z ``camera_zbound``
+    (the official YAML's). ``parse=False``: before the parser."""
     from opencood_radar.config.hypes_files import resolve_hypes_path
     from opencood_radar.config.load import parse_hypes, read_yaml
     from .official import set_geometry
@@ -107,7 +113,8 @@ def bm2cp_official_hypes(parse: bool = True, lidar_range: Sequence[float] = BENC
     path = resolve_hypes_path("opv2v_r/bm2cp_lc.yaml")
     h = set_geometry(copy.deepcopy(read_yaml(path)), vox, rng)
     gc = h["model"]["args"]["img_params"]["grid_conf"]
-    gc["xbound"], gc["ybound"], gc["zbound"] = [rng[0], rng[3], vox[0]], [rng[1], rng[4], vox[1]], [rng[2], rng[5], vox[2]]
+    gc["xbound"], gc["ybound"] = [rng[0], rng[3], vox[0]], [rng[1], rng[4], vox[1]]
+    gc["zbound"] = [float(v) for v in camera_zbound]
     h["camera"]["final_dim"] = [int(image_hw[0]), int(image_hw[1])]
     return parse_hypes(h, source=f"{path} at BM2CP's opv2v_bm2cp.yaml (bench geometry)") if parse else h
 

@@ -203,11 +203,27 @@ def test_both_point_clouds_as_the_pillar_modality():
         create_model(h)
 
 
-def test_camera_grid_must_equal_the_point_cloud_voxel_grid():
+def test_camera_grid_is_the_point_cloud_grid_in_x_y_and_its_slice_count_in_z():
+    """x / y must be the point-cloud voxel grid; z may span another height with as many slices (BM2CP's own
+    OPV2V YAML lifts into one [-10, 10] m slab over one 4 m pillar slice; before, ours refused any other zbound)."""
     h = hypes("lc")
+    h["model"]["args"]["img_params"]["grid_conf"]["zbound"] = [-10.0, 10.0, 10.0]  # 2 slices, as the pillars'
+    assert create_model(h).camera.zb == [-10.0, 10.0, 10.0]
     h["model"]["args"]["img_params"]["grid_conf"]["zbound"] = [-10.0, 10.0, 20.0]  # 1 slice vs the pillars' 2
-    with pytest.raises(ModelConfigError, match="zbound"):
+    with pytest.raises(ModelConfigError, match=r"img_params\.grid_conf\.zbound: .*1 height slice\(s\).* has 2"):
         create_model(h)
+    h = hypes("lc")
+    step = h["model"]["args"]["img_params"]["grid_conf"]["xbound"][2]
+    h["model"]["args"]["img_params"]["grid_conf"]["xbound"][2] = 2 * step
+    with pytest.raises(ModelConfigError, match=r"img_params\.grid_conf\.xbound: expected"):
+        create_model(h)
+    h = hypes("lc")
+    h["model"]["args"]["img_params"]["lift_splat"] = {"index": "nearest"}
+    with pytest.raises(ModelConfigError, match=r"model\.args\.img_params\.lift_splat\.index"):
+        create_model(h)
+    h["model"]["args"]["img_params"]["lift_splat"] = {"index": "floor", "depth_guidance": "nearest_bin"}
+    assert create_model(h).camera.options == {"depth_samples": "bin_start", "pixel_samples": "linspace",
+                                              "index": "floor", "depth_guidance": "nearest_bin"}
     h = hypes("lc")
     h["model"]["args"]["img_params"]["bev_dim"] = 8
     with pytest.raises(ModelConfigError, match="bev_dim"):

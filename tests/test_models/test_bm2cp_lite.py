@@ -49,3 +49,17 @@ def test_lite_comm_rate_falls_as_its_fixed_threshold_rises():
             rates.append(float(model(batch)["comm_rate"]))
     assert all(a >= b for a, b in zip(rates, rates[1:])), rates
     assert rates[0] == pytest.approx(1.0) and rates[-1] == 0.0
+
+
+def test_lite_takes_the_lift_splat_options():
+    """The lite's camera is the same LiftSplat: the released BM2CP rules by default, ours by option, bad values
+    refused with the key."""
+    from opencood_radar.errors import ModelConfigError
+
+    h = hypes("lc")
+    assert create_model(h).camera.options["index"] == "trunc"
+    h["model"]["args"]["img_params"]["lift_splat"] = {"pixel_samples": "cell_centre"}
+    assert create_model(h).camera.options["pixel_samples"] == "cell_centre"
+    h["model"]["args"]["img_params"]["lift_splat"] = {"pixel_samples": "grid"}
+    with pytest.raises(ModelConfigError, match=r"model\.args\.img_params\.lift_splat\.pixel_samples"):
+        create_model(h)

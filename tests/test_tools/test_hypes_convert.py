@@ -322,6 +322,23 @@ def test_camera_grid_follows_the_source_voxel_size():
         assert g["zbound"] == [-3.0, 1.0, 4.0]
 
 
+def test_a_bm2cp_camera_height_with_the_point_cloud_slice_count_is_kept():
+    """BM2CP's own YAMLs lift into one [-10, 10] m slab over one 4 m pillar slice: ours fuses slice by slice and
+    needs only as many slices, so the source's zbound is kept (it was recomputed to the point-cloud z before); one
+    with another slice count follows the point-cloud z range and voxel height."""
+    raw = read_yaml(BM2CP)
+    conv = convert_hypes(copy.deepcopy(raw), "LC", "tiny")
+    assert conv.hypes["model"]["args"]["img_params"]["grid_conf"]["zbound"] == [-10, 10, 20.0]
+    assert not [c for c in conv.changes if c.key.endswith("grid_conf.zbound") and c.status == "derived"]
+    create_model(copy.deepcopy(conv.hypes))
+    raw["fusion"]["args"]["grid_conf"]["zbound"] = [-10, 10, 10.0]  # 2 slices over the source's 1
+    conv = convert_hypes(raw, "LC", "tiny")
+    assert conv.hypes["model"]["args"]["img_params"]["grid_conf"]["zbound"] == [-3.0, 1.0, 4.0]
+    row = next(c for c in conv.changes if c.key == "model.args.img_params.grid_conf.zbound" and c.status == "derived")
+    assert "1 height slice" in row.reason and "[-10, 10, 10.0]" in row.reason
+    create_model(conv.hypes)
+
+
 # ------------------------------------------------------------------ issue 29 / 31: conversions keep meaning, train
 def _added_effects(conv):
     return [c for c in conv.by_status("added") if c.effect]

@@ -110,6 +110,15 @@ def _derive_widths(c: Converting, derive: Derive) -> None:
             derive(f"{branch}.point_pillar_scatter.num_features", nf[-1], "= pillar_vfe.num_filters[-1]", force=True)
 
 
+def _z_slices(zbound: Any) -> Any:
+    """Height slices of a ``[zmin, zmax, step]`` camera ``zbound``; None when it is none."""
+    try:
+        lo, hi, step = (float(v) for v in zbound)
+    except (TypeError, ValueError):
+        return None
+    return int(round((hi - lo) / step)) if step > 0 else None
+
+
 def _derive_camera(c: Converting, derive: Derive) -> None:
     """Ties our template keeps between the camera grid and the point-cloud voxel grid (voxel-level fusion)."""
     out, fed, roles, fam_out = c.out, c.fed, c.roles_out, c.fam_out  # noqa: F841
@@ -124,10 +133,16 @@ def _derive_camera(c: Converting, derive: Derive) -> None:
                "(ours fuses camera and point voxels cell by cell)", force=True)
     tr, tv, tz = get_dotted(tm, "preprocess.cav_lidar_range", None), get_dotted(tm, "preprocess.args.voxel_size", None), \
         get_dotted(tm, "model.args.img_params.grid_conf.zbound", None)
+    zp = "model.args.img_params.grid_conf.zbound"
     if isinstance(tz, list) and tr and tv and [float(x) for x in tz] == [float(tr[2]), float(tr[5]), float(tv[2])]:
-        derive("model.args.img_params.grid_conf.zbound", [float(rng[2]), float(rng[5]), float(vox[2])],
-               "= the point-cloud z range and voxel height (ours fuses camera and point voxels cell by cell)",
-               force=True)
+        # voxel-level fusion needs as many camera height slices as point-cloud ones (the heights may differ:
+        # BM2CP's OPV2V YAML lifts into one [-10, 10] slab over one 4 m pillar slice): a source zbound with the
+        # right count is kept; none, or one with another count, follows the point-cloud z range and voxel height
+        nz = int(round((float(rng[5]) - float(rng[2])) / float(vox[2]))) if rng and vox else None
+        if not (zp in fed and nz is not None and _z_slices(get_dotted(out, zp, None)) == nz):
+            derive(zp, [float(rng[2]), float(rng[5]), float(vox[2])],
+                   f"= the point-cloud z range and voxel height (ours fuses camera and point voxels slice by slice: "
+                   f"the camera grid needs the point-cloud grid's {nz} height slice(s))", force=True)
     if fam_out == "bm2cp" and rng is not None and vox is not None:
         # ours fuses camera and point voxels cell by cell: the camera grid is the point-cloud voxel grid
         for axis, lo, hi, step in (("xbound", rng[0], rng[3], vox[0]), ("ybound", rng[1], rng[4], vox[1])):

@@ -30,7 +30,7 @@ BM2CP_KEYS = [
     "voxel_size", "lidar_range", "anchor_number", "max_cav", "pillar_modality", "pc_params", "img_params",
     "modality_fusion", "doppler_mask", "attention", "base_bev_backbone", "shrink_header", "fusion_args",
 ]
-IMG_KEYS = ["grid_conf", "img_downsample", "bev_dim", "backbone", "trunk_channels"]
+IMG_KEYS = ["grid_conf", "img_downsample", "bev_dim", "backbone", "trunk_channels", "lift_splat"]
 WHERE = "model.args (point_pillar_bm2cp_lite_radar)"
 
 
@@ -38,7 +38,13 @@ WHERE = "model.args (point_pillar_bm2cp_lite_radar)"
 class PointPillarBm2cpLiteRadar(nn.Module):
     """``pillar_modality: lidar`` (LC) or ``radar`` (RC; + ``attention`` for RCA) feeds ``pc_params``;
     ``img_params`` builds the lift-splat camera branch whose depth is guided by ``image_inputs.depth_map``
-    (the dataset fills it from the point cloud named by ``camera.depth_source``)."""
+    (the dataset fills it from the point cloud named by ``camera.depth_source``); ``img_params.lift_splat``: the
+    lift-splat rules as BM2CP's (:mod:`~opencood_radar.models.camera.lift_splat`, released rules by default)."""
+
+    #: bumped when the model's numerics change at the same hypes (cached `reproduce` trainings of an older
+    #: revision are then retrained; :func:`opencood_radar.registry.model_code_revision`). 2: the lift-splat
+    #: follows the released BM2CP code by default (``img_params.lift_splat``, 0.2.0)
+    CODE_REVISION = 2
 
     def __init__(self, args: dict):
         super().__init__()
@@ -61,7 +67,8 @@ class PointPillarBm2cpLiteRadar(nn.Module):
                 raise ModelConfigError(
                     f"model.args.img_params.grid_conf.{key}: [{b[0]}, {b[1]}] must cover lidar_range [{lo}, {hi}]")
         self.camera = LiftSplat(gc, int(ip["bev_dim"]), int(ip.get("img_downsample", 8)),
-                                ip.get("backbone", "small_cnn"), int(ip.get("trunk_channels", 64)))
+                                ip.get("backbone", "small_cnn"), int(ip.get("trunk_channels", 64)),
+                                options=ip.get("lift_splat"), options_where="model.args.img_params.lift_splat")
         mf = check_args(a["modality_fusion"], "model.args.modality_fusion", ["out_channels"], ["out_channels"])
         self.modality_fusion = ModalityGateFusion(self.pillar.out_channels, self.camera.C, int(mf["out_channels"]))
         if a.get("doppler_mask") is not None and kind != "radar":

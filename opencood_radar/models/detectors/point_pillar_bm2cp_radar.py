@@ -29,7 +29,7 @@ from ...registry import MODELS
 from ..bm2cp import Bm2cpCollaboration, ImgCamEncode, MultiModalFusion
 from ..bm2cp.modality_fusion import pointwise_conv3d
 from ..camera import LiftSplat
-from ..camera.lift_splat import grid_shape
+from ..camera.lift_splat import check_voxel_grid
 from ..fusion.collaborative_pipeline import PillarBranch, build_doppler_mask, grid_size_from_range
 from ..fusion.communication import regroup
 from ..fusion.fusers import as_lengths
@@ -41,7 +41,8 @@ BM2CP_KEYS = [
     "voxel_size", "lidar_range", "anchor_number", "max_cav", "pillar_modality", "pc_params", "radar_pc_params",
     "img_params", "modality_fusion", "collaborative_fusion", "doppler_mask", "attention",
 ]
-IMG_KEYS = ["grid_conf", "data_aug_conf", "img_downsample", "bev_dim", "image_encoder", "depth_supervision"]
+IMG_KEYS = ["grid_conf", "data_aug_conf", "img_downsample", "bev_dim", "image_encoder", "depth_supervision",
+            "lift_splat"]
 MODALITY_FUSION_KEYS = ["bev_backbone", "shrink_header", "img_mask_threshold", "mask_grad", "learned_threshold"]
 PILLAR_MODALITIES = ("lidar", "radar", "both")
 WHERE = "model.args (point_pillar_bm2cp_radar)"
@@ -53,9 +54,16 @@ class PointPillarBm2cpRadar(nn.Module):
     ``pc_params {pillar_vfe, point_pillar_scatter}`` (LiDAR for lidar / both, radar for radar),
     ``radar_pc_params`` (the radar branch of ``both``), ``img_params {grid_conf, img_downsample, bev_dim,
     image_encoder {name, pretrained, base_channels, chain_channels, freeze_bn}, depth_supervision,
+    lift_splat {depth_samples, pixel_samples, index, depth_guidance} (released rules by default:
+    :mod:`~opencood_radar.models.camera.lift_splat`),
     data_aug_conf (accepted for OpenCOOD compatibility, unused: the dataset resizes to camera.final_dim)}``,
     ``modality_fusion {bev_backbone, shrink_header, img_mask_threshold, mask_grad, learned_threshold}``, ``collaborative_fusion``,
     ``doppler_mask`` and ``attention`` (RCA)."""
+
+    #: bumped when the model's numerics change at the same hypes (cached `reproduce` trainings of an older
+    #: revision are then retrained; :func:`opencood_radar.registry.model_code_revision`). 2: the lift-splat
+    #: follows the released BM2CP code by default (``img_params.lift_splat``, 0.2.0)
+    CODE_REVISION = 2
 
     def __init__(self, args: dict):
         super().__init__()
@@ -63,7 +71,7 @@ class PointPillarBm2cpRadar(nn.Module):
                                                   "pc_params", "img_params", "modality_fusion", "collaborative_fusion"])
         self.voxel_size, self.lidar_range = a["voxel_size"], a["lidar_range"]
         self.grid_size = grid_size_from_range(self.voxel_size, self.lidar_range, "model.args")
-        nx, ny, nz = self.grid_size
+        nz = self.grid_size[2]
         self.max_cav = int(a.get("max_cav", 5))
         kind = a["pillar_modality"]
         if kind not in PILLAR_MODALITIES:
@@ -91,21 +99,13 @@ class PointPillarBm2cpRadar(nn.Module):
             raise ModelConfigError(f"model.args.img_params.bev_dim: {self.bev_dim} must equal "
                                    f"pc_params.point_pillar_scatter.num_features {pc_c} (voxel-level fusion)")
         gc = ip["grid_conf"]
-        r = as_float_list(self.lidar_range, "model.args.lidar_range", 6)
-        for key, lo, hi in (("xbound", r[0], r[3]), ("ybound", r[1], r[4])):
-            b = as_float_list(gc.get(key, []), f"model.args.img_params.grid_conf.{key}", 3)
-            if abs(b[0] - lo) > 1e-6 or abs(b[1] - hi) > 1e-6:
-                raise ModelConfigError(
-                    f"model.args.img_params.grid_conf.{key}: [{b[0]}, {b[1]}] must cover lidar_range [{lo}, {hi}]")
-        cam_grid = grid_shape(gc)
-        if tuple(cam_grid) != (nx, ny, nz):
-            raise ModelConfigError(f"model.args.img_params.grid_conf: camera voxel grid {cam_grid} (nx, ny, nz) must equal "
-                                   f"the point-cloud voxel grid {(nx, ny, nz)} (voxel-level fusion); set zbound to "
-                                   f"[{r[2]}, {r[5]}, {self.voxel_size[2]}]")
+        # x / y: the point-cloud grid; z: any height with as many slices (BM2CP's own YAML: one [-10, 10] slab)
+        check_voxel_grid(gc, self.lidar_range, self.voxel_size, "model.args.img_params.grid_conf")
         ds = int(ip.get("img_downsample", 8))
         D = int(as_float_list(gc["ddiscr"], "model.args.img_params.grid_conf.ddiscr", 3)[2])
         encoder = ImgCamEncode(D, self.bev_dim, ds, ip.get("image_encoder"))
-        self.camera = LiftSplat(gc, self.bev_dim, ds, encoder=encoder, voxel_output=True)
+        self.camera = LiftSplat(gc, self.bev_dim, ds, encoder=encoder, voxel_output=True,
+                                options=ip.get("lift_splat"), options_where="model.args.img_params.lift_splat")
         self.depth_supervision = bool(ip.get("depth_supervision", False))
 
         mf = check_args(a["modality_fusion"], "model.args.modality_fusion", MODALITY_FUSION_KEYS, ["bev_backbone"])
