@@ -187,6 +187,15 @@ def create_model(hypes: dict):
     return cls(sec.get("args", {}))
 
 
+def model_code_revision(hypes: dict) -> int:
+    """The code revision of ``hypes['model']``'s class: its ``CODE_REVISION`` (1 when it has none), bumped by the
+    developers whenever the model computes something else at the same hypes (e.g. a default rule changed). The
+    reproduction's step cache keys its trainings with it, so a cached training of older model code is not reused
+    (``tests/test_models/test_model_fingerprints.py`` fails when a shipped model's numerics change without a bump)."""
+    sec = _section(hypes, "model")
+    return int(getattr(MODELS.get_core_method(sec["core_method"]), "CODE_REVISION", 1))
+
+
 def create_loss(hypes: dict):
     """Build ``hypes['loss']`` by OpenCOOD's rule: ``cls(hypes['loss']['args'])``."""
     sec = _section(hypes, "loss")

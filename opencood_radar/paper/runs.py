@@ -11,6 +11,7 @@ from opencood_radar.eval.record import eval_record, write_eval_yaml
 from opencood_radar.eval.runner import evaluate_split
 from opencood_radar.paper.steps import EVAL_VERSION, STATS_FILE, read_stats, selected_checkpoint, write_stats
 from opencood_radar.paper.variants import MDD_TRAIN_WEATHER, needs_reference
+from opencood_radar.registry import model_code_revision
 from opencood_radar.training import find_last_checkpoint, override_data_dirs, plain, train
 from opencood_radar.training.checkpoint import load_trained
 
@@ -44,6 +45,9 @@ class RunSteps:
                "data_key": self.steps.keys.get("data_opv2v_r")}
         if ref_key is not None:
             cfg["reference_data_key"] = ref_key
+        rev = model_code_revision(h)
+        if rev != 1:  # revision 1 adds nothing: caches written before revisions existed stay valid for such models
+            cfg["model_code_revision"] = rev
 
         def fn(sd, fresh):
             os.makedirs(run_dir, exist_ok=True)

@@ -124,6 +124,10 @@ def test_reproduce_tiny_writes_every_table_and_figure(tmp_path, capsys):
     assert "| LiDAR-only AP falls in fog |" in claims and "pose robustness" in claims
     out = capsys.readouterr().out
     assert "Table 3" in out
+    # a training is keyed by the model's code revision too (BM2CP: 2), so older model code is not reused
+    cfg = {v: json.load(open(tmp_path / "steps" / f"train_{v}" / "done.json"))["config"]
+           for v in ("bm2cp_rc_a", "where2comm_l")}
+    assert cfg["bm2cp_rc_a"]["model_code_revision"] == 2 and "model_code_revision" not in cfg["where2comm_l"]
     # a rerun finds every step cached
     assert main(argv) == 0
     assert "steps run 0," in capsys.readouterr().out
