@@ -23,10 +23,9 @@ official tensor left out). The official model reads its inputs in its own layout
 builds them from our batch.
 
 First forward (eval): ``max_abs_diff_first_forward`` (``psm`` / ``rm``) and, per stage, ``max_abs_diff_stages``:
-the point-cloud voxels (PillarVFE + scatter) and the lifted camera voxels. ``max_abs_diff_same_camera`` repeats the
-comparison with our camera voxels replaced by the official ones and the official send rule mirrored (below):
-what is left is everything after the camera lift (modality fusion, backbone, communication, attention fusion,
-heads). Our lift-splat follows the released one by default (:mod:`opencood_radar.models.camera.lift_splat`:
+the point-cloud voxels (PillarVFE + scatter) and the lifted camera voxels. ``max_abs_diff_official_send_rule``
+repeats our forward with the official send rule mirrored (below), the one documented difference that shows on this
+batch: what is left is float noise. Our lift-splat follows the released one by default (:mod:`opencood_radar.models.camera.lift_splat`:
 frustum depths at the bin starts and pixels at ``linspace(0, W - 1, fW)``, ``create_frustum``; voxel index
 truncated, ``voxel_pooling``; depth guidance from the dataset's depth levels, level 0 unguided,
 ``ImgCamEncode.forward``), so the camera voxels agree to float noise: the ~1.5e-5 left (camera voxels up to ~0.45)
@@ -35,7 +34,7 @@ ours agrees with that fp64 result to ~1e-7). What still differs by design (docs/
 
 * communication: the official keeps every second CAV's map whole (``communication_mask_nodiag[::2] = 1``, over
   the whole batch), ours every sample's ego: with the section's 3 CAVs the third one differs, so psm / rm differ
-  by ~0.08 there; with 2 CAVs (or the send rule mirrored, as in ``same_camera``) psm / rm agree to ~1e-5;
+  by ~0.08 there; with 2 CAVs (or the send rule mirrored, ``max_abs_diff_official_send_rule``) psm / rm agree to ~1e-5;
 * the depth map itself: the official dataset drops points nearer than ``d_min`` before taking each pixel's
   nearest, ours keeps each pixel's nearest point (> 0.1 m); the section feeds both models the same map (our
   dataset's, as levels: :func:`official_depth_bins`), so this does not show here.
@@ -233,7 +232,7 @@ def fresh_official_inputs(inputs: dict) -> dict:
 
 def first_forward_diffs(ours, theirs, batch: dict, inputs: dict) -> Dict:
     """The eval-mode comparison of the module docstring: ``{first_forward: {psm, rm}, stages: {point_cloud_voxels,
-    camera_voxels}, same_camera: {psm, rm}}`` (max |ours - official|)."""
+    camera_voxels}, official_send_rule: {psm, rm}}`` (max |ours - official|)."""
     import torch
 
     cap: Dict = {}
@@ -257,24 +256,20 @@ def first_forward_diffs(ours, theirs, batch: dict, inputs: dict) -> Dict:
            "stages": {"point_cloud_voxels": mx(cap["pc_ours"], cap["pc_theirs"]),
                       "camera_voxels": mx(cap["cam_ours"], cap["cam_theirs"])}}
 
-    def official_camera(m, i, o):
-        return dict(o, camera_voxels=cap["cam_theirs"].to(o["camera_voxels"].dtype))
-
     def every_second_cav_whole(m, i, o):  # the official send rule (module docstring)
         masks, rate = o
         masks = masks.clone()
         masks[::2] = 1.0
         return masks, rate
 
-    hooks = [ours.camera.register_forward_hook(official_camera),
-             ours.pipeline.communication.register_forward_hook(every_second_cav_whole)]
+    hooks = [ours.pipeline.communication.register_forward_hook(every_second_cav_whole)]
     try:
         with torch.no_grad():
             o2 = ours(batch)
     finally:
         for h in hooks:
             h.remove()
-    out["same_camera"] = {k: mx(o2[k], o_theirs[k]) for k in ("psm", "rm")}
+    out["official_send_rule"] = {k: mx(o2[k], o_theirs[k]) for k in ("psm", "rm")}
     return out
 
 
@@ -318,7 +313,7 @@ def bench_official_bm2cp_train_step(repo: str, repeats: int, cavs: int = 3, fram
             "parameters_official_never_run": sum(params[k].numel() for k in skipped if k in params),
             "repeats": max(1, repeats), **times,
             "max_abs_diff_first_forward": diffs["first_forward"], "max_abs_diff_stages": diffs["stages"],
-            "max_abs_diff_same_camera": diffs["same_camera"]}
+            "max_abs_diff_official_send_rule": diffs["official_send_rule"]}
 
 
 def bm2cp_rows(r: Dict) -> list:
