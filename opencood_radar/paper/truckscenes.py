@@ -11,6 +11,7 @@ from opencood_radar.eval.tables import table6
 from opencood_radar.paper.presets import PRESETS
 from opencood_radar.paper.steps import Steps
 from opencood_radar.paper.variants import TRUCKSCENES
+from opencood_radar.registry import model_code_revision
 from opencood_radar.training import plain, resolve_device, train
 from opencood_radar.training.checkpoint import load_trained
 
@@ -48,7 +49,10 @@ def run_truckscenes(args, log=print) -> int:
             log(f"Table 6 skipped: {core} cannot read {h['root_dir']}: {exc}")
             return 0
         run_dir = os.path.join(steps.dir(f"ts_train_{name}"), "run")
-        steps.run(f"ts_train_{name}", {"hypes": plain(h), "epochs": args.epochs, "seed": args.seed},
+        cfg = {"hypes": plain(h), "epochs": args.epochs, "seed": args.seed}
+        if model_code_revision(h) != 1:  # as the reproduction's trainings (paper/runs.py)
+            cfg["model_code_revision"] = model_code_revision(h)
+        steps.run(f"ts_train_{name}", cfg,
                   lambda sd, fresh: (os.makedirs(run_dir, exist_ok=True), train(
                       h, model_dir=run_dir, epochs=args.epochs, seed=args.seed, device=str(device),
                       progress=not args.no_progress, log=log))[-1])
