@@ -246,20 +246,28 @@ def time_official_pair(models: Dict, forwards: Dict, crit, labels, optimizers: D
             "forward_ratio_cpu": cpu["forward_ours_cpu_ms"] / cpu["forward_official_cpu_ms"]}
 
 
+def simulated_batch(hypes: dict, cavs: int, frames: int, cameras: bool) -> dict:
+    """``batch['ego']`` of the last frame (every history frame exists) of one simulated scenario, read by the
+    dataset of ``hypes`` in training mode (``hypes``' data folders are set to the simulated split)."""
+    from opencood_radar.registry import build_dataset
+
+    with tempfile.TemporaryDirectory(prefix="bench_official_") as tmp:
+        split = _simulate(tmp, cavs=cavs, frames=frames, cameras=cameras)
+        hypes["root_dir"] = hypes["validate_dir"] = split
+        ds = build_dataset(hypes, visualize=False, train=True)
+        return ds.collate_batch_train([ds[len(ds) - 1]])["ego"]
+
+
 def bench_official_train_step(repo: str, repeats: int, cavs: int = 3, frames: int = 3) -> Dict:
     """The section's figures (module docstring)."""
     import torch
 
     from opencood_radar.models.official_checkpoints import load_official
-    from opencood_radar.registry import build_dataset, create_loss, create_model
+    from opencood_radar.registry import create_loss, create_model
     from opencood_radar.training.optim import setup_optimizer
 
     hypes = where2comm_v2xr_hypes()
-    with tempfile.TemporaryDirectory(prefix="bench_official_") as tmp:
-        split = _simulate(tmp, cavs=cavs, frames=frames, cameras=False)
-        hypes["root_dir"] = hypes["validate_dir"] = split
-        ds = build_dataset(hypes, visualize=False, train=True)
-        batch = ds.collate_batch_train([ds[len(ds) - 1]])["ego"]
+    batch = simulated_batch(hypes, cavs, frames, cameras=False)
     theirs, _ = build_official(repo)
     ours = create_model(hypes)
     layout, _ = load_official(ours, theirs.state_dict(), OFFICIAL_WHERE2COMM["layout"])

@@ -51,12 +51,10 @@ import copy
 import importlib.machinery
 import os
 import sys
-import tempfile
 from typing import Dict, Optional, Sequence
 
-from .common import _simulate
 from .official import (OFFICIAL_WHERE2COMM, _InertModule, bench_official_train_step, check_checkout, fill_grid_size,
-                       import_from_checkout, time_official_pair, where2comm_rows)
+                       import_from_checkout, simulated_batch, time_official_pair, where2comm_rows)
 
 #: the official model of this comparison: (module, class, YAML inside the checkout, checkpoint layout)
 OFFICIAL_BM2CP = {"module": "opencood.models.point_pillar_bm2cp", "cls": "PointPillarBM2CP",
@@ -278,16 +276,12 @@ def bench_official_bm2cp_train_step(repo: str, repeats: int, cavs: int = 3, fram
     import torch
 
     from opencood_radar.models.official_checkpoints import load_official
-    from opencood_radar.registry import build_dataset, create_loss, create_model
+    from opencood_radar.registry import create_loss, create_model
     from opencood_radar.training.optim import setup_optimizer
 
     theirs, off_yaml = build_official_bm2cp(repo)
     hypes = bm2cp_official_hypes()
-    with tempfile.TemporaryDirectory(prefix="bench_official_bm2cp_") as tmp:
-        split = _simulate(tmp, cavs=cavs, frames=frames, cameras=True)
-        hypes["root_dir"] = hypes["validate_dir"] = split
-        ds = build_dataset(hypes, visualize=False, train=True)
-        batch = ds.collate_batch_train([ds[len(ds) - 1]])["ego"]
+    batch = simulated_batch(hypes, cavs, frames, cameras=True)
     inputs = official_bm2cp_inputs(batch, off_yaml["model"]["args"]["img_params"]["grid_conf"])
     torch.manual_seed(0)
     ours = create_model(hypes)

@@ -47,12 +47,15 @@ def depth_to_bin(depth: torch.Tensor, d_min: float, d_max: float, num_bins: int,
     return torch.where(valid, idx, torch.full_like(idx, -1)).long()
 
 
-def depth_to_level(depth: torch.Tensor, d_min: float, d_max: float, num_bins: int, mode: str = "LID") -> torch.Tensor:
+def depth_to_level(depth: torch.Tensor, d_min: float, d_max: float, num_bins: int, mode: str = "LID",
+                   starts: torch.Tensor = None) -> torch.Tensor:
     """BM2CP's released depth level (long, same shape) of metric depths: the number of bin starts below ``d``,
     minus one (``bisect.bisect_left(starts, d) - 1``, as its dataset's ``generate_depth_map`` writes
     ``depth_map``). So a depth on a bin start falls in the bin below it, a depth at or beyond ``d_max`` in the
     last bin, and ``d <= d_min`` (including 0 = no measurement) gives -1 = none.
 
-    ``starts``: :func:`depth_bin_edges` without the last edge (BM2CP's ``depth_discretization``)."""
-    starts = depth_bin_edges(d_min, d_max, num_bins, mode, device=depth.device)[:-1]
+    ``starts``: :func:`depth_bin_edges` without the last edge (BM2CP's ``depth_discretization``); a caller that
+    holds them (``LiftSplat.depth_starts``) passes them, else they are computed here."""
+    if starts is None:
+        starts = depth_bin_edges(d_min, d_max, num_bins, mode, device=depth.device)[:-1]
     return torch.searchsorted(starts, depth.to(torch.float32).contiguous(), side="left") - 1

@@ -277,7 +277,7 @@ class LiftSplat(nn.Module):
         # has the cell's smallest level (levels grow with depth); `depth_map > 0`: level 0 does not guide
         d = torch.where(d > self.first_start, d, torch.zeros_like(d))
         cells = sparse_depth_to_cells(d, (fH, fW))[:, 0]
-        lvl = depth_to_level(cells, self.d_min, self.d_max, self.D, self.mode)
+        lvl = depth_to_level(cells, self.d_min, self.d_max, self.D, self.mode, starts=self.depth_starts)
         return torch.where(lvl >= 1, lvl, torch.full_like(lvl, -1))
 
     def forward(self, image_inputs: dict) -> dict:
